@@ -515,7 +515,8 @@ def _check_folder(p: _Prepared) -> None:
 
 def run_ablation(base_config: Optional[PathLike], out: PathLike,
                  overrides: Sequence[str] = (), cells: Optional[Sequence[str]] = None,
-                 grid: Optional[PathLike] = None, quiet: bool = False) -> Dict[str, Any]:
+                 grid: Optional[PathLike] = None, quiet: bool = False, jobs: int = 1,
+                 threads: Optional[int] = None) -> Dict[str, Any]:
     """Runs the grid and writes ``DIR/ablation.md`` and ``DIR/ablation.json``.
 
     Every cell of the grid is resolved first: a selected cell whose folder holds
@@ -530,6 +531,12 @@ def run_ablation(base_config: Optional[PathLike], out: PathLike,
         cells: names of the cells to run (the base cell is always run); default all.
         grid: a YAML grid file instead of :func:`default_grid`.
         quiet: no progress lines on stderr.
+        jobs: cells trained at the same time, each in its own (spawned) process;
+            the test-time cells are evaluated afterwards in this process. On a
+            CPU, several 1-thread processes use the cores better than one
+            multi-threaded run of small networks.
+        threads: torch threads of each worker process (default: 1 when
+            ``jobs > 1``); ignored when ``jobs == 1``.
 
     Returns:
         ``{"cells": [result per selected cell], "ran": [names], "skipped": [names],
@@ -563,20 +570,66 @@ def run_ablation(base_config: Optional[PathLike], out: PathLike,
               "overrides": list(overrides), "grid": None if grid is None else str(grid),
               "model": base_cfg.model.name, "dataset": base_cfg.dataset.name,
               "scene": base_cfg.dataset.scene, "seed": base_cfg.seed}
-    ran, skipped = [], []
+    if jobs < 1:
+        raise AblationError(f"jobs must be >= 1, got {jobs}")
+    ran, skipped, todo = [], [], []
     for c in chosen:
-        p = prepared[c.name]
         if c.name in results:
-            _log(f"{c.name}: finished, skipped ({p.result_path})", quiet)
+            _log(f"{c.name}: finished, skipped ({prepared[c.name].result_path})", quiet)
             skipped.append(c.name)
-            continue
-        results[c.name] = _run_cell(p, results, quiet)
+        else:
+            todo.append(c)
+    if jobs > 1:
+        # trained cells do not depend on each other; the test-time ones need the base
+        parallel = [c for c in todo if not c.test_only]
+        for name, result in _run_parallel([prepared[c.name] for c in parallel], jobs,
+                                          threads or 1, quiet):
+            results[name] = result
+            ran.append(name)
+            _write_outputs(out, header, grid_cells, results)
+        todo = [c for c in todo if c.test_only]
+    for c in todo:
+        results[c.name] = _run_cell(prepared[c.name], results, quiet)
         ran.append(c.name)
         _write_outputs(out, header, grid_cells, results)
     if not ran:
         _write_outputs(out, header, grid_cells, results)
     return {"cells": [results[c.name] for c in chosen], "ran": ran, "skipped": skipped,
             "table": out / "ablation.md", "json": out / "ablation.json"}
+
+
+def _run_cell_in_worker(p: _Prepared, threads: int, quiet: bool) -> Dict[str, Any]:
+    import torch
+
+    torch.set_num_threads(threads)
+    return _run_cell(p, {}, quiet)
+
+
+def _run_parallel(cells: Sequence[_Prepared], jobs: int, threads: int, quiet: bool):
+    """Yields ``(name, result)`` of each trained cell as its worker finishes; the
+    first failure stops the pool (cells finished so far keep their results)."""
+    if not cells:
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    _log(f"training {len(cells)} cell(s) in {min(jobs, len(cells))} processes, "
+         f"{threads} thread(s) each", quiet)
+    with ProcessPoolExecutor(max_workers=min(jobs, len(cells)),
+                             mp_context=mp.get_context("spawn")) as pool:
+        pending = {pool.submit(_run_cell_in_worker, p, threads, quiet): p.cell.name
+                   for p in cells}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_EXCEPTION)
+            for future in done:
+                name = pending.pop(future)
+                try:
+                    result = future.result()
+                except BaseException:
+                    for other in pending:
+                        other.cancel()
+                    raise
+                yield name, result
 
 
 def _run_cell(p: _Prepared, results: Dict[str, Dict[str, Any]],
@@ -732,6 +785,10 @@ def add_arguments(p) -> None:
                    help="comma-separated cell names to run (the base cell is always run)")
     p.add_argument("--grid", default=None, help="YAML grid file instead of the paper's grid")
     p.add_argument("--list", action="store_true", help="print the grid's cells and exit")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="cells trained at the same time, one process each (default: 1)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads per process with --jobs > 1 (default: 1)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -750,7 +807,7 @@ def run(args) -> int:
                       f"{' '.join(c.overrides) or '(no overrides)'}")
             return 0
         result = run_ablation(args.config, args.out, args.overrides, names, args.grid,
-                              quiet=args.quiet)
+                              quiet=args.quiet, jobs=args.jobs, threads=args.threads)
     except (AblationError, ConfigError, CheckpointError, FileNotFoundError) as e:
         print(f"org-pyg ablate: error: {e}", file=sys.stderr)
         return 1

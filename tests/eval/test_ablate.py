@@ -248,3 +248,19 @@ def test_ablate_trains_the_encoding_and_box_cells(tmp_path):
         assert again["dcre"]["overall"] == pytest.approx(before["dcre"]["overall"])
     pix = json.loads((out / "cells" / "pixel_boxes" / "cell.json").read_text())
     assert pix["config"]["dataset"]["box_units"] == "pixels"
+
+
+@pytest.mark.slow
+def test_ablate_jobs_trains_cells_in_worker_processes(tmp_path):
+    """--jobs 2: the trained cells run in two 1-thread worker processes, the
+    test-time cell afterwards on the base's checkpoint; the numbers equal a
+    sequential 1-thread run of the same cells."""
+    sets = TINY + [f"dataset.root={tmp_path / 'scene'}"]
+    cells = ["k3", "keep0.6"]
+    par = ablate.run_ablation(BASE, tmp_path / "par", sets, cells, quiet=True, jobs=2)
+    assert sorted(par["ran"]) == ["base", "k3", "keep0.6"] and par["ran"][-1] == "keep0.6"
+    seq = ablate.run_ablation(BASE, tmp_path / "seq", sets, cells, quiet=True)
+    assert table(tmp_path / "par" / "ablation.md") == table(tmp_path / "seq" / "ablation.md")
+    assert set(table(tmp_path / "par" / "ablation.md")) >= {"4 (base)", "keep ratio = 0.6"}
+    with pytest.raises(ablate.AblationError, match="jobs must be >= 1"):
+        ablate.run_ablation(BASE, tmp_path / "bad", sets, cells, quiet=True, jobs=0)
