@@ -45,13 +45,13 @@ import torch
 from torch import Tensor
 
 import org_pyg  # noqa: F401  (first: silences torch_geometric's import-time warnings)
-from org_pyg.data import FilterClasses
+from org_pyg.data.transforms import BoxJitter, FilterClasses, KeepRatio, PixelBoxes
 from org_pyg.data.datasets.synthetic import CLASS_NAMES, SyntheticScene, build_synthetic
 from org_pyg.data.graph_dataset import DetectionPoseDataset
 from org_pyg.nn import LinearBlock, ObjectRelationGraph, knn_graph
 from org_pyg.nn.pool import global_max_pool, global_mean_pool
 from org_pyg.pose import ORGOnly, PoseNetCriterion
-from torch_geometric.loader import DataLoader
+from torch_geometric.transforms import Compose
 from torch_geometric.nn.models import GAT, GIN, EdgeCNN
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,8 @@ for _folder in (ROOT / "benchmarks", ROOT / "examples"):
     if str(_folder) not in sys.path:
         sys.path.insert(0, str(_folder))
 
-from detection_graphs import errors, nearest_set  # noqa: E402  (the demo's reference rows)
+# the example's reference rows and its training loop, so both report the same thing
+from detection_graphs import errors, nearest_set, predict, train  # noqa: E402
 from common import header, markers, write_section  # noqa: E402
 
 SECTION = "graph_leaderboard"
@@ -212,37 +213,6 @@ def model_factories(widths: Widths) -> Dict[str, Callable[[], torch.nn.Module]]:
     }
 
 
-def predict(model: torch.nn.Module, dataset) -> tuple:
-    model.eval()
-    preds, targets = [], []
-    with torch.no_grad():
-        for batch in DataLoader(dataset, batch_size=256):
-            preds.append(model(batch))
-            targets.append(batch.y)
-    return torch.cat(preds), torch.cat(targets)
-
-
-def train(model: torch.nn.Module, dataset, epochs: int, seed: int, lr: float = 1e-3,
-          weight_decay: float = 5e-4, batch_size: int = 32) -> float:
-    """PoseNet loss with learned weighting, Adam; returns the final epoch's mean loss."""
-    criterion = PoseNetCriterion()
-    opt = torch.optim.Adam([{"params": model.parameters(), "weight_decay": weight_decay},
-                            {"params": criterion.parameters(), "weight_decay": 0.0}], lr=lr)
-    loader = DataLoader(dataset, batch_size=min(batch_size, len(dataset)), shuffle=True,
-                        drop_last=True, generator=torch.Generator().manual_seed(seed))
-    total = 0.0
-    for _ in range(epochs):
-        model.train()
-        total = 0.0
-        for batch in loader:
-            loss, _ = criterion(model(batch), batch.y)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += loss.item()
-    return total / max(1, len(loader))
-
-
 @dataclass
 class Result:
     name: str
@@ -251,15 +221,106 @@ class Result:
     t_err: List[float] = field(default_factory=list)  # test median per seed (m)
     r_err: List[float] = field(default_factory=list)  # test median per seed (deg)
     fit_t: List[float] = field(default_factory=list)  # train-split median per seed (m)
+    changed: str = ""  # what a study row changes
 
 
 def load_data(preset: str, scene_seed: int, root: Optional[str], graphs: Optional[str]):
     root = build_synthetic(preset, scene_seed, root=root)
     graphs = root.parent / f"{root.name}-graphs" if graphs is None else Path(graphs)
-    transform = FilterClasses(drop=["person", "car"])
-    return {split: DetectionPoseDataset(graphs / split,
-                                        SyntheticScene(root, preset, scene_seed, split),
-                                        transform=transform) for split in ("train", "test")}
+    drop = FilterClasses(drop=["person", "car"])
+    data = {}
+    for split in ("train", "test"):
+        source = SyntheticScene(root, preset, scene_seed, split)
+        data[split] = DetectionPoseDataset(graphs / split, source, transform=drop)
+        # the same graphs with boxes in pixels of the detection image (the authors' input)
+        data[f"{split}-pixels"] = DetectionPoseDataset(
+            graphs / split, source, transform=Compose([drop, PixelBoxes()]))
+    # training graphs with a fifth of the detections dropped and the boxes jittered,
+    # drawn anew each time a graph is read (the global torch RNG, seeded per run)
+    data["train-augmented"] = DetectionPoseDataset(
+        graphs / "train", SyntheticScene(root, preset, scene_seed, "train"),
+        transform=Compose([drop, KeepRatio(0.8), BoxJitter(0.01)]))
+    return data
+
+
+@dataclass
+class Variant:
+    """One row of the ORGOnly study: the paper's ORGOnly with one thing changed."""
+
+    name: str
+    changed: str
+    org: dict = field(default_factory=dict)  # ObjectRelationGraph arguments
+    head_norm: Optional[str] = "batch_norm"  # norm of the pose head
+    epochs_factor: int = 1
+    schedule: bool = False  # lr / 10 at half of the epochs
+    augmented: bool = False
+    pixels: bool = False
+
+
+def study_variants() -> List[Variant]:
+    """The paper's ORGOnly and one change at a time: input encoding, normalisation,
+    graph, augmentation, training length; and all helpful changes together."""
+    onehot = {"class_encoding": "onehot", "num_classes": NUM_CLASSES}
+    return [
+        Variant("paper", "scalar class id, normalised boxes, BatchNorm, dynamic kNN"),
+        Variant("one-hot class", "class as one-hot", org=onehot),
+        Variant("class embedding", "class as a learned 64-d embedding",
+                org={"class_encoding": "embedding", "num_classes": NUM_CLASSES}),
+        Variant("pixel boxes", "boxes in pixels (the authors' input)", pixels=True),
+        Variant("no BatchNorm", "no norm in the relation layers, fuse and head",
+                org={"norm": None}, head_norm=None),
+        Variant("LayerNorm", "LayerNorm instead of BatchNorm everywhere",
+                org={"norm": "layer_norm"}, head_norm="layer_norm"),
+        Variant("static graph", "kNN graph of the inputs, kept for every layer",
+                org={"dynamic": False}),
+        Variant("augmented", "training boxes: KeepRatio(0.8) + BoxJitter(0.01)", augmented=True),
+        Variant("4× epochs", "4× the epochs, lr / 10 at half", epochs_factor=4, schedule=True),
+        Variant("one-hot + augmented + 4× epochs", "the three together", org=onehot,
+                augmented=True, epochs_factor=4, schedule=True),
+    ]
+
+
+def study_model(variant: Variant, widths: Widths) -> torch.nn.Module:
+    branch = ObjectRelationGraph(channels=widths.org, fuse_channels=widths.fuse,
+                                 out_channels=widths.graph, k=widths.k, **variant.org)
+    return ORGOnly(graph_branch=branch, hidden_channels=widths.head, dropout=widths.dropout,
+                   norm=variant.head_norm)
+
+
+def run_study(data, widths: Widths, epochs: int, seeds: List[int],
+              variants: Optional[List[str]] = None, log=print) -> List["Result"]:
+    """Trains every study variant for every seed (same loop, data and head as the
+    leaderboard); test and training-split medians per seed."""
+    results = []
+    for v in study_variants():
+        if variants and v.name not in variants:
+            continue
+        train_set = data["train-pixels" if v.pixels else
+                         "train-augmented" if v.augmented else "train"]
+        test_set = data["test-pixels" if v.pixels else "test"]
+        n_epochs = epochs * v.epochs_factor
+        res = Result(v.name, changed=v.changed)
+        for seed in seeds:
+            torch.manual_seed(seed)
+            model = study_model(v, widths)
+            res.params = sum(p.numel() for p in model.parameters())
+            t0 = time.perf_counter()
+            losses = train(model, train_set, n_epochs, seed=seed,
+                           milestones=[n_epochs // 2] if v.schedule else ())
+            res.seconds.append(time.perf_counter() - t0)
+            _score(res, model, data["train-pixels" if v.pixels else "train"], test_set)
+            log(f"study {v.name} seed {seed}: {res.seconds[-1]:.1f} s, final loss "
+                f"{losses[-1]:.3f}, test median {res.t_err[-1]:.3f} m / {res.r_err[-1]:.2f} "
+                f"deg, train median {res.fit_t[-1]:.3f} m")
+        results.append(res)
+    return results
+
+
+def _score(res: "Result", model: torch.nn.Module, train_set, test_set) -> None:
+    t, r = errors(test_set, *predict(model, test_set))
+    res.t_err.append(t)
+    res.r_err.append(r)
+    res.fit_t.append(errors(train_set, *predict(model, train_set))[0])
 
 
 def run(data, widths: Widths, epochs: int, seeds: List[int],
@@ -285,14 +346,12 @@ def run(data, widths: Widths, epochs: int, seeds: List[int],
             model = factory()
             res.params = sum(p.numel() for p in model.parameters())
             t0 = time.perf_counter()
-            loss = train(model, train_set, epochs, seed)
+            losses = train(model, train_set, epochs, seed=seed)
             res.seconds.append(time.perf_counter() - t0)
-            t, r = errors(test_set, *predict(model, test_set))
-            res.t_err.append(t)
-            res.r_err.append(r)
-            res.fit_t.append(errors(train_set, *predict(model, train_set))[0])
-            log(f"{name} seed {seed}: {res.seconds[-1]:.1f} s, final loss {loss:.3f}, "
-                f"test median {t:.3f} m / {r:.2f} deg, train median {res.fit_t[-1]:.3f} m")
+            _score(res, model, train_set, test_set)
+            log(f"{name} seed {seed}: {res.seconds[-1]:.1f} s, final loss {losses[-1]:.3f}, "
+                f"test median {res.t_err[-1]:.3f} m / {res.r_err[-1]:.2f} deg, train median "
+                f"{res.fit_t[-1]:.3f} m")
         results.append(res)
     return results
 
@@ -311,6 +370,15 @@ def format_table(results: List[Result]) -> str:
         params = f"{r.params:,}" if r.params else "—"
         lines.append(f"| {r.name} | {params} | {secs} | {_spread(r.t_err, 3)} | "
                      f"{_spread(r.r_err, 2)} | {_spread(r.fit_t, 3) if r.fit_t else '—'} |")
+    return "\n".join(lines)
+
+
+def format_study(results: List[Result]) -> str:
+    lines = ["| ORGOnly variant | changed from the paper's | train s / seed | test median t (m) "
+             "| test median r (°) | train median t (m) |", "|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r.name} | {r.changed} | {statistics.mean(r.seconds):.2f} | "
+                     f"{_spread(r.t_err, 3)} | {_spread(r.r_err, 2)} | {_spread(r.fit_t, 3)} |")
     return "\n".join(lines)
 
 
@@ -343,6 +411,8 @@ def main(argv=None) -> int:
     parser.add_argument("--epochs", type=int, default=80)
     parser.add_argument("--models", nargs="+", default=None,
                         help="run only these models (default: all)")
+    parser.add_argument("--study", nargs="*", default=None, metavar="VARIANT",
+                        help="run only these ORGOnly study variants (no names: none)")
     parser.add_argument("--root", default=None, help="synthetic build folder (default: the cache)")
     parser.add_argument("--graphs", default=None,
                         help="folder of the DetectionPoseDatasets (default: <build>-graphs)")
@@ -361,15 +431,24 @@ def main(argv=None) -> int:
     setup = describe(data, widths, args.epochs, args.seeds, args.preset)
     print(setup, flush=True)
     t0 = time.perf_counter()
-    results = run(data, widths, args.epochs, args.seeds, args.models,
-                  log=lambda line: print(line, flush=True))
-    total = time.perf_counter() - t0
+    log = lambda line: print(line, flush=True)  # noqa: E731
+    results = run(data, widths, args.epochs, args.seeds, args.models, log=log)
     table = format_table(results)
-    print(f"\n{table}\n\ntotal {total:.0f} s")
+    study = ""
+    if args.study is None or args.study:
+        study = format_study(run_study(data, widths, args.epochs, args.seeds,
+                                       args.study or None, log=log))
+    total = time.perf_counter() - t0
+    print(f"\n{table}\n\n{study}\n\ntotal {total:.0f} s")
     if args.write:
         argv_text = " ".join(sys.argv[1:] if argv is None else argv)
         body = (f"{header('Graph models on detection sets', 'graph_leaderboard.py', argv_text)}"
                 f"  \nTotal time: {total:.0f} s\n\n{setup}\n\n{table}")
+        if study:
+            body += (f"\n\n### What matters for ORGOnly\n\nThe paper's ORGOnly (the first "
+                     f"row's model) with one change at a time, same data, loop, head and "
+                     f"seeds; `augmented` and the last row apply `KeepRatio` / `BoxJitter` "
+                     f"to the training graphs only.\n\n{study}")
         write_section(args.write, body, SECTION)
     return 0
 

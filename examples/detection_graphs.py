@@ -94,11 +94,15 @@ def predict(model, dataset):
     return torch.cat(preds), torch.cat(targets)
 
 
-def train(model, dataset, epochs, lr=1e-3, batch_size=32, seed=0):
+def train(model, dataset, epochs, lr=1e-3, batch_size=32, seed=0, milestones=()):
+    """PoseNet loss with learned weighting and Adam (weight decay 5e-4 on the model);
+    the lr is divided by 10 at each epoch of ``milestones``. Returns the mean loss of
+    each epoch."""
     torch.manual_seed(seed)
     criterion = PoseNetCriterion()
     opt = torch.optim.Adam([{"params": model.parameters(), "weight_decay": 5e-4},
                             {"params": criterion.parameters(), "weight_decay": 0.0}], lr=lr)
+    schedule = torch.optim.lr_scheduler.MultiStepLR(opt, list(milestones), 0.1)
     batch_size = min(batch_size, len(dataset))
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=True,
                         generator=torch.Generator().manual_seed(seed))
@@ -112,6 +116,7 @@ def train(model, dataset, epochs, lr=1e-3, batch_size=32, seed=0):
             loss.backward()
             opt.step()
             total += loss.item()
+        schedule.step()
         losses.append(total / max(1, len(loader)))
     return losses
 

@@ -271,7 +271,9 @@ class BoxJitter(BaseTransform):
 
 class PixelBoxes(BaseTransform):
     r"""Scales the normalised box columns of ``x`` (``cx, cy, w, h``, the first four)
-    by the graph's ``image_size = (width, height)``: :math:`(c_x W, c_y H, w W, h H)`,
+    by the graph's ``image_size = (width, height)`` (or the ``[1, 2]`` row a
+    :class:`~org_pyg.data.graph_dataset.DetectionPoseDataset` graph holds):
+    :math:`(c_x W, c_y H, w W, h H)`,
     boxes in pixels of the detection image, as the authors' code feeds them to the
     network. The class column and every other attribute are unchanged; the input
     graph is not modified.
@@ -293,6 +295,8 @@ class PixelBoxes(BaseTransform):
         if size is None:
             raise ValueError("PixelBoxes: the graph has no 'image_size' (width, height) to "
                              "scale its boxes by")
+        if isinstance(size, torch.Tensor) and size.shape == (1, 2):
+            size = size[0]  # a DetectionPoseDataset graph stores it as a [1, 2] row
         try:
             w, h = (float(v) for v in size)
         except (TypeError, ValueError):
