@@ -131,7 +131,8 @@ def resolve_pose_stats(cfg: DatasetConfig):
     if key not in _POSE_STATS_CACHE:
         cls = _dataset_class(cfg.name)
         ds = cls(root, scene, cfg.train_split, image_size=cfg.image_size, detections="none",
-                 pose_stats=None, pixel_stats=None, **_dataset_kwargs(cfg))
+                 pose_stats=None, pixel_stats=None,
+                 **_dataset_kwargs(cfg, cfg.train_split))
         if len(ds) == 0:
             raise ValueError(f"{cls.name} {scene}: the training split has no frames to "
                              f"compute pose_stats from")
@@ -139,8 +140,25 @@ def resolve_pose_stats(cfg: DatasetConfig):
     return _POSE_STATS_CACHE[key]
 
 
-def _dataset_kwargs(cfg: DatasetConfig) -> dict:
-    return {} if cfg.name == "synthetic" else dict(cfg.kwargs)
+#: Split names a per-split dataset argument may be keyed by.
+SPLIT_NAMES = ("train", "val", "test")
+
+
+def _dataset_kwargs(cfg: DatasetConfig, split: str) -> dict:
+    """The dataset class's extra arguments for ``split``. A value that is a mapping
+    keyed only by split names (e.g. RobotCar ``traversal: {train: [...], test:
+    FULL1}``) gives each split its own value; a split it does not name gets the
+    dataset's default."""
+    if cfg.name == "synthetic":
+        return {}
+    out = {}
+    for key, value in cfg.kwargs.items():
+        if isinstance(value, dict) and value and set(value) <= set(SPLIT_NAMES):
+            if split in value:
+                out[key] = value[split]
+        else:
+            out[key] = value
+    return out
 
 
 def _root_scene(cfg: DatasetConfig) -> Tuple[Path, str]:
@@ -205,7 +223,8 @@ def build_dataset(cfg: TrainConfig, split: str, train: bool = False):
         ds = cls(root, scene, split, image_size=d.image_size, detections=detections,
                  transform=_graph_transform(cfg, train),
                  image_transform=_image_transform(cfg, train),
-                 pose_stats=resolve_pose_stats(d), pixel_stats=pixel, **_dataset_kwargs(d))
+                 pose_stats=resolve_pose_stats(d), pixel_stats=pixel,
+                 **_dataset_kwargs(d, split))
     every = d.train_every if train else d.test_every
     if every > 1:
         ds = FrameSubset(ds, range(0, len(ds), every))
@@ -271,7 +290,7 @@ def count_classes(cfg: TrainConfig) -> Tuple[int, str]:
         result = None
         for split in splits:
             ds = cls(root, scene, split, image_size=None, detections=d.detections,
-                     pose_stats=None, pixel_stats=None, **_dataset_kwargs(d))
+                     pose_stats=None, pixel_stats=None, **_dataset_kwargs(d, split))
             if d.detections == "instances":
                 result = (len(ds.class_names), f"the RIO10 instance labels of {scene}")
                 break

@@ -103,7 +103,8 @@ class DatasetConfig:
     test_every: int = _f(1, "use every n-th validation / test frame")
     kwargs: Dict[str, Any] = _f({}, "further dataset arguments (RobotCar: traversal, images; "
                                     "RIO10: intrinsics; synthetic: seed and "
-                                    "SyntheticConfig fields)")
+                                    "SyntheticConfig fields); a value may be given per "
+                                    "split, e.g. traversal: {train: [...], test: FULL1}")
 
 
 @dataclass

@@ -58,3 +58,24 @@ def test_num_classes_auto_is_counted_from_the_detection_files(scene, tmp_path):
 def test_class_encoding_settings_are_checked(override, match):
     with pytest.raises(ConfigError, match=match):
         load_config(None, [override])
+
+
+def test_dataset_kwargs_may_differ_per_split(tmp_path):
+    """`dataset.kwargs.traversal: {train: A, test: B}`: each split reads its own
+    traversal; a plain value applies to every split."""
+    from tests.data.fixtures import make_robotcar
+
+    a, b = "2014-11-28-12-07-13", "2014-12-09-13-21-02"
+    make_robotcar(tmp_path / "rc", traversals=(a, b), images=4, processed=True)
+    base = ["dataset.name=robotcar", f"dataset.root={tmp_path / 'rc'}", "dataset.scene=full",
+            "dataset.detections=none", "dataset.image_size=8", "dataset.pose_stats=none",
+            "dataset.pixel_stats=none", "model.name=posenet"]
+    cfg = load_config(None, base + [f"dataset.kwargs.traversal={{train: {a}, test: [{b}]}}"])
+    assert build_dataset(cfg, "train").traversals == [a]
+    assert build_dataset(cfg, "test").traversals == [b]
+    same = load_config(None, base + [f"dataset.kwargs.traversal={a}"])
+    assert build_dataset(same, "test").traversals == [a]
+    # a split the mapping leaves out keeps the route's default traversals
+    only_test = load_config(None, base + [f"dataset.kwargs.traversal={{test: {b}}}"])
+    with pytest.raises(FileNotFoundError, match="2014-12-02-15-30-08"):
+        build_dataset(only_test, "train")
