@@ -53,6 +53,11 @@ def uses_graphs(name: str) -> bool:
     return frame_model_name(name) != "posenet"
 
 
+def uses_images(name: str) -> bool:
+    """Whether the model reads the images (ORGOnly sees only the detections)."""
+    return frame_model_name(name) != "orgonly"
+
+
 def forward(model: torch.nn.Module, name: str, images: torch.Tensor, graphs) -> torch.Tensor:
     """Calls ``model`` with what its kind takes: ``model(images)`` for PoseNet /
     MapNet, ``model(images, graphs)`` for the graph models."""
@@ -224,7 +229,7 @@ def build_dataset(cfg: TrainConfig, split: str, train: bool = False):
                  transform=_graph_transform(cfg, train),
                  image_transform=_image_transform(cfg, train),
                  pose_stats=resolve_pose_stats(d), pixel_stats=pixel,
-                 **_dataset_kwargs(d, split))
+                 load_images=uses_images(cfg.model.name), **_dataset_kwargs(d, split))
     every = d.train_every if train else d.test_every
     if every > 1:
         ds = FrameSubset(ds, range(0, len(ds), every))

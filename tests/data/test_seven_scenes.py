@@ -1,4 +1,5 @@
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +211,25 @@ def test_intrinsics(scene):
     root, _ = scene
     K = _ds(root).intrinsics(0)
     np.testing.assert_allclose(K, [[525, 0, 320], [0, 525, 240], [0, 0, 1]])
+
+
+def test_load_images_false_reads_only_the_header(scene, monkeypatch):
+    """load_images=False (ORGOnly): an empty image, the same pose and the same graph,
+    its boxes normalised by the stored size read from the file's header."""
+    root, _ = scene
+    full = _ds(root, "train", detections="required")
+    for i in range(len(full)):
+        _write_dets(full.image_paths[i], 3)
+    img, pose, graph = full[0]
+    monkeypatch.setattr("org_pyg.data.datasets.common.read_rgb",
+                        lambda *a, **k: pytest.fail("decoded an image"))
+    light = _ds(root, "train", detections="required", load_images=False)
+    no_img, light_pose, light_graph = light[0]
+    assert no_img.shape == (3, 0, 0) and img.shape == (3, 256, 341)
+    assert torch.equal(light_pose, pose) and torch.equal(light_graph.x, graph.x)
+    assert light.stored_image_size(0) == (32, 24)
+    images, graphs, poses = collate([light[0], light[0]])
+    assert images.shape == (2, 3, 0, 0) and graphs.num_graphs == 2
+    Path(light.image_paths[1]).unlink()
+    with pytest.raises(FileNotFoundError, match="colour image of frame 1"):
+        light[1]

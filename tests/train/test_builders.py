@@ -79,3 +79,14 @@ def test_dataset_kwargs_may_differ_per_split(tmp_path):
     only_test = load_config(None, base + [f"dataset.kwargs.traversal={{test: {b}}}"])
     with pytest.raises(FileNotFoundError, match="2014-12-02-15-30-08"):
         build_dataset(only_test, "train")
+
+
+def test_orgonly_datasets_skip_the_images(scene, tmp_path):
+    """ORGOnly sees only the detections: its frames come without decoded images,
+    with the same graphs as an image model's frames."""
+    org = tiny_config(scene, tmp_path / "run", model="orgonly")
+    img = tiny_config(scene, tmp_path / "run", model="orgposenet")
+    for split in ("train", "test"):
+        light, full = build_dataset(org, split)[0], build_dataset(img, split)[0]
+        assert light[0].shape == (3, 0, 0) and full[0].dim() == 3 and full[0].numel() > 0
+        assert torch.equal(light[2].x, full[2].x) and torch.equal(light[1], full[1])

@@ -167,6 +167,10 @@ class RelocDataset(Dataset):
             ``"auto"``)
         stats_dir (str or Path, optional): where the two stats files live.
             (default: the scene folder, see :meth:`default_stats_dir`)
+        load_images (bool): decode the colour images. ``False`` (for models that
+            see only the detections, e.g. ORGOnly) returns an empty ``[3, 0, 0]``
+            image and reads only the image file's header for the size the boxes
+            are normalised by. (default: ``True``)
 
     Attributes:
         poses (np.ndarray): float64 ``[N, 4, 4]`` camera-to-world poses as read
@@ -193,7 +197,7 @@ class RelocDataset(Dataset):
                  transform: Optional[Callable[[Data], Data]] = None,
                  image_transform: Optional[Callable[[Tensor], Tensor]] = None,
                  pose_stats: PoseStatsArg = "auto", pixel_stats: PixelStatsArg = "auto",
-                 stats_dir: Optional[PathLike] = None):
+                 stats_dir: Optional[PathLike] = None, load_images: bool = True):
         super().__init__()
         if split not in self.splits:
             raise ValueError(f"{self.name}: unknown split {split!r}; expected one of "
@@ -215,6 +219,7 @@ class RelocDataset(Dataset):
         self.detections = detections
         self.transform = transform
         self.image_transform = image_transform
+        self.load_images = bool(load_images)
 
         index = self._index()
         n = len(index.image_paths)
@@ -331,6 +336,22 @@ class RelocDataset(Dataset):
         h, w = img.shape[:2]
         return resize_short_side(img, self.image_size), (w, h)
 
+    def stored_image_size(self, index: int) -> Tuple[int, int]:
+        """``(width, height)`` of frame ``index``'s stored image, from the file's
+        header (nothing is decoded). EXIF orientation is not applied, as none of
+        the supported datasets stores rotated images."""
+        from PIL import Image, UnidentifiedImageError
+
+        path = Path(self.image_paths[index])
+        if not path.is_file():
+            raise FileNotFoundError(f"{self.name} colour image of frame {index} not found: "
+                                    f"{path}")
+        try:
+            with Image.open(path) as im:
+                return im.size
+        except (UnidentifiedImageError, OSError) as e:
+            raise ValueError(f"{path}: could not be read as an image ({e})") from None
+
     def load_graph(self, index: int, image_size: Tuple[int, int]) -> Data:
         """The detection graph of frame ``index`` (before ``transform``)."""
         return self.detections_of(index, image_size).to_data()
@@ -340,6 +361,9 @@ class RelocDataset(Dataset):
             index += len(self)
         if not 0 <= index < len(self):
             raise IndexError(f"{self.name}: frame {index} out of range for {len(self)} frames")
+        if not self.load_images:
+            return (torch.zeros(3, 0, 0), torch.from_numpy(self.targets[index].copy()),
+                    self._graph(index, self.stored_image_size(index)))
         rgb, size = self.load_rgb(index)
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
         if self.image_transform is not None:
@@ -348,11 +372,11 @@ class RelocDataset(Dataset):
             mean = torch.as_tensor(self.pixel_stats.mean, dtype=img.dtype).view(3, 1, 1)
             std = torch.as_tensor(self.pixel_stats.std, dtype=img.dtype).view(3, 1, 1)
             img = (img - mean) / std
-        pose = torch.from_numpy(self.targets[index].copy())
+        return img, torch.from_numpy(self.targets[index].copy()), self._graph(index, size)
+
+    def _graph(self, index: int, size: Tuple[int, int]) -> Data:
         graph = self.load_graph(index, size)
-        if self.transform is not None:
-            graph = self.transform(graph)
-        return img, pose, graph
+        return graph if self.transform is None else self.transform(graph)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(root={str(self.root)!r}, scene={self.scene!r}, "
