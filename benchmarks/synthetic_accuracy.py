@@ -79,9 +79,14 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
 
 
 def _same_config(path: Path, config: dict) -> bool:
+    """Whether ``path`` holds the result of ``config``, settings that do not change
+    results (the run folder, logging, checkpoint frequency) aside."""
+    from org_pyg.eval.ablate import fingerprint
+
     if not path.is_file():
         return False
-    return json.loads(path.read_text()).get("config") == config
+    done = json.loads(path.read_text()).get("config")
+    return done is not None and fingerprint(done) == fingerprint(config)
 
 
 def train_and_evaluate(model: str, seed: int, sets: Sequence[str], out: str,
@@ -271,10 +276,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                            sets_of("orgposenet", seeds[0]), cells, quiet=False,
                            jobs=args.jobs, threads=args.threads)
         ablation = ablation_table(abl["table"])
+        cell_seconds = sum(c["seconds"]["train"] + c["seconds"]["eval"] for c in abl["cells"])
+    else:
+        cell_seconds = 0.0
     wall = time.perf_counter() - t_start
+    cpu_minutes = (sum(r["train_seconds"] for r in finished) + cell_seconds) / 60
 
-    cmd = " ".join(a for a in (argv if argv is not None else sys.argv[1:])
-                   if a != "--write" and not a.endswith(".md"))
+    cmd = " ".join(argv if argv is not None else sys.argv[1:])
     body = [header("Accuracy on the synthetic benchmark", "synthetic_accuracy.py", cmd),
             "",
             f"Synthetic `{args.preset}` preset: {frames['train_frames']} training frames, "
@@ -282,8 +290,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             f"random weights at a {args.image_size} px short side; epochs "
             + ", ".join(f"{m} {args.epochs or EPOCHS[m]}" for m in models)
             + f"; {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
-              f"{args.jobs} run(s) at a time with {args.threads} thread(s) each; "
-              f"wall time {wall / 60:.0f} min (runs already finished are reused). "
+              f"{args.jobs} run(s) at a time with {args.threads} thread(s) each, "
+              f"{cpu_minutes:.0f} process-minutes of training and ablation in all "
+              f"(this invocation: {wall / 60:.0f} min; finished runs are reused). "
               "Test errors are the mean over seeds ± their standard deviation.",
             "", format_table(results, constant), "", "Per seed (test median):", "",
             format_seeds(results)]
