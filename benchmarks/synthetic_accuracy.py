@@ -11,7 +11,8 @@ is scaled down to fit a 2-core CPU in the same way for all of them (see
 by 10 halfway. Image models see the same number of frames and optimiser steps:
 PoseNet / ORGPoseNet 8 epochs of 16 frames per step, MapNet / ORGMapNet 3 epochs
 of 5 three-frame tuples (15 frames) per step; ORGOnly, which has no image branch,
-trains 40 epochs.
+trains 40 epochs, and once more at the image models' 8 epochs (row ``orgonly-8ep``)
+so that its gain can be told apart from its longer training.
 
 Each run is evaluated on the appearance-shifted test split and on its own training
 split, so underfitting (both high) and failure to generalise (test high only) can
@@ -48,11 +49,12 @@ if str(ROOT / "benchmarks") not in sys.path:
     sys.path.insert(0, str(ROOT / "benchmarks"))
 
 NAME = "synthetic_accuracy"
-#: Models compared, in table order.
-MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet", "orgonly")
-#: Epochs and batch size (frames; tuples for the MapNets) per model: equal frames
-#: seen and optimiser steps for the four image models.
-EPOCHS = {"posenet": 8, "orgposenet": 8, "mapnet": 3, "orgmapnet": 3, "orgonly": 40}
+#: Table rows, in order: name → (model, epochs). Epochs and the batch size (frames;
+#: tuples for the MapNets) give the four image models equal frames seen and
+#: optimiser steps; ``orgonly-8ep`` is ORGOnly at the image models' step count.
+ROWS = {"posenet": ("posenet", 8), "orgposenet": ("orgposenet", 8), "mapnet": ("mapnet", 3),
+        "orgmapnet": ("orgmapnet", 3), "orgonly": ("orgonly", 40),
+        "orgonly-8ep": ("orgonly", 8)}
 BATCH = {"posenet": 16, "orgposenet": 16, "mapnet": 5, "orgmapnet": 5, "orgonly": 16}
 IMAGE_MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet")
 #: Columns: title, summary key, decimals.
@@ -89,7 +91,7 @@ def _same_config(path: Path, config: dict) -> bool:
     return done is not None and fingerprint(done) == fingerprint(config)
 
 
-def train_and_evaluate(model: str, seed: int, sets: Sequence[str], out: str,
+def train_and_evaluate(row: str, model: str, seed: int, sets: Sequence[str], out: str,
                        threads: int) -> dict:
     """Trains one run (resuming it when interrupted) and evaluates it on the test and
     training splits; returns (and writes to ``out/result.json``) its summary."""
@@ -116,7 +118,7 @@ def train_and_evaluate(model: str, seed: int, sets: Sequence[str], out: str,
     cfg.eval.dcre = False
     own = evaluate(cfg, ckpt, split=cfg.dataset.train_split, progress=False,
                    out_dir=run_dir / "eval-train")
-    result = {"model": model, "seed": seed, "config": config, "epochs": trained["epochs"],
+    result = {"row": row, "model": model, "seed": seed, "config": config, "epochs": trained["epochs"],
               "steps": trained["steps"], "train_seconds": train_s,
               "test": test["overall"], "train": own["overall"],
               "test_frames": test["frames"], "train_frames": own["frames"],
@@ -125,7 +127,7 @@ def train_and_evaluate(model: str, seed: int, sets: Sequence[str], out: str,
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2, default=float) + "\n")
     tmp.replace(result_path)
-    print(f"[accuracy] {model} seed {seed}: {trained['epochs']} epochs in {train_s:.0f} s; "
+    print(f"[accuracy] {row} seed {seed}: {trained['epochs']} epochs in {train_s:.0f} s; "
           f"test median {test['overall']['median_translation']:.3f} m / "
           f"{test['overall']['median_rotation']:.1f}°, train median "
           f"{own['overall']['median_translation']:.3f} m", flush=True)
@@ -212,10 +214,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="full", choices=("tiny", "small", "full"))
     p.add_argument("--seeds", default="0,1,2", help="comma-separated training seeds")
-    p.add_argument("--models", default=",".join(MODELS))
+    p.add_argument("--models", default=",".join(ROWS),
+                   help="comma-separated table rows (default: all of " + ", ".join(ROWS) + ")")
     p.add_argument("--epochs", type=int, default=None,
-                   help="epochs of every model (default: " + ", ".join(
-                       f"{m} {e}" for m, e in EPOCHS.items()) + ")")
+                   help="epochs of every row (default: " + ", ".join(
+                       f"{r} {e}" for r, (_, e) in ROWS.items()) + ")")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--backbone", default="resnet18", choices=("resnet18", "resnet34"))
     p.add_argument("--jobs", type=int, default=2, help="runs at a time, one process each")
@@ -239,24 +242,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from org_pyg.train.config import load_config
 
     models = [m.strip() for m in args.models.split(",") if m.strip()]
-    unknown = sorted(set(models) - set(MODELS))
+    unknown = sorted(set(models) - set(ROWS))
     if unknown or not models:
-        p.error(f"--models: unknown {unknown}; choose from {list(MODELS)}")
+        p.error(f"--models: unknown {unknown}; choose from {list(ROWS)}")
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     out = Path(args.out)
     t_start = time.perf_counter()
 
-    def sets_of(model: str, seed: int) -> List[str]:
+    def sets_of(row: str, seed: int) -> List[str]:
+        model, epochs = ROWS[row]
         return run_overrides(model, preset=args.preset, seed=seed,
-                             epochs=args.epochs or EPOCHS[model], image_size=args.image_size,
+                             epochs=args.epochs or epochs, image_size=args.image_size,
                              backbone=args.backbone, data_root=args.data_root)
 
-    first = load_config(config_path(models[0]), sets_of(models[0], seeds[0]))
+    first = load_config(config_path(ROWS[models[0]][0]), sets_of(models[0], seeds[0]))
     scene_root, _ = ensure_synthetic(first.dataset, progress=False)
     print(f"[accuracy] scene {scene_root}", flush=True)
 
-    tasks = [(m, s, sets_of(m, s), str(out / "runs" / f"{m}-seed{s}"), args.threads)
-             for s in seeds for m in models]
+    tasks = [(row, ROWS[row][0], s, sets_of(row, s), str(out / "runs" / f"{row}-seed{s}"),
+              args.threads) for s in seeds for row in models]
     if args.jobs > 1:
         with ProcessPoolExecutor(max_workers=args.jobs,
                                  mp_context=mp.get_context("spawn")) as pool:
@@ -265,8 +269,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         finished = [train_and_evaluate(*t) for t in tasks]
     results: Dict[str, List[dict]] = {m: [] for m in models}
     for r in finished:
-        results[r["model"]].append(r)
-    constant = constant_row(models[0], sets_of(models[0], seeds[0]))
+        results[r.get("row", r["model"])].append(r)
+    constant = constant_row(ROWS[models[0]][0], sets_of(models[0], seeds[0]))
     frames = finished[0]
 
     ablation = None
@@ -288,7 +292,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             f"Synthetic `{args.preset}` preset: {frames['train_frames']} training frames, "
             f"{frames['test_frames']} appearance-shifted test frames. {args.backbone} from "
             f"random weights at a {args.image_size} px short side; epochs "
-            + ", ".join(f"{m} {args.epochs or EPOCHS[m]}" for m in models)
+            + ", ".join(f"{r} {args.epochs or ROWS[r][1]}" for r in models)
             + f"; {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
               f"{args.jobs} run(s) at a time with {args.threads} thread(s) each, "
               f"{cpu_minutes:.0f} process-minutes of training and ablation in all "

@@ -25,7 +25,7 @@ def test_synthetic_accuracy_smoke(tmp_path, capsys, accuracy):
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n\nkept text\n")
     out = tmp_path / "acc"
-    argv = ["--quick", "--jobs", "1", "--models", "posenet,orgonly", "--cells", "keep0.6",
+    argv = ["--quick", "--jobs", "1", "--models", "posenet,orgonly-8ep", "--cells", "keep0.6",
             "--out", str(out), "--write", str(doc)]
     assert accuracy.main(argv) == 0
     text = doc.read_text()
@@ -38,7 +38,7 @@ def test_synthetic_accuracy_smoke(tmp_path, capsys, accuracy):
     for line in section.split("Per seed")[0].splitlines():
         if line.startswith("| "):
             rows[line.split("|")[1].strip()] = [c.strip() for c in line.split("|")[2:-1]]
-    for model in ("posenet", "orgonly"):
+    for model in ("posenet", "orgonly-8ep"):
         result = json.loads((out / "runs" / f"{model}-seed0" / "result.json").read_text())
         assert result["test_frames"] == 12 and result["train_frames"] == 24
         assert rows[model][1] == f"{result['test']['median_translation']:.3f}"
