@@ -27,7 +27,7 @@ dataset:  # the frames
   box_units: normalized  # units of the boxes fed to the graph models: normalized (cx, cy, w, h divided by the image width / height) | pixels (scaled by the graph's image_size, as the authors' code feeds them); applied to every split
   pose_stats: auto  # auto (pose_stats.txt beside the scene, else the dataset's default) | computed (mean / std of the training split) | none (mean 0, std 1) | a path
   pixel_stats: auto  # auto (stats.txt beside the scene, else ImageNet's) | imagenet | none | a path
-  kwargs:  # further dataset arguments (RobotCar: traversal, images; RIO10: intrinsics; synthetic: seed and SyntheticConfig fields)
+  kwargs:  # further dataset arguments (RobotCar: traversal, images; RIO10: intrinsics; synthetic: seed and SyntheticConfig fields); a value may be given per split, e.g. traversal: {train: [...], test: FULL1}
     images: auto
 tuples:  # MapNet tuples (mapnet / orgmapnet)
   steps: 3  # frames per tuple s (paper: 3)

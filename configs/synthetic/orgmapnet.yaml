@@ -28,7 +28,7 @@ dataset:  # the frames
   drop_classes: [person, car]  # detection classes removed before the graph is built (e.g. dynamic objects: [person, car])
   pose_stats: auto  # auto (pose_stats.txt beside the scene, else the dataset's default) | computed (mean / std of the training split) | none (mean 0, std 1) | a path
   pixel_stats: auto  # auto (stats.txt beside the scene, else ImageNet's) | imagenet | none | a path
-  kwargs:  # further dataset arguments (RobotCar: traversal, images; RIO10: intrinsics; synthetic: seed and SyntheticConfig fields)
+  kwargs:  # further dataset arguments (RobotCar: traversal, images; RIO10: intrinsics; synthetic: seed and SyntheticConfig fields); a value may be given per split, e.g. traversal: {train: [...], test: FULL1}
     seed: 0
 tuples:  # MapNet tuples (mapnet / orgmapnet)
   steps: 3  # frames per tuple s (paper: 3)
