@@ -49,12 +49,17 @@ if str(ROOT / "benchmarks") not in sys.path:
     sys.path.insert(0, str(ROOT / "benchmarks"))
 
 NAME = "synthetic_accuracy"
-#: Table rows, in order: name → (model, epochs). Epochs and the batch size (frames;
-#: tuples for the MapNets) give the four image models equal frames seen and
-#: optimiser steps; ``orgonly-8ep`` is ORGOnly at the image models' step count.
-ROWS = {"posenet": ("posenet", 8), "orgposenet": ("orgposenet", 8), "mapnet": ("mapnet", 3),
-        "orgmapnet": ("orgmapnet", 3), "orgonly": ("orgonly", 40),
-        "orgonly-8ep": ("orgonly", 8)}
+#: Table rows, in order: name → (model, epochs, extra overrides). Epochs and the
+#: batch size (frames; tuples for the MapNets) give the four image models equal
+#: frames seen and optimiser steps; ``orgonly-8ep`` is ORGOnly at the image models'
+#: step count; ``orgposenet-emb`` is ORGPoseNet with a learned class embedding, the
+#: largest single effect of the ablation grid, checked over the seeds.
+ROWS = {"posenet": ("posenet", 8, ()), "orgposenet": ("orgposenet", 8, ()),
+        "mapnet": ("mapnet", 3, ()), "orgmapnet": ("orgmapnet", 3, ()),
+        "orgonly": ("orgonly", 40, ()), "orgonly-8ep": ("orgonly", 8, ()),
+        "orgposenet-emb": ("orgposenet", 8,
+                           ("model.kwargs.org_kwargs.class_encoding=embedding",
+                            "model.kwargs.org_kwargs.num_classes=auto"))}
 BATCH = {"posenet": 16, "orgposenet": 16, "mapnet": 5, "orgmapnet": 5, "orgonly": 16}
 IMAGE_MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet")
 #: Columns: title, summary key, decimals.
@@ -218,7 +223,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="comma-separated table rows (default: all of " + ", ".join(ROWS) + ")")
     p.add_argument("--epochs", type=int, default=None,
                    help="epochs of every row (default: " + ", ".join(
-                       f"{r} {e}" for r, (_, e) in ROWS.items()) + ")")
+                       f"{r} {e}" for r, (_, e, _) in ROWS.items()) + ")")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--backbone", default="resnet18", choices=("resnet18", "resnet34"))
     p.add_argument("--jobs", type=int, default=2, help="runs at a time, one process each")
@@ -250,10 +255,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     t_start = time.perf_counter()
 
     def sets_of(row: str, seed: int) -> List[str]:
-        model, epochs = ROWS[row]
+        model, epochs, extra = ROWS[row]
         return run_overrides(model, preset=args.preset, seed=seed,
                              epochs=args.epochs or epochs, image_size=args.image_size,
-                             backbone=args.backbone, data_root=args.data_root)
+                             backbone=args.backbone, data_root=args.data_root) + list(extra)
 
     first = load_config(config_path(ROWS[models[0]][0]), sets_of(models[0], seeds[0]))
     scene_root, _ = ensure_synthetic(first.dataset, progress=False)
