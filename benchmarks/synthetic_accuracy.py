@@ -49,17 +49,18 @@ if str(ROOT / "benchmarks") not in sys.path:
     sys.path.insert(0, str(ROOT / "benchmarks"))
 
 NAME = "synthetic_accuracy"
+EMBEDDING = ("model.kwargs.org_kwargs.class_encoding=embedding",
+             "model.kwargs.org_kwargs.num_classes=auto")
 #: Table rows, in order: name → (model, epochs, extra overrides). Epochs and the
 #: batch size (frames; tuples for the MapNets) give the four image models equal
 #: frames seen and optimiser steps; ``orgonly-8ep`` is ORGOnly at the image models'
-#: step count; ``orgposenet-emb`` is ORGPoseNet with a learned class embedding, the
-#: largest single effect of the ablation grid, checked over the seeds.
+#: step count; ``orgposenet-emb`` / ``orgmapnet-emb`` use a learned class embedding
+#: (the largest single effect of the ablation grid) instead of the scalar class id.
 ROWS = {"posenet": ("posenet", 8, ()), "orgposenet": ("orgposenet", 8, ()),
         "mapnet": ("mapnet", 3, ()), "orgmapnet": ("orgmapnet", 3, ()),
         "orgonly": ("orgonly", 40, ()), "orgonly-8ep": ("orgonly", 8, ()),
-        "orgposenet-emb": ("orgposenet", 8,
-                           ("model.kwargs.org_kwargs.class_encoding=embedding",
-                            "model.kwargs.org_kwargs.num_classes=auto"))}
+        "orgposenet-emb": ("orgposenet", 8, EMBEDDING),
+        "orgmapnet-emb": ("orgmapnet", 3, EMBEDDING)}
 BATCH = {"posenet": 16, "orgposenet": 16, "mapnet": 5, "orgmapnet": 5, "orgonly": 16}
 IMAGE_MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet")
 #: Columns: title, summary key, decimals.
@@ -123,7 +124,8 @@ def train_and_evaluate(row: str, model: str, seed: int, sets: Sequence[str], out
     cfg.eval.dcre = False
     own = evaluate(cfg, ckpt, split=cfg.dataset.train_split, progress=False,
                    out_dir=run_dir / "eval-train")
-    result = {"row": row, "model": model, "seed": seed, "config": config, "epochs": trained["epochs"],
+    result = {"row": row, "model": model, "seed": seed, "config": config,
+              "epochs": trained["epochs"],
               "steps": trained["steps"], "train_seconds": train_s,
               "test": test["overall"], "train": own["overall"],
               "test_frames": test["frames"], "train_frames": own["frames"],
