@@ -7,7 +7,7 @@ import platform
 import statistics
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import torch
 
@@ -45,6 +45,17 @@ def median_ms(fn: Callable[[], object], reps: int, warmup: int = 2,
         sync()
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
+
+
+def mean_std(values: Sequence[Optional[float]], digits: int) -> str:
+    """``"mean ± std"`` of the values that are not ``None`` (one value: itself;
+    none: ``"n/a"``), with ``digits`` decimals."""
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return "n/a"
+    if len(vals) == 1:
+        return f"{vals[0]:.{digits}f}"
+    return f"{statistics.mean(vals):.{digits}f} ± {statistics.stdev(vals):.{digits}f}"
 
 
 def markers(name: str):

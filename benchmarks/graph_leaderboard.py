@@ -61,7 +61,7 @@ for _folder in (ROOT / "benchmarks", ROOT / "examples"):
 
 # the example's reference rows and its training loop, so both report the same thing
 from detection_graphs import errors, nearest_set, predict, train  # noqa: E402
-from common import header, markers, write_section  # noqa: E402
+from common import header, markers, mean_std, write_section  # noqa: E402
 
 SECTION = "graph_leaderboard"
 MARK_BEGIN, MARK_END = markers(SECTION)
@@ -356,20 +356,14 @@ def run(data, widths: Widths, epochs: int, seeds: List[int],
     return results
 
 
-def _spread(values: List[float], digits: int) -> str:
-    if len(values) < 2:
-        return f"{values[0]:.{digits}f}"
-    return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
-
-
 def format_table(results: List[Result]) -> str:
     lines = [f"| model | params | train s / seed | test median t (m) | test median r (°) | "
              f"train median t (m) |", "|---|---|---|---|---|---|"]
     for r in results:
         secs = f"{statistics.mean(r.seconds):.2f}" if r.seconds else "—"
         params = f"{r.params:,}" if r.params else "—"
-        lines.append(f"| {r.name} | {params} | {secs} | {_spread(r.t_err, 3)} | "
-                     f"{_spread(r.r_err, 2)} | {_spread(r.fit_t, 3) if r.fit_t else '—'} |")
+        lines.append(f"| {r.name} | {params} | {secs} | {mean_std(r.t_err, 3)} | "
+                     f"{mean_std(r.r_err, 2)} | {mean_std(r.fit_t, 3) if r.fit_t else '—'} |")
     return "\n".join(lines)
 
 
@@ -378,7 +372,7 @@ def format_study(results: List[Result]) -> str:
              "| test median r (°) | train median t (m) |", "|---|---|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r.name} | {r.changed} | {statistics.mean(r.seconds):.2f} | "
-                     f"{_spread(r.t_err, 3)} | {_spread(r.r_err, 2)} | {_spread(r.fit_t, 3)} |")
+                     f"{mean_std(r.t_err, 3)} | {mean_std(r.r_err, 2)} | {mean_std(r.fit_t, 3)} |")
     return "\n".join(lines)
 
 

@@ -48,6 +48,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "benchmarks") not in sys.path:
     sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from common import header, mean_std, write_section  # noqa: E402  (benchmarks/common.py)
+
 NAME = "synthetic_accuracy"
 EMBEDDING = ("model.kwargs.org_kwargs.class_encoding=embedding",
              "model.kwargs.org_kwargs.num_classes=auto")
@@ -143,35 +145,15 @@ def train_and_evaluate(row: str, model: str, seed: int, sets: Sequence[str], out
 
 def constant_row(model: str, sets: Sequence[str]) -> dict:
     """Errors of the constant training-mean pose on the test and training splits."""
-    import numpy as np
-
-    from org_pyg.eval.metrics import pose_errors, summarize
-    from org_pyg.pose.geometry import matrix_to_tq
+    from org_pyg.eval.metrics import constant_pose_errors, summarize
     from org_pyg.train.builders import build_dataset
     from org_pyg.train.config import load_config
 
     cfg = load_config(config_path(model), list(sets))
     train_poses = build_dataset(cfg, cfg.dataset.train_split).poses
-    t, q = matrix_to_tq(train_poses)
-    q = np.asarray(q, dtype=np.float64)
-    w, v = np.linalg.eigh(q.T @ q)  # chordal L2 mean of the orientations
-    mean_t, mean_q = np.asarray(t).mean(axis=0), v[:, np.argmax(w)]
-    out = {}
-    for split, poses in (("test", build_dataset(cfg, cfg.dataset.test_split).poses),
-                         ("train", train_poses)):
-        n = len(poses)
-        out[split] = summarize(pose_errors((np.tile(mean_t, (n, 1)), np.tile(mean_q, (n, 1))),
-                                           poses))
-    return out
-
-
-def _spread(values: Sequence[Optional[float]], digits: int) -> str:
-    vals = [v for v in values if v is not None]
-    if not vals:
-        return "n/a"
-    if len(vals) == 1:
-        return f"{vals[0]:.{digits}f}"
-    return f"{statistics.mean(vals):.{digits}f} ± {statistics.stdev(vals):.{digits}f}"
+    test_poses = build_dataset(cfg, cfg.dataset.test_split).poses
+    return {split: summarize(constant_pose_errors(train_poses, poses))
+            for split, poses in (("test", test_poses), ("train", train_poses))}
 
 
 def format_table(results: Dict[str, List[dict]], constant: dict) -> str:
@@ -181,9 +163,9 @@ def format_table(results: Dict[str, List[dict]], constant: dict) -> str:
             + " | train-split median t (m) / r (°) | train (s) |")
     lines = [head, "|---|---:|" + "---:|" * len(COLUMNS) + "---:|---:|"]
     for model, runs in results.items():
-        cells = [_spread([r["test"][key] for r in runs], d) for _, key, d in COLUMNS]
-        own = (f"{_spread([r['train']['median_translation'] for r in runs], 3)} / "
-               f"{_spread([r['train']['median_rotation'] for r in runs], 1)}")
+        cells = [mean_std([r["test"][key] for r in runs], d) for _, key, d in COLUMNS]
+        own = (f"{mean_std([r['train']['median_translation'] for r in runs], 3)} / "
+               f"{mean_std([r['train']['median_rotation'] for r in runs], 1)}")
         secs = statistics.mean(r["train_seconds"] for r in runs)
         lines.append(f"| {model} | {len(runs)} | " + " | ".join(cells)
                      + f" | {own} | {secs:.0f} |")
@@ -243,7 +225,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         args.preset, args.seeds, args.epochs, args.image_size = "tiny", "0", 1, 32
         args.cells = args.cells or "k3,keep0.6"
     import org_pyg  # noqa: F401
-    from common import header, write_section
     from org_pyg.eval.ablate import run_ablation
     from org_pyg.train.builders import ensure_synthetic
     from org_pyg.train.config import load_config

@@ -213,20 +213,10 @@ def constant_baseline(cfg) -> dict:
     centre and mean orientation (the chordal L2 mean of its quaternions) for every
     test frame, the error a network scores when it has learned nothing about the
     image."""
-    import numpy as np
-
-    from org_pyg.eval.metrics import pose_errors, summarize
-    from org_pyg.pose.geometry import matrix_to_tq
+    from org_pyg.eval.metrics import constant_pose_errors, summarize
     from org_pyg.train.builders import build_dataset
 
-    train_t, train_q = matrix_to_tq(build_dataset(cfg, "train").poses)
-    test = build_dataset(cfg, "test")
-    q = np.asarray(train_q, dtype=np.float64)
-    w, v = np.linalg.eigh(q.T @ q)
-    mean_q = v[:, np.argmax(w)]
-    n = len(test)
-    t = np.tile(np.asarray(train_t).mean(axis=0), (n, 1))
-    e = pose_errors((t, np.tile(mean_q, (n, 1))), test.poses)
+    e = constant_pose_errors(build_dataset(cfg, "train").poses, build_dataset(cfg, "test").poses)
     return {"model": "constant (train mean)", "params": 0, "epochs": 0, "steps": 0,
             "train_seconds": 0.0, "overall": summarize(e), "ms_per_frame": None}
 

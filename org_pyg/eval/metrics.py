@@ -31,7 +31,8 @@ from torch import Tensor
 from ..pose.geometry import matrix_to_tq, quaternion_angular_error, translation_error
 
 __all__ = [
-    "THRESHOLDS", "threshold_key", "pose_errors", "summarize",
+    "THRESHOLDS", "threshold_key", "pose_errors", "summarize", "mean_pose",
+    "constant_pose_errors",
     "INVALID_DEPTH", "DCRE_THRESHOLDS", "OUTLIER_THRESHOLD", "dcre", "dcre_batch", "dcre_summary",
 ]
 
@@ -122,6 +123,31 @@ def pose_errors(pred: PoseLike, gt: PoseLike) -> Dict[str, np.ndarray]:
         "translation": torch.where(missing, nan, te).numpy(),
         "rotation": torch.where(missing, nan, re).numpy(),
     }
+
+
+def mean_pose(poses: ArrayLike) -> Tuple[np.ndarray, np.ndarray]:
+    r"""The mean camera centre and the chordal :math:`L_2` mean orientation (the
+    principal eigenvector of :math:`\sum_i q_i q_i^\top`, blind to the sign of
+    each quaternion) of camera-to-world poses ``[N, 4, 4]``.
+
+    Returns:
+        ``(t [3], q [4])`` as float64 NumPy arrays, ``q`` unit ``[w, x, y, z]``.
+    """
+    t, q = matrix_to_tq(np.asarray(poses, dtype=np.float64))
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[0] == 0:
+        raise ValueError("mean_pose: no poses")
+    w, v = np.linalg.eigh(q.T @ q)
+    return np.asarray(t).mean(axis=0), v[:, np.argmax(w)]
+
+
+def constant_pose_errors(reference: ArrayLike, poses: ArrayLike) -> Dict[str, np.ndarray]:
+    """:func:`pose_errors` of predicting :func:`mean_pose` of ``reference`` (e.g.
+    the training split) for every pose of ``poses``: the errors of a regressor
+    that has learned nothing about its input."""
+    t, q = mean_pose(reference)
+    n = len(poses)
+    return pose_errors((np.tile(t, (n, 1)), np.tile(q, (n, 1))), poses)
 
 
 def _stat(fn, x: np.ndarray, keep: np.ndarray) -> float:

@@ -126,3 +126,29 @@ def test_metrics_import_stays_light():
     out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True,
                          text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_mean_pose_and_constant_pose_errors():
+    """The mean camera centre and the sign-blind chordal mean orientation; the
+    constant prediction's errors are measured against it."""
+    from org_pyg.eval.metrics import constant_pose_errors, mean_pose
+    from org_pyg.pose.geometry import tq_to_matrix
+
+    # +30 and -30 degrees about z (the second stored with the opposite sign), and the
+    # identity twice: the mean orientation is the identity
+    c, s = np.cos(np.pi / 12), np.sin(np.pi / 12)
+    q = np.array([[c, 0, 0, s], [-c, 0, 0, s], [1, 0, 0, 0], [1, 0, 0, 0]])
+    t = np.array([[0.0, 0, 0], [2, 0, 0], [0, 4, 0], [2, 4, 0]])
+    T = np.asarray(tq_to_matrix(t, q))
+    mt, mq = mean_pose(T)
+    np.testing.assert_allclose(mt, [1.0, 2.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(abs(mq[0]), 1.0, atol=1e-9)
+    e = constant_pose_errors(T, T)
+    np.testing.assert_allclose(e["translation"], np.full(4, np.sqrt(5.0)), atol=1e-9)
+    np.testing.assert_allclose(e["rotation"], [30.0, 30.0, 0.0, 0.0], atol=1e-6)
+    moved = T.copy()
+    moved[:, :3, 3] += [0.0, 0.0, 3.0]
+    np.testing.assert_allclose(constant_pose_errors(T, moved)["translation"],
+                               np.sqrt(5.0 + 9.0), atol=1e-9)
+    with pytest.raises(ValueError, match="no poses"):
+        mean_pose(np.zeros((0, 4, 4)))
