@@ -37,6 +37,10 @@ _CLUSTER_MAX_FEATURES = 32
 # chunks of query rows so memory stays bounded (~256 MB in float32).
 _MAX_BLOCK = 1 << 26
 
+# Candidates per row taken from the matmul distances beyond the k needed; rows whose
+# k-set the rounding-error bound cannot prove are re-ranked exactly among them.
+_MARGIN = 4
+
 
 class NeighborTable(NamedTuple):
     r"""Neighbourhoods packed as a table.
@@ -83,14 +87,30 @@ def _check_flow(flow: str) -> None:
             f"flow must be 'source_to_target' or 'target_to_source', got {flow!r}")
 
 
-def _check_points(name: str, x: Tensor) -> None:
+def _check_points(name: str, x: Tensor, integer: bool = False) -> None:
+    """``x`` must be a ``[num_nodes, num_features]`` floating-point tensor (or, with
+    ``integer=True``, an integer one)."""
     if not isinstance(x, Tensor):
         raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if x.dim() != 2:
         raise ValueError(f"{name} must have shape [num_nodes, num_features], "
                          f"got shape {tuple(x.shape)}")
+    if x.is_floating_point():
+        return
+    if integer and not x.is_complex() and x.dtype != torch.bool:
+        return
+    what = "a floating-point or integer" if integer else "a floating-point"
+    raise ValueError(f"{name} must be {what} tensor, got {x.dtype}")
+
+
+def _float_points(x: Tensor) -> Tensor:
+    """Points in a dtype the external backends rank exactly: integers become float64
+    (exact below 2**53), bf16 / fp16 become float32 (exact)."""
     if not x.is_floating_point():
-        raise ValueError(f"{name} must be a floating-point tensor, got {x.dtype}")
+        return x.to(torch.float64)
+    if x.dtype in (torch.float16, torch.bfloat16):
+        return x.to(torch.float32)
+    return x
 
 
 def _check_batch(name: str, batch: Optional[Tensor], num_nodes: int,
@@ -161,6 +181,12 @@ def _pad(x: Tensor, batch: Tensor, num_graphs: int):
 def _smallest_k(dist: Tensor, k: int) -> tuple[Tensor, Tensor]:
     """Indices of the ``k`` smallest entries of each row of ``dist [..., n]`` ordered
     by (distance, index), and whether each is finite."""
+    index, finite, _ = _smallest_k_values(dist, k)
+    return index, finite
+
+
+def _smallest_k_values(dist: Tensor, k: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Like :func:`_smallest_k`, also returning the selected distances."""
     k = min(k, dist.size(-1))
     if dist.dtype == torch.float32:
         # Non-negative float32 bit patterns order like their values, so one int64
@@ -170,57 +196,189 @@ def _smallest_k(dist: Tensor, k: int) -> tuple[Tensor, Tensor]:
         key = ((dist.view(torch.int32) & 0x7FFFFFFF).to(torch.int64) << 32) | col
         key, _ = torch.topk(key, k, dim=-1, largest=False, sorted=True)
         index = key & 0xFFFFFFFF
-        finite = (key >> 32) < 0x7F800000  # below the bit pattern of +inf
-        return index, finite
+        bits = key >> 32
+        finite = bits < 0x7F800000  # below the bit pattern of +inf
+        return index, finite, bits.to(torch.int32).view(torch.float32)
     values, index = torch.sort(dist, dim=-1, stable=True)
-    return index[..., :k], torch.isfinite(values[..., :k])
+    values = values[..., :k]
+    return index[..., :k], torch.isfinite(values), values
+
+
+def _exact_fp32_matmul(device: torch.device) -> bool:
+    """Whether float32 matmuls on ``device`` run in full float32 (no TF32 / bf16
+    inputs, as ``torch.set_float32_matmul_precision("high" | "medium")`` allows)."""
+    try:
+        if device.type == "cuda":
+            precision = torch.backends.cuda.matmul.fp32_precision
+        elif device.type == "cpu":
+            precision = torch.backends.mkldnn.matmul.fp32_precision
+        else:
+            precision = "none"
+        if precision in ("tf32", "bf16"):
+            return False
+        if precision == "ieee":
+            return True
+        return torch.get_float32_matmul_precision() == "highest"
+    except (AttributeError, RuntimeError):  # mixed legacy / new settings: assume reduced
+        return False
+
+
+def _work_dtype(dtype: torch.dtype, device: torch.device) -> torch.dtype:
+    """dtype of the candidate (matmul) stage: float32, or float64 for float64 and
+    integer points and when float32 matmuls would be rounded to fewer bits."""
+    if dtype == torch.float64 or not dtype.is_floating_point:
+        return torch.float64
+    return torch.float32 if _exact_fp32_matmul(device) else torch.float64
 
 
 def _torch_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
                  num_graphs: int, cosine: bool, self_mode: Optional[bool]) -> NeighborTable:
-    """Batched dense kNN. ``self_mode`` is None when ``x`` and ``y`` are different
-    sets, True to count each node as its own neighbour, False to exclude it."""
+    """Batched dense kNN, exact with respect to float64 distances of the given values.
+
+    ``self_mode`` is None when ``x`` and ``y`` are different sets, True to count each
+    node as its own (first) neighbour, False to exclude it.
+
+    Candidates come from one batched matmul on coordinates shifted by each graph's
+    first reference point (so the rounding error scales with the graph's spread, not
+    its distance from the origin); a row is accepted when a rigorous bound on the
+    matmul's rounding error proves its ``k``-set, otherwise its candidates are
+    re-ranked by exact float64 differences and, if that still leaves doubt (ties at
+    the boundary), the row is scanned exactly.
+    """
     device = y.device
     m = y.size(0)
     if m == 0 or x.size(0) == 0 or num_graphs == 0:
         return NeighborTable(torch.zeros(m, 0, dtype=torch.long, device=device),
                              torch.zeros(m, 0, dtype=torch.bool, device=device))
-    work_dtype = torch.float64 if x.dtype == torch.float64 else torch.float32
-    x = x.detach().to(work_dtype)
-    y = y.detach().to(work_dtype)
+    # Distances are never ranked in bf16/fp16, whatever autocast region calls this.
+    with torch.autocast(device_type=device.type, enabled=False):
+        return _dense_table(x, y, k, batch_x, batch_y, num_graphs, cosine, self_mode)
+
+
+def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
+                 num_graphs: int, cosine: bool, self_mode: Optional[bool]) -> NeighborTable:
+    device = y.device
+    m = y.size(0)
+    same = self_mode is not None
+    x = x.detach()
+    y = x if same else y.detach()
     if cosine:
         # On unit vectors, euclidean order is cosine-distance order.
-        x = torch.nn.functional.normalize(x, dim=-1)
-        y = torch.nn.functional.normalize(y, dim=-1)
+        x = torch.nn.functional.normalize(x.double(), dim=-1)
+        y = x if same else torch.nn.functional.normalize(y.double(), dim=-1)
+    work = _work_dtype(x.dtype, device)
 
-    xd, nx, ptr_x, _ = _pad(x, batch_x, num_graphs)
-    if self_mode is None:
-        yd, _, _, local_y = _pad(y, batch_y, num_graphs)
-    else:
+    xd, nx, ptr_x, _ = _pad(x.to(work), batch_x, num_graphs)
+    if same:
         yd, local_y = xd, torch.arange(m, device=device) - ptr_x[batch_y]
-    n_max_x, n_max_y = xd.size(1), yd.size(1)
-    kk = min(k, n_max_x)
-    # Padding columns get |x|^2 = inf, so their distances are inf without a mask pass.
+    else:
+        yd, _, _, local_y = _pad(y.to(work), batch_y, num_graphs)
+    if not cosine:
+        shift = xd[:, :1].clone()  # a point of each graph (zeros for an empty graph)
+        xd.sub_(shift)
+        if not same:
+            yd.sub_(shift)
+    n_max_x, n_max_y, num_features = xd.size(1), yd.size(1), xd.size(2)
     x_valid = torch.arange(n_max_x, device=device) < nx[:, None]  # [B, nx]
-    xx = (xd * xd).sum(-1).masked_fill_(~x_valid, float("inf"))
+    xx = (xd * xd).sum(-1)
+    r2 = xx.masked_fill(~x_valid, 0.0).amax(1)  # largest |x_j|^2 per graph
+    # Padding columns get |x|^2 = inf, so their distances are inf without a mask pass.
+    xx.masked_fill_(~x_valid, float("inf"))
 
-    chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))
-    index_blocks, finite_blocks = [], []
-    for start in range(0, n_max_y, chunk):
-        yb = yd[:, start:start + chunk]
-        yy = (yb * yb).sum(-1, keepdim=True)
-        dist = torch.baddbmm(xx[:, None, :] + yy, yb, xd.transpose(1, 2), alpha=-2.0)
-        dist.clamp_(min=0.0)
-        if self_mode is not None:  # the diagonal of this block of rows
-            torch.diagonal(dist, offset=start, dim1=1, dim2=2).fill_(
-                0.0 if self_mode else float("inf"))
-        index, finite = _smallest_k(dist, kk)
-        index_blocks.append(index)
-        finite_blocks.append(finite)
-    index = torch.cat(index_blocks, dim=1)[batch_y, local_y]  # [M, kk]
-    mask = torch.cat(finite_blocks, dim=1)[batch_y, local_y]
-    index = index + ptr_x[batch_y][:, None]
-    return NeighborTable(_pad_rows(index, mask, self_mode is not None), mask)
+    width = min(k, n_max_x)
+    others = n_max_x - 1 if same else n_max_x  # most neighbours a row can pick
+    want = min(k - 1 if self_mode else k, others)  # besides the node itself
+    num_cand = min(want + _MARGIN, others)
+    rows_g = batch_y
+    if num_cand > 0:
+        chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))
+        blocks = []
+        for start in range(0, n_max_y, chunk):
+            yb = yd[:, start:start + chunk]
+            yy = (yb * yb).sum(-1, keepdim=True)
+            dist = torch.baddbmm(xx[:, None, :] + yy, yb, xd.transpose(1, 2), alpha=-2.0)
+            dist.clamp_(min=0.0)
+            if same:  # the node itself is handled apart from the others
+                torch.diagonal(dist, offset=start, dim1=1, dim2=2).fill_(float("inf"))
+            blocks.append((*_smallest_k_values(dist, num_cand), yy.squeeze(-1)))
+        cand, fin, val, yy = (torch.cat([b[i] for b in blocks], dim=1)[rows_g, local_y]
+                              for i in range(4))
+        index, mask = _certify(x, y, cand, fin, val, yy, r2, nx, ptr_x, x_valid, batch_x,
+                               rows_g, local_y, want, same, num_features, work)
+    else:
+        index = torch.zeros(m, 0, dtype=torch.long, device=device)
+        mask = torch.zeros(m, 0, dtype=torch.bool, device=device)
+    if self_mode:
+        index = torch.cat([torch.arange(m, device=device)[:, None], index], dim=1)
+        mask = torch.cat([torch.ones(m, 1, dtype=torch.bool, device=device), mask], dim=1)
+    if index.size(1) < width:  # keep the table width min(k, n_max) of every backend
+        extra = width - index.size(1)
+        index = torch.cat([index, index.new_zeros(m, extra)], dim=1)
+        mask = torch.cat([mask, mask.new_zeros(m, extra)], dim=1)
+    return NeighborTable(_pad_rows(index, mask, same), mask)
+
+
+def _certify(x: Tensor, y: Tensor, cand: Tensor, fin: Tensor, val: Tensor, yy: Tensor,
+             r2: Tensor, nx: Tensor, ptr_x: Tensor, x_valid: Tensor, batch_x: Tensor,
+             rows_g: Tensor, local_y: Tensor, want: int, same: bool, num_features: int,
+             work: torch.dtype) -> tuple[Tensor, Tensor]:
+    """The exact ``want`` nearest columns of each row from its matmul candidates.
+
+    ``cand``/``fin``/``val`` ``[M, C]`` are candidate columns (local to the row's
+    graph), their validity and their matmul distances, ordered by (distance, index).
+    The matmul distance of every column of row ``i`` is within ``err_i = c (|y_i|^2
+    + max_j |x_j|^2)`` of the true one (``c`` covers the rounding of the shift, the
+    squared norms, the dot product over F features and the final sum, with a factor
+    2 to spare). Hence the first ``want`` candidates are the exact set when the next
+    candidate is more than ``2 err_i`` farther (or there is none).
+    """
+    num_cand = cand.size(1)
+    unit = 2.0 ** -24 if work == torch.float32 else 2.0 ** -53
+    err = (4.0 * (num_features + 8) * unit) * (yy + r2[rows_g])
+    avail = nx[rows_g] - int(same)  # columns this row may pick
+    ok = avail <= want
+    if want > 0 and num_cand > want:
+        ok |= (val[:, want] - val[:, want - 1]) > 2.0 * err
+    offset = ptr_x[rows_g][:, None]
+    index = cand[:, :want] + offset
+    mask = fin[:, :want].clone()
+    bad = (~ok).nonzero().view(-1)
+    if want == 0 or bad.numel() == 0:
+        return index, mask
+
+    # Re-rank the doubtful rows' candidates by exact float64 differences.
+    cand_g = torch.where(fin[bad], cand[bad] + offset[bad], offset[bad]).clamp_(max=x.size(0) - 1)
+    diff = x[cand_g].double() - y[bad].double()[:, None, :]
+    exact = (diff * diff).sum(-1).masked_fill_(~fin[bad], float("inf"))
+    order = torch.argsort(cand_g, dim=1, stable=True)  # ties -> lower index
+    cand_g, exact = cand_g.gather(1, order), exact.gather(1, order)
+    exact, order = torch.sort(exact, dim=1, stable=True)
+    cand_g = cand_g.gather(1, order)
+    index[bad] = cand_g[:, :want]
+    mask[bad] = torch.isfinite(exact[:, :want])
+    # Every column outside the candidates is at least this far (by the same bound).
+    lower = val[bad, num_cand - 1].double() - err[bad].double()
+    sure = (exact[:, want - 1] < lower) | (avail[bad] <= num_cand)
+    scan = bad[~sure]
+    if scan.numel() == 0:
+        return index, mask
+
+    # Ties at the boundary (or a loose bound): scan those rows' graphs exactly.
+    xe, _, _, _ = _pad(x.double(), batch_x, nx.numel())
+    n_max = xe.size(1)
+    step = max(1, (_MAX_BLOCK // 8) // max(1, n_max * num_features))
+    cols = torch.arange(n_max, device=x.device)
+    for start in range(0, scan.numel(), step):
+        rows = scan[start:start + step]
+        g = rows_g[rows]
+        diff = xe[g] - y[rows].double()[:, None, :]
+        dist = (diff * diff).sum(-1).masked_fill_(~x_valid[g], float("inf"))
+        if same:
+            dist.masked_fill_(cols[None, :] == local_y[rows][:, None], float("inf"))
+        dist, col = torch.sort(dist, dim=1, stable=True)
+        index[rows] = col[:, :want] + ptr_x[g][:, None]
+        mask[rows] = torch.isfinite(dist[:, :want])
+    return index, mask
 
 
 def _pad_rows(index: Tensor, mask: Tensor, self_pad: bool) -> Tensor:
@@ -299,14 +457,14 @@ def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] 
     Shapes:
         - **output:** ``index`` and ``mask`` of shape :math:`(M, \min(k, n_{max}))`
     """
-    _check_points("x", x)
+    _check_points("x", x, integer=True)
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
         raise ValueError(f"k must be an integer >= 1, got {k!r}")
     same = y is None
     if same:
         y, batch_y = x, batch_x
     else:
-        _check_points("y", y)
+        _check_points("y", y, integer=True)
         if y.size(1) != x.size(1):
             raise ValueError(f"x and y must have the same number of features, got "
                              f"{x.size(1)} and {y.size(1)}")
@@ -322,7 +480,7 @@ def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] 
                             self_mode=loop if same else None)
 
     kk = k + (1 if same and not loop else 0)
-    edges = _external_edges(backend, x.detach(), y.detach(), kk, batch_x, batch_y,
+    edges = _external_edges(backend, _float_points(x.detach()), _float_points(y.detach()), kk, batch_x, batch_y,
                             num_graphs, cosine, num_workers)
     query, neighbor = edges[0], edges[1]
     if same and not loop:

@@ -115,7 +115,7 @@ def test_large_graph_is_chunked_and_exact(monkeypatch):
     (dict(k=0), "k must be"),
     (dict(batch=torch.tensor([1, 0, 0, 1])), "sorted"),
     (dict(batch=torch.tensor([0, 0, 1])), "entries"),
-    (dict(x=torch.ones(4, 2, dtype=torch.long)), "floating-point"),
+    (dict(x=torch.ones(4, 2, dtype=torch.bool)), "floating-point or integer"),
     (dict(flow="down"), "flow"),
     (dict(backend="faiss"), "backend"),
 ])
