@@ -115,7 +115,8 @@ def _sync(device: torch.device) -> None:
 
 @torch.no_grad()
 def predict(model: torch.nn.Module, model_name: str, dataset, device: torch.device,
-            batch_size: int = 16, num_workers: int = 0, progress: bool = False) -> Predictions:
+            batch_size: int = 16, num_workers: int = 0, progress: bool = False,
+            amp: str = "off") -> Predictions:
     """Runs ``model`` (in eval mode) over every frame of ``dataset``.
 
     Args:
@@ -125,12 +126,25 @@ def predict(model: torch.nn.Module, model_name: str, dataset, device: torch.devi
         device: where to run.
         batch_size, num_workers: of the :class:`~torch.utils.data.DataLoader`.
         progress: show a tqdm bar.
+        amp: ``"off"`` (float32), ``"bf16"`` or ``"fp16"`` (CUDA only): the forward
+            pass under :func:`torch.autocast` of that dtype; outputs are float32.
     """
     from torch.utils.data import DataLoader
 
     from org_pyg.data.datasets import collate
     from org_pyg.pose.geometry import matrix_to_tq, qexp
     from org_pyg.train.builders import forward, frame_model_name
+
+    dtypes = {"off": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+    if amp not in dtypes:
+        raise ValueError(f"amp: expected one of {list(dtypes)}, got {amp!r}")
+    if amp == "fp16" and torch.device(device).type != "cuda":
+        raise ValueError(f"amp: fp16 runs on CUDA only, the device is {device}; evaluate "
+                         f"with --set amp=bf16 or --set amp=off")
+
+    def cast():
+        return torch.autocast(torch.device(device).type, dtype=dtypes[amp] or torch.bfloat16,
+                              enabled=dtypes[amp] is not None)
 
     net = frame_network(model)
     name = frame_model_name(model_name)
@@ -150,11 +164,13 @@ def predict(model: torch.nn.Module, model_name: str, dataset, device: torch.devi
         for images, graphs, _ in it:
             images = images.to(device, non_blocking=True)
             if not warm:  # first call: allocations, kernel selection; not timed
-                forward(net, name, images, graphs)
+                with cast():
+                    forward(net, name, images, graphs)
                 warm = True
             _sync(device)
             t0 = time.perf_counter()
-            out = forward(net, name, images, graphs)
+            with cast():
+                out = forward(net, name, images, graphs)
             _sync(device)
             fwd += time.perf_counter() - t0
             outs.append(out.float().cpu())
@@ -453,7 +469,8 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
     model, state = load_trained_model(cfg, ckpt, dev)
     dataset = build_dataset(cfg, split, train=False)
     pred = predict(model, cfg.model.name, dataset, dev, batch_size=cfg.eval.batch_size,
-                   num_workers=cfg.num_workers, progress=progress)
+                   num_workers=cfg.num_workers, progress=progress,
+                   amp=getattr(cfg, "amp", "off"))  # as trained; --set amp=off for float32
     report = errors_report(pred)
     if cfg.eval.dcre:
         try:

@@ -125,8 +125,8 @@ class ObjectRelationConv(MessagePassing):
         # One matmul for both per-node terms: (W1 - W2) x_i and W2 x_j.
         both = x @ torch.cat([w_i - w_d, w_d], dim=0).t()
         center, neighbor = both[:, :c], both[:, c:]
-        if self.lin.bias is not None:
-            center = center + self.lin.bias
+        if self.lin.bias is not None:  # in the matmul's dtype (bf16 / fp16 under autocast)
+            center = center + self.lin.bias.to(center.dtype)
 
         bn = batch_norm_of(self.norm)
         if self.aggr == "max" and is_monotone(self.act) and bn is not False:
@@ -140,7 +140,7 @@ class ObjectRelationConv(MessagePassing):
         else:
             mask3 = mask.unsqueeze(-1)
             valid = self._post(msg[mask])
-            msg = msg.masked_scatter(mask3, valid)
+            msg = msg.to(valid.dtype).masked_scatter(mask3, valid)
 
         if self.aggr == "max":
             if not full:

@@ -13,9 +13,16 @@ node and channel, only the selected neighbour value, and the norm's batch
 statistics over all edges come from node-level sums. Both are custom autograd
 functions: their backward passes touch ``[N, C]`` tensors only and they keep little
 for backward (the neighbour table, a one-byte slot per node and channel).
+
+Under autocast (:func:`torch.autocast`, bf16 or fp16) the neighbour max runs in the
+low precision of its inputs (a max rounds nothing) and accumulates its gradient in
+float32; the edge moments, the norm's affine map and the running statistics are
+float32; the layer's output has the dtype of its per-node terms (bf16 / fp16 under
+autocast, so activations stay in low precision between layers).
 """
 from __future__ import annotations
 
+import functools
 from typing import Optional, Tuple
 
 import torch
@@ -48,10 +55,38 @@ def batch_norm_of(norm: Optional[torch.nn.Module]):
     return False
 
 
+_LOW_PRECISION = (torch.float16, torch.bfloat16)
+
+
+def stats_dtype(dtype: torch.dtype) -> torch.dtype:
+    """The dtype statistics are accumulated in: float32 for bf16 / fp16 inputs."""
+    return torch.float32 if dtype in _LOW_PRECISION else dtype
+
+
+@functools.lru_cache(maxsize=None)
+def _on_device(function: type, device_type: str) -> type:
+    """``function`` with its autocast behaviour declared for ``device_type``
+    (:func:`torch.amp.custom_fwd` / :func:`torch.amp.custom_bwd`): inputs cast to
+    ``function.cast_inputs`` (and autocast off inside) when autocast is on, else
+    run as given; the backward pass sees the forward's autocast state."""
+    fwd = torch.amp.custom_fwd(function.forward, device_type=device_type,
+                               cast_inputs=function.cast_inputs)
+    bwd = torch.amp.custom_bwd(function.backward, device_type=device_type)
+    return type(f"{function.__name__}_{device_type}", (function,),
+                {"forward": staticmethod(fwd), "backward": staticmethod(bwd)})
+
+
+def _apply(function: type, *args):
+    return _on_device(function, args[0].device.type).apply(*args)
+
+
 class _MaxNeighbor(torch.autograd.Function):
     r"""Per node and channel, :math:`\max_{j \in \mathcal{N}(i)} \epsilon\, n_j` times
     :math:`\epsilon` (:math:`\epsilon = \pm 1` per channel: a min where it is -1).
-    The gradient goes to one maximising neighbour."""
+    The gradient goes to one maximising neighbour. It runs in the dtype of
+    ``neighbor`` (under autocast: bf16 / fp16); the gradient is summed in float32."""
+
+    cast_inputs = None  # a max is exact in any precision
 
     @staticmethod
     def forward(ctx, neighbor: Tensor, index: Tensor, sign: Optional[Tensor]) -> Tensor:
@@ -75,8 +110,9 @@ class _MaxNeighbor(torch.autograd.Function):
     def backward(ctx, grad: Tensor):
         index, slot = ctx.saved_tensors
         chosen = index.gather(1, slot.long())  # [N, C] neighbour node per channel
-        grad_neighbor = grad.new_zeros(ctx.num_nodes, grad.size(1))
-        return grad_neighbor.scatter_add_(0, chosen, grad), None, None
+        dtype = stats_dtype(grad.dtype)  # a node chosen by many sums many gradients
+        grad_neighbor = grad.new_zeros(ctx.num_nodes, grad.size(1), dtype=dtype)
+        return grad_neighbor.scatter_add_(0, chosen, grad.to(dtype)), None, None
 
 
 class _EdgeMoments(torch.autograd.Function):
@@ -87,11 +123,16 @@ class _EdgeMoments(torch.autograd.Function):
     \mathcal{N}(i)} c_i`:
     :math:`\partial \sigma^2 / \partial c_i = \tfrac{2}{E}(d_i(c_i - \mu) + S_i)` and
     :math:`\partial \sigma^2 / \partial n_j = \tfrac{2}{E}(d^{in}_j(n_j - \mu) + T_j)`.
+    Computed in the dtype of ``deg`` (float32 for bf16 / fp16 inputs; under
+    autocast the inputs are cast to float32 and autocast is off inside).
     """
+
+    cast_inputs = torch.float32  # batch statistics need float32 sums
 
     @staticmethod
     def forward(ctx, center: Tensor, neighbor: Tensor, adjacency: Tensor, deg: Tensor,
                 in_deg: Tensor, num_edges: int) -> Tuple[Tensor, Tensor]:
+        center, neighbor = center.to(deg.dtype), neighbor.to(deg.dtype)
         mean_n = (in_deg @ neighbor) / num_edges
         mean = (deg @ center) / num_edges + mean_n
         # Both terms are centred before squaring, which keeps the float32 rounding of
@@ -126,19 +167,22 @@ def edge_moments(center: Tensor, neighbor: Tensor, table: NeighborTable,
     rows = torch.arange(table.index.size(0), device=center.device)
     rows = rows[:, None].expand_as(table.index)[table.mask]
     cols = table.index[table.mask]
+    dtype = stats_dtype(center.dtype)
     adjacency = torch.sparse_coo_tensor(torch.stack([rows, cols]),
-                                        torch.ones(rows.numel(), dtype=center.dtype,
+                                        torch.ones(rows.numel(), dtype=dtype,
                                                    device=center.device),
                                         (center.size(0), neighbor.size(0)),
                                         check_invariants=False)
-    deg = table.mask.sum(1).to(center.dtype)
-    in_deg = torch.bincount(cols, minlength=neighbor.size(0)).to(center.dtype)
-    return _EdgeMoments.apply(center, neighbor, adjacency, deg, in_deg, num_edges)
+    deg = table.mask.sum(1).to(dtype)
+    in_deg = torch.bincount(cols, minlength=neighbor.size(0)).to(dtype)
+    return _apply(_EdgeMoments, center, neighbor, adjacency, deg, in_deg, num_edges)
 
 
 def update_running_stats(bn: torch.nn.BatchNorm1d, mean: Tensor, var: Tensor,
                          count: int) -> None:
-    """The running-statistics update of :class:`torch.nn.BatchNorm1d`."""
+    """The running-statistics update of :class:`torch.nn.BatchNorm1d` (in the dtype
+    of the running statistics, float32 under autocast)."""
+    mean, var = mean.to(bn.running_mean.dtype), var.to(bn.running_var.dtype)
     with torch.no_grad():
         bn.num_batches_tracked.add_(1)
         momentum = bn.momentum
@@ -157,23 +201,23 @@ def max_of_monotone(center: Tensor, neighbor: Tensor, table: NeighborTable,
 
     Shapes:
         - **input:** ``center``, ``neighbor`` :math:`(N, C)`; ``table`` :math:`(N, k)`
-        - **output:** :math:`(N, C)`
+        - **output:** :math:`(N, C)`, the dtype of ``center``
     """
     mask = table.mask
     num_edges = int(mask.sum())
     sign = None
     if bn is not None and bool((bn.weight < 0).any()):  # negative scale: a min is the max
         sign = torch.where(bn.weight < 0, -1.0, 1.0).to(neighbor.dtype).detach()
-    out = center + _MaxNeighbor.apply(neighbor, table.index, sign)
+    out = center + _apply(_MaxNeighbor, neighbor, table.index, sign)
     if bn is not None:
         if training and num_edges > 1:
             mean, var = edge_moments(center, neighbor, table, num_edges)
             update_running_stats(bn, mean.detach(), var.detach(), num_edges)
         else:  # eval, or a single edge: the running statistics, like PyG's BatchNorm
             mean, var = bn.running_mean, bn.running_var
-        scale = bn.weight * torch.rsqrt(var + bn.eps)
+        scale = bn.weight * torch.rsqrt(var + bn.eps)  # float32, like the parameters
         out = torch.addcmul(bn.bias - mean * scale, out, scale)
-    out = act(out)
+    out = act(out).to(center.dtype)
     if num_edges < mask.numel():
         has_neighbor = mask.any(1, keepdim=True)
         if not bool(has_neighbor.all()):

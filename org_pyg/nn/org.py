@@ -153,16 +153,19 @@ class ObjectRelationGraph(torch.nn.Module):
             batch = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
         if num_graphs is None:
             num_graphs = int(batch.max()) + 1 if batch.numel() else 1
-        out = x.new_zeros(num_graphs, self.out_channels)
-        if x.size(0) == 0:
-            return out
+        if x.size(0) == 0:  # the dtype the head would give (autocast's, if on)
+            dtype = (torch.get_autocast_dtype(x.device.type)
+                     if torch.is_autocast_enabled(x.device.type) else x.dtype)
+            return x.new_zeros(num_graphs, self.out_channels, dtype=dtype)
         h = self.node_features(x, batch)
         pooled = torch.cat([global_max_pool(h, batch, num_graphs),
                             global_mean_pool(h, batch, num_graphs)], dim=-1)
         nonempty = torch.bincount(batch, minlength=num_graphs) > 0
         if bool(nonempty.all()):
             return self.head(pooled)
-        out[nonempty] = self.head(pooled[nonempty])
+        rows = self.head(pooled[nonempty])
+        out = rows.new_zeros(num_graphs, self.out_channels)
+        out[nonempty] = rows
         return out
 
     def __repr__(self) -> str:

@@ -33,7 +33,7 @@ __all__ = [
     "ConfigError", "ModelConfig", "DatasetConfig", "TupleConfig", "OptimConfig",
     "LossConfig", "AugmentConfig", "EvalConfig", "TrainConfig", "load_config",
     "config_from_dict", "config_to_dict", "apply_overrides", "dump_config",
-    "TUPLE_MODELS", "DATASET_NAMES", "BOX_UNITS", "AUTO",
+    "TUPLE_MODELS", "DATASET_NAMES", "BOX_UNITS", "AMP_MODES", "AUTO",
 ]
 
 #: Models trained on MapNet tuples (the others on single frames).
@@ -45,6 +45,19 @@ BOX_UNITS = ("normalized", "pixels")
 #: ``model.kwargs.org_kwargs.num_classes`` counted from the dataset (see
 #: :func:`org_pyg.train.builders.count_classes`).
 AUTO = "auto"
+#: Values of ``amp`` (mixed precision).
+AMP_MODES = ("off", "bf16", "fp16")
+
+
+def _on_cuda(device: str) -> bool:
+    """Whether ``device`` (a config value) resolves to a CUDA device."""
+    if device.startswith("cuda"):
+        return True
+    if device == "auto":
+        import torch
+
+        return torch.cuda.is_available()
+    return False
 
 
 class ConfigError(ValueError):
@@ -209,6 +222,9 @@ class TrainConfig:
                                   "last)")
     num_workers: int = _f(0, "DataLoader worker processes per training process")
     device: str = _f("auto", "auto (cuda when available, else cpu) | cpu | cuda | cuda:N")
+    amp: str = _f("off", "mixed precision of forward and loss (training and evaluation): "
+                         "off (float32) | bf16 (CPU and CUDA) | fp16 (CUDA only, with a "
+                         "GradScaler); parameters and BatchNorm statistics stay float32")
     drop_last: bool = _f(True, "drop each epoch's incomplete last batch (a batch of one "
                                "breaks BatchNorm)")
     sync_batchnorm: bool = _f(False, "multi-process: convert BatchNorm to SyncBatchNorm "
@@ -422,6 +438,10 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
          cfg.loss.pairs),
         (cfg.device == "auto" or cfg.device == "cpu" or cfg.device.startswith("cuda")
          or cfg.device.startswith("mps"), "device", "auto, cpu, cuda or cuda:N", cfg.device),
+        (cfg.amp in AMP_MODES, "amp", f"one of {list(AMP_MODES)}", cfg.amp),
+        (cfg.amp != "fp16" or _on_cuda(cfg.device), "amp",
+         f"off or bf16 with device {cfg.device!r} (fp16 with its GradScaler runs on CUDA "
+         f"only)", cfg.amp),
     ]
     for ok, key, expected, got in checks:
         if not ok:

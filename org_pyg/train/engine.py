@@ -18,6 +18,13 @@ epochs, after the last, and when training is interrupted: the first Ctrl-C
 within the epoch, so ``--resume`` repeats nothing; a second Ctrl-C aborts at once
 (the previous checkpoint stays valid).
 
+Mixed precision (``amp: bf16 | fp16``). The forward pass and the loss run under
+:func:`torch.autocast` on the training device; backward and the optimiser step run
+outside it. Parameters, optimiser state and BatchNorm statistics stay float32.
+``fp16`` (CUDA only) scales the loss with a :class:`torch.amp.GradScaler` whose state
+goes into every checkpoint, so resumption stays exact; ``bf16`` needs no scaler.
+Validation runs under the same autocast.
+
 Logging goes to ``<output>/metrics.jsonl``, one JSON object per line, with an
 ``event`` of ``start``, ``step`` (every ``log_every`` steps), ``epoch``, ``val``,
 ``checkpoint``, ``interrupted`` or ``end``; to TensorBoard under ``<output>/tb``
@@ -48,7 +55,19 @@ from .checkpoint import LAST, CheckpointError, find_checkpoint, load_checkpoint,
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
 
 __all__ = ["Trainer", "train", "rng_state", "set_rng_state", "seed_everything",
-           "TrainingInterrupted"]
+           "TrainingInterrupted", "AMP_DTYPES", "autocast"]
+
+#: ``amp`` config value → autocast dtype (``None``: float32, no autocast).
+AMP_DTYPES = {"off": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def autocast(device: torch.device, amp: str):
+    """The :func:`torch.autocast` context of ``amp`` (``"off"``, ``"bf16"``,
+    ``"fp16"``) on ``device``; a disabled one for ``"off"``."""
+    if amp not in AMP_DTYPES:
+        raise ConfigError(f"amp: expected one of {list(AMP_DTYPES)}, got {amp!r}")
+    dtype = AMP_DTYPES[amp]
+    return torch.autocast(device.type, dtype=dtype, enabled=dtype is not None)
 
 StepHook = Callable[[int, int], None]
 
@@ -199,6 +218,10 @@ class Trainer:
                                   "only; set sync_batchnorm: false for CPU processes")
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.optimizer, self.schedule = build_optimizer(cfg, self.model, self.criterion)
+        if cfg.amp == "fp16" and self.device.type != "cuda":
+            raise ConfigError(f"amp: fp16 (with its GradScaler) runs on CUDA only, but the "
+                              f"device is {self.device}; use amp: bf16 or amp: off")
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=cfg.amp == "fp16")
         self.train_model = self.model
         if self.dist.distributed:
             from torch.nn.parallel import DistributedDataParallel as DDP
@@ -262,6 +285,7 @@ class Trainer:
             "criterion": self.criterion.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
+            "scaler": self.scaler.state_dict(),  # empty unless amp: fp16
             "epoch": self.epoch,
             "step_in_epoch": self.step_in_epoch,
             "global_step": self.global_step,
@@ -298,6 +322,9 @@ class Trainer:
         self.criterion.load_state_dict(state["criterion"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.schedule.load_state_dict(state["schedule"])
+        if state.get("scaler"):  # written by an amp: fp16 run
+            if self.scaler.is_enabled():
+                self.scaler.load_state_dict(state["scaler"])
         self.epoch = int(state["epoch"])
         self.step_in_epoch = int(state["step_in_epoch"])
         self.global_step = int(state["global_step"])
@@ -315,8 +342,9 @@ class Trainer:
         images, graphs, poses = batch
         images = images.to(self.device, non_blocking=True)
         poses = poses.to(self.device, non_blocking=True)
-        pred = forward(self.train_model, self.cfg.model.name, images, graphs)
-        return self.criterion(pred, poses)
+        with autocast(self.device, self.cfg.amp):
+            pred = forward(self.train_model, self.cfg.model.name, images, graphs)
+            return self.criterion(pred, poses)
 
     def _sync_criterion_grads(self) -> None:
         if not self.dist.distributed:
@@ -347,15 +375,17 @@ class Trainer:
         t0 = time.perf_counter()
         try:
             for batch in loader:
-                loss, parts = self._loss(batch)
+                loss, parts = self._loss(batch)  # under autocast when amp is on
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                self.scaler.scale(loss).backward()  # the identity unless amp: fp16
                 self._sync_criterion_grads()
                 if cfg.optim.grad_clip is not None:
+                    self.scaler.unscale_(self.optimizer)
                     torch.nn.utils.clip_grad_norm_(
                         list(self.model.parameters()) + list(self.criterion.parameters()),
                         cfg.optim.grad_clip)
-                self.optimizer.step()
+                self.scaler.step(self.optimizer)  # skipped on inf / nan gradients (fp16)
+                self.scaler.update()
                 self.step_in_epoch += 1
                 self.global_step += 1
                 values = {"loss": float(loss.detach())}
@@ -390,7 +420,7 @@ class Trainer:
 
             pred = predict(self.model, self.cfg.model.name, self.val_set, self.device,
                            batch_size=self.cfg.eval.batch_size,
-                           num_workers=self.cfg.num_workers)
+                           num_workers=self.cfg.num_workers, amp=self.cfg.amp)
             s = errors_report(pred)["overall"]
             result = {k: s[k] for k in ("median_translation", "median_rotation",
                                         "mean_translation", "mean_rotation")}
