@@ -1,12 +1,17 @@
-"""PyG layers for object relation graphs: kNN graphs without pyg-lib, the ORG
-relation layer, a drop-in DynamicEdgeConv, the detection encoder and the ORG module."""
+"""PyG layers for object relation graphs: kNN and radius graphs without pyg-lib (also
+as a backend for PyG's own code), the ORG relation layer, a drop-in DynamicEdgeConv,
+the detection encoder and the ORG module."""
 from .blocks import LinearBlock
 from .conv import DynamicEdgeConv, ObjectRelationConv
 from .encoder import DetectionEncoder
 from .knn import NeighborTable, knn, knn_graph, knn_table
 from .org import ObjectRelationGraph
+from .pyg_backend import PyGBackend, use_as_pyg_backend
+from .pyg_backend import restore as restore_pyg_backend
+from .radius import radius, radius_graph
 
 __all__ = [
     "knn", "knn_graph", "knn_table", "NeighborTable", "ObjectRelationConv",
     "DynamicEdgeConv", "DetectionEncoder", "ObjectRelationGraph", "LinearBlock",
+    "radius", "radius_graph", "use_as_pyg_backend", "restore_pyg_backend", "PyGBackend",
 ]
