@@ -19,7 +19,8 @@ whatever stage proposed the candidates. Backends (``backend=``):
 
 * ``"torch"``: all graphs at once. Coordinates are centred per graph, padded into
   ``[B, n_max, F]`` blocks, and squared distances come from one batched matmul (in
-  float32, float64 for float64 or integer input); pairs within :math:`r^2` plus a
+  float32; in float64 for float64 or integer input, and when float32 matmuls are
+  allowed TF32 or bf16 rounding); pairs within :math:`r^2` plus a
   rounding margin become candidates. Query rows are processed in chunks, so memory
   stays bounded.
 * ``"scipy"``: a :class:`scipy.spatial.cKDTree` per graph (``query_pairs`` for a
@@ -73,6 +74,25 @@ def _no_autocast(device: torch.device):
         return torch.autocast(device_type=device.type, enabled=False)
     except Exception:  # a device type autocast does not know
         return contextlib.nullcontext()
+
+
+def _float32_matmul_is_exact(device: torch.device) -> bool:
+    """Whether float32 matmuls on ``device`` keep full float32 inputs (no TF32 or bf16,
+    which ``torch.set_float32_matmul_precision("high" | "medium")`` allows)."""
+    try:
+        if device.type == "cuda":
+            precision = torch.backends.cuda.matmul.fp32_precision
+        elif device.type == "cpu":
+            precision = torch.backends.mkldnn.matmul.fp32_precision
+        else:
+            precision = "none"
+        if precision in ("tf32", "bf16"):
+            return False
+        if precision == "ieee":
+            return True
+        return torch.get_float32_matmul_precision() == "highest"
+    except (AttributeError, RuntimeError):  # settings this torch does not have
+        return torch.get_float32_matmul_precision() == "highest"
 
 
 def _as_points(name: str, x) -> Tensor:
@@ -164,10 +184,7 @@ def _select(query: Tensor, neighbor: Tensor, x64: Tensor, y64: Tensor, r2: float
     query, neighbor, d2 = query[keep], neighbor[keep], d2[keep]
     if query.numel() == 0:
         return query, neighbor
-    # lexicographic sort, least significant key first, each sort stable
-    order = torch.argsort(neighbor, stable=True)
-    order = order[torch.argsort(d2[order], stable=True)]
-    order = order[torch.argsort(query[order], stable=True)]
+    order = _lexsort(query, d2, neighbor, r2)
     query, neighbor = query[order], neighbor[order]
     if max_nn is not None:
         num_queries = int(query.max()) + 1
@@ -178,6 +195,28 @@ def _select(query: Tensor, neighbor: Tensor, x64: Tensor, y64: Tensor, r2: float
         keep = rank < max_nn
         query, neighbor = query[keep], neighbor[keep]
     return query, neighbor
+
+
+def _lexsort(query: Tensor, d2: Tensor, neighbor: Tensor, r2: float) -> Tensor:
+    """Permutation ordering pairs by (query, d2, neighbor), with ``0 <= d2 < r2``."""
+    # One sort on an int64 key (query bits, then d2 scaled to the remaining bits:
+    # multiplying and flooring are monotone, so the key orders like (query, d2)). If
+    # two keys tie (equal distances, or distances closer than the key resolves) the
+    # exact three-pass sort decides.
+    qbits = max(1, int(query.max()).bit_length())
+    dbits = 62 - qbits
+    if dbits >= 20 and math.isfinite(r2) and r2 > 0:
+        scale = float(2 ** dbits) / r2
+        if math.isfinite(scale):
+            top = float(2 ** dbits - 1)
+            key = (query << dbits) | (d2 * scale).floor_().clamp_(0, top).to(torch.int64)
+            key, order = torch.sort(key)
+            if not bool((key[1:] == key[:-1]).any()):
+                return order
+    # least significant key first, each sort stable
+    order = torch.argsort(neighbor, stable=True)
+    order = order[torch.argsort(d2[order], stable=True)]
+    return order[torch.argsort(query[order], stable=True)]
 
 
 def _padded_radius(r: float, num_features: int, dtype: torch.dtype) -> float:
@@ -193,7 +232,9 @@ def _torch_candidates(x: Tensor, y: Tensor, r2: float, x64: Tensor, y64: Tensor,
                       batch_x: Tensor, batch_y: Tensor, num_graphs: int,
                       self_mode: Optional[bool], max_nn: Optional[int]):
     device = x.device
-    work = torch.float64 if x.dtype == torch.float64 else torch.float32
+    work = torch.float64
+    if x.dtype != torch.float64 and _float32_matmul_is_exact(device):
+        work = torch.float32
     num_features = x.size(1)
     # centre each graph on the mean of its x points so that far-away coordinates do
     # not cancel in |x|^2 + |y|^2 - 2 x.y

@@ -160,6 +160,20 @@ def test_autocast_does_not_lower_the_precision():
     assert _pairs(got, 1) == want
 
 
+def test_reduced_float32_matmul_precision_keeps_results_exact():
+    torch.manual_seed(6)
+    batch = _batch([50, 30])
+    x = torch.rand(80, 3) + 500.0
+    want = brute_force_radius(x, x, 0.3, batch, batch, 5, True)
+    before = torch.get_float32_matmul_precision()
+    try:
+        torch.set_float32_matmul_precision("medium")  # may allow bf16 matmul inputs
+        got = radius_graph(x, 0.3, batch, max_num_neighbors=5, backend="torch")
+    finally:
+        torch.set_float32_matmul_precision(before)
+    assert _pairs(got, 1) == want
+
+
 def test_far_from_origin_no_cancellation():
     # neighbours 1e-3 apart at 1e6 from the origin (float64): |x|^2 - 2xy + |y|^2
     # would lose every digit; the exact check keeps them
