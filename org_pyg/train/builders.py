@@ -203,13 +203,14 @@ def _graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
 
 
 def _image_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
-    a = cfg.augment
-    if not train or (a.color_jitter <= 0 and a.hue <= 0):
-        return None
-    from torchvision.transforms import ColorJitter
+    """The training images' photometric augmentation (none for other splits)."""
+    from org_pyg.data.image_transforms import PhotometricAugment
 
-    cj = a.color_jitter
-    return ColorJitter(brightness=cj, contrast=cj, saturation=cj, hue=a.hue)
+    a = cfg.augment
+    if not train:
+        return None
+    augment = PhotometricAugment(a.color_jitter, a.hue, a.blur, a.noise)
+    return None if augment.is_identity else augment
 
 
 def build_dataset(cfg: TrainConfig, split: str, train: bool = False):

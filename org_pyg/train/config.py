@@ -173,6 +173,10 @@ class AugmentConfig:
     color_jitter: float = _f(0.0, "brightness / contrast / saturation jitter strength in "
                                   "[0, 1]; 0 = off")
     hue: float = _f(0.0, "hue jitter in [0, 0.5]; 0 = off")
+    blur: float = _f(0.0, "largest Gaussian blur sigma in pixels of the network input, "
+                          "applied to half the frames; 0 = off")
+    noise: float = _f(0.0, "largest additive sensor-noise std (pixel values in [0, 1]); "
+                           "0 = off")
     keep_ratio: float = _f(1.0, "KeepRatio: fraction of the detections kept per frame, "
                                 "drawn at random each time (1 = all)")
     box_jitter: float = _f(0.0, "BoxJitter sigma in normalised image units; 0 = off")
@@ -416,6 +420,8 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         (0.0 <= cfg.augment.color_jitter <= 1.0, "augment.color_jitter", "in [0, 1]",
          cfg.augment.color_jitter),
         (0.0 <= cfg.augment.hue <= 0.5, "augment.hue", "in [0, 0.5]", cfg.augment.hue),
+        (cfg.augment.blur >= 0.0, "augment.blur", ">= 0", cfg.augment.blur),
+        (0.0 <= cfg.augment.noise <= 1.0, "augment.noise", "in [0, 1]", cfg.augment.noise),
         (0.0 <= cfg.augment.keep_ratio <= 1.0, "augment.keep_ratio", "in [0, 1]",
          cfg.augment.keep_ratio),
         (cfg.augment.box_jitter >= 0.0, "augment.box_jitter", ">= 0", cfg.augment.box_jitter),

@@ -427,3 +427,51 @@ def test_synth_command(tmp_path, capsys):
     assert str(tmp_path / "s") in capsys.readouterr().out
     assert json.loads((tmp_path / "s" / syn.COMPLETE_FILE).read_text())["config"][
         "detection_noise"] is False
+
+
+# --------------------------------------------------------------------------- the two test splits
+def test_in_distribution_and_shifted_splits(builds):
+    root = builds["noisy"]
+    cfg = syn.PRESETS["tiny"]
+    meta = read_metadata(root)
+    ind = SevenScenes(root, SCENE, "in_distribution", image_size=None, pixel_stats=None,
+                      detections="required")
+    shifted = SevenScenes(root, SCENE, "shifted", image_size=None, pixel_stats=None)
+    test = SevenScenes(root, SCENE, "test", image_size=None, pixel_stats=None)
+    train = SevenScenes(root, SCENE, "train", image_size=None, pixel_stats=None)
+    assert len(ind) == cfg.in_distribution_sequences * cfg.frames
+    # `test` is the shifted split under its 7-Scenes name
+    assert shifted.image_paths == test.image_paths
+    assert meta["sequences"]["shifted"] == meta["sequences"]["test"]
+    seqs = {name: set(meta["sequences"][name]) for name in ("train", "in_distribution",
+                                                             "shifted")}
+    assert seqs["in_distribution"] == set(ind.sequences)
+    assert not seqs["in_distribution"] & (seqs["train"] | seqs["shifted"])
+    # held-out walks: new poses, under the training appearance and dynamic density
+    assert not any(np.allclose(p, q) for p in ind.poses for q in train.poses)
+    world = SyntheticScene(root, "tiny", 0, "train").world
+    (ind_seq,) = seqs["in_distribution"]
+    assert world.appearance("in_distribution") is syn.TRAIN_APPEARANCE
+    assert world.appearance("shifted") is world.appearance("test") is syn.TEST_APPEARANCE
+    stored = ind.read_image(3)
+    assert np.array_equal(stored, world.render(ind_seq, 3, syn.TRAIN_APPEARANCE).colour)
+    assert not np.array_equal(stored, world.render(ind_seq, 3, syn.TEST_APPEARANCE).colour)
+    dyn = meta["dynamic_objects"]
+    assert len(dyn[ind_seq]) == sum(cfg.train_dynamic) < sum(cfg.test_dynamic)
+    img, pose, graph = ind[0]
+    assert graph.num_nodes > 0
+
+
+def test_in_distribution_split_missing_from_a_real_scene(tmp_path):
+    scene = tmp_path / "chess"
+    scene.mkdir()
+    (scene / "TrainSplit.txt").write_text("sequence1\n")
+    (scene / "TestSplit.txt").write_text("sequence2\n")
+    with pytest.raises(FileNotFoundError, match="InDistributionSplit.txt"):
+        SevenScenes(tmp_path, "chess", "in_distribution")
+
+
+def test_format_version_is_in_the_fingerprint():
+    fp = syn._fingerprint("tiny", 0, syn.PRESETS["tiny"])
+    assert fp["format_version"] == syn.FORMAT_VERSION >= 2
+    assert fp["config"]["in_distribution_sequences"] == 1

@@ -90,3 +90,23 @@ def test_orgonly_datasets_skip_the_images(scene, tmp_path):
         light, full = build_dataset(org, split)[0], build_dataset(img, split)[0]
         assert light[0].shape == (3, 0, 0) and full[0].dim() == 3 and full[0].numel() > 0
         assert torch.equal(light[2].x, full[2].x) and torch.equal(light[1], full[1])
+
+
+def test_photometric_augmentation_reaches_training_images_only(scene, tmp_path):
+    from org_pyg.data.image_transforms import PhotometricAugment
+
+    aug = tiny_config(scene, tmp_path / "run", overrides=[
+        "augment.color_jitter=0.4", "augment.blur=1.5", "augment.noise=0.05"])
+    train = build_train_dataset(aug)
+    assert isinstance(train.image_transform, PhotometricAugment)
+    assert train.image_transform.blur.max_sigma == 1.5
+    assert train.image_transform.noise.max_std == 0.05
+    assert build_dataset(aug, "test").image_transform is None
+    assert build_train_dataset(tiny_config(scene, tmp_path / "run")).image_transform is None
+    torch.manual_seed(0)
+    a = train[0][0]
+    plain = build_dataset(aug, "train")[0][0]
+    assert a.shape == plain.shape and not torch.allclose(a, plain)
+    for bad in ("augment.blur=-1", "augment.noise=2"):
+        with pytest.raises(ConfigError, match=bad.split("=")[0]):
+            tiny_config(scene, tmp_path / "run", overrides=[bad])

@@ -39,7 +39,10 @@ SPLITS: Dict[str, Dict[str, Tuple[int, ...]]] = {
 #: RGB camera intrinsics (fx, fy, cx, cy) in pixels of the 640x480 colour image.
 INTRINSICS = (525.0, 525.0, 320.0, 240.0)
 
-_SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+# The synthetic scene adds two test splits in the same layout (a real 7-Scenes
+# scene has no such files: asking for them names the missing file).
+_SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt",
+                "in_distribution": "InDistributionSplit.txt", "shifted": "ShiftedSplit.txt"}
 _SEQ_LINE = re.compile(r"^sequence\s*0*(\d+)$", re.IGNORECASE)
 _FRAME = re.compile(r"^frame-(\d+)\.color\.png$")
 
@@ -75,7 +78,8 @@ class SevenScenes(RelocDataset):
         scene (str): ``chess``, ``fire``, ``heads``, ``office``, ``pumpkin``,
             ``redkitchen`` or ``stairs`` (any folder with the same layout is read).
         split (str): ``"train"`` (``TrainSplit.txt``) or ``"test"``
-            (``TestSplit.txt``).
+            (``TestSplit.txt``); the synthetic scene also has ``"in_distribution"``
+            (``InDistributionSplit.txt``) and ``"shifted"`` (``ShiftedSplit.txt``).
         **kwargs: see :class:`~org_pyg.data.datasets.common.RelocDataset`.
 
     Poses are normalised with mean 0, std 1 unless a ``pose_stats.txt`` is in the
@@ -89,7 +93,7 @@ class SevenScenes(RelocDataset):
     """
 
     name: ClassVar[str] = "7-Scenes"
-    splits: ClassVar[Tuple[str, ...]] = ("train", "test")
+    splits: ClassVar[Tuple[str, ...]] = tuple(_SPLIT_FILES)
     image_description: ClassVar[str] = "an RGB PNG, 640x480, from the seq-XX.zip download"
 
     def _root_contents(self) -> str:

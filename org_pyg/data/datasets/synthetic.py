@@ -18,8 +18,11 @@ The camera
     ``k``, counting train then test, walks route ``k mod routes``) that starts
     elsewhere on it and perturbs its centre, size, heading, height and pitch, so
     test poses are new but lie near the training poses, as in 7-Scenes. The test
-    split shifts appearance (light direction and colour, ambient tint, fog, blur,
-    sensor noise) and has more dynamic objects; the layout is the same.
+    splits are ``in_distribution`` (held-out walks of the training routes, with
+    the training appearance and density of dynamic objects) and ``shifted``
+    (other walks under another appearance: light direction and colour, ambient
+    tint, fog, blur, sensor noise, and more dynamic objects); the layout is the
+    same. ``test`` is the ``shifted`` split under its 7-Scenes name.
 
 World frame
     Metres, ``z`` up, the floor at ``z = 0``, the hall spanning
@@ -43,7 +46,8 @@ Detections
 On disk (see :func:`build_synthetic`)::
 
     <root>/COMPLETE                            written last: the build is usable
-    <root>/synthetic/TrainSplit.txt, TestSplit.txt
+    <root>/synthetic/TrainSplit.txt, TestSplit.txt   7-Scenes splits (test = shifted)
+    <root>/synthetic/InDistributionSplit.txt, ShiftedSplit.txt   the two test splits
     <root>/synthetic/seq-01/frame-000000.color.png   RGB, width × height
                             frame-000000.depth.png   uint16 mm, 65535 = invalid
                             frame-000000.pose.txt    4×4 camera-to-world, metres
@@ -84,7 +88,7 @@ from .seven_scenes import SevenScenes
 PathLike = Union[str, os.PathLike]
 
 #: Version of the on-disk format; a build of another version is rebuilt.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 #: Name of the scene folder under a build's root.
 SCENE = "synthetic"
 #: Marker file written last into a finished build.
@@ -100,6 +104,15 @@ STATIC_CLASSES: Tuple[str, ...] = ("crate", "barrel", "cabinet", "table", "chair
 DYNAMIC_CLASSES: Tuple[str, ...] = ("person", "car")
 CLASS_NAMES: Tuple[str, ...] = STATIC_CLASSES + DYNAMIC_CLASSES
 
+#: The two test splits: held-out walks with the training appearance, and walks
+#: under the appearance shift with more dynamic objects.
+IN_DISTRIBUTION, SHIFTED = "in_distribution", "shifted"
+#: 7-Scenes split names of the synthetic splits.
+SPLIT_ALIASES = {"test": SHIFTED}
+#: Split → split file written into the scene folder (``test`` is ``shifted``).
+SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt",
+               IN_DISTRIBUTION: "InDistributionSplit.txt", SHIFTED: "ShiftedSplit.txt"}
+
 # materials of the procedural textures
 _PLAIN, _FLOOR, _WALL, _CEILING, _SHELVES = range(5)
 
@@ -112,9 +125,13 @@ class SyntheticConfig:
     Attributes:
         width, height: image size in pixels.
         focal_ratio: focal length in units of the image width.
-        train_sequences, test_sequences: number of sequences per split.
+        train_sequences: number of training sequences.
+        test_sequences: number of ``shifted`` test sequences (the 7-Scenes ``test``
+            split).
+        in_distribution_sequences: number of ``in_distribution`` test sequences.
         routes: distinct camera routes (0: one per training sequence); sequence
-            ``k`` (train, then test) walks route ``k mod routes``.
+            ``k`` (train, then shifted, then in-distribution) walks route
+            ``k mod routes``.
         frames: frames per sequence (one loop of the trajectory).
         num_objects: static objects (20-60 is the intended range).
         room: hall size ``(Lx, Ly, Lz)`` in metres.
@@ -126,7 +143,7 @@ class SyntheticConfig:
         miss_rate: probability that a visible object is not detected.
         false_positive_rate: mean number of false boxes per frame.
         min_visible: smallest visible area (fraction of the image) detected.
-        test_appearance: apply the appearance shift to the test split.
+        test_appearance: apply the appearance shift to the shifted split.
     """
 
     width: int = 160
@@ -134,6 +151,7 @@ class SyntheticConfig:
     focal_ratio: float = 0.8
     train_sequences: int = 4
     test_sequences: int = 2
+    in_distribution_sequences: int = 2
     routes: int = 0
     frames: int = 100
     num_objects: int = 36
@@ -148,6 +166,9 @@ class SyntheticConfig:
     test_appearance: bool = True
 
     def __post_init__(self):
+        if int(self.in_distribution_sequences) < 0:
+            raise ValueError(f"SyntheticConfig: in_distribution_sequences must be >= 0, got "
+                             f"{self.in_distribution_sequences!r}")
         for name in ("width", "height", "train_sequences", "test_sequences", "frames"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SyntheticConfig: {name} must be >= 1, got "
@@ -178,10 +199,10 @@ class SyntheticConfig:
 #: about 10 s); ``full``: benchmarks (6 + 4 × 250 frames at 320×240).
 PRESETS: Dict[str, SyntheticConfig] = {
     "tiny": SyntheticConfig(width=80, height=60, train_sequences=2, test_sequences=1,
-                            frames=12, num_objects=24),
+                            in_distribution_sequences=1, frames=12, num_objects=24),
     "small": SyntheticConfig(train_sequences=6, test_sequences=2, routes=3, frames=80),
     "full": SyntheticConfig(width=320, height=240, train_sequences=6, test_sequences=4,
-                            frames=250, num_objects=48),
+                            in_distribution_sequences=4, frames=250, num_objects=48),
 }
 
 
@@ -514,8 +535,10 @@ class SyntheticWorld:
         self.trajectories: Dict[str, Trajectory] = {}
         n_train = config.train_sequences
         n_routes = config.routes or n_train
-        for k in range(n_train + config.test_sequences):
-            split = "train" if k < n_train else "test"
+        n_shifted = config.test_sequences
+        for k in range(n_train + n_shifted + config.in_distribution_sequences):
+            split = ("train" if k < n_train else SHIFTED if k < n_train + n_shifted
+                     else IN_DISTRIBUTION)
             route = np.random.default_rng([self.seed, 1, k % n_routes])
             walk = np.random.default_rng([self.seed, 5, k])
             name = f"seq-{k + 1:02d}"
@@ -593,7 +616,7 @@ class SyntheticWorld:
         cfg = self.config
         Lx, Ly, _ = cfg.room
         rng = np.random.default_rng([self.seed, 2, k])
-        persons, cars = cfg.train_dynamic if traj.split == "train" else cfg.test_dynamic
+        persons, cars = cfg.test_dynamic if traj.split == SHIFTED else cfg.train_dynamic
         frames = np.arange(cfg.frames)
         cam = traj.poses[:, :2, 3]
         step = float(np.mean(np.linalg.norm(np.diff(cam, axis=0), axis=1))) if len(cam) > 1 \
@@ -627,6 +650,9 @@ class SyntheticWorld:
         return list(self.trajectories)
 
     def split_sequences(self, split: str) -> List[str]:
+        """Sequence names of ``split`` (``train``, ``in_distribution``, ``shifted``;
+        ``test`` is ``shifted``)."""
+        split = SPLIT_ALIASES.get(split, split)
         return [n for n, t in self.trajectories.items() if t.split == split]
 
     def frame_mesh(self, seq: str, frame: int) -> Mesh:
@@ -653,7 +679,7 @@ class SyntheticWorld:
         return np.stack(corners), np.asarray(ids, np.int64)
 
     def appearance(self, split: str) -> Appearance:
-        if split == "test" and self.config.test_appearance:
+        if SPLIT_ALIASES.get(split, split) == SHIFTED and self.config.test_appearance:
             return TEST_APPEARANCE
         return TRAIN_APPEARANCE
 
@@ -852,7 +878,7 @@ def _write_build(out: Path, world: SyntheticWorld, preset: str,
     cfg = world.config
     scene = out / SCENE
     scene.mkdir(parents=True)
-    for split, fname in (("train", "TrainSplit.txt"), ("test", "TestSplit.txt")):
+    for split, fname in SPLIT_FILES.items():
         (scene / fname).write_text("".join(f"sequence{world.trajectories[s].number}\n"
                                            for s in world.split_sequences(split)))
     total = len(world.sequences) * cfg.frames
@@ -913,7 +939,7 @@ def _write_build(out: Path, world: SyntheticWorld, preset: str,
         "pose": "4x4 camera-to-world, metres; camera axes x right, y down, z forward",
         "world": {"up": "z", "floor_z": 0.0, "room": list(cfg.room)},
         "depth": {"unit": "mm", "kind": "z-depth", "invalid": 65535},
-        "sequences": {split: world.split_sequences(split) for split in ("train", "test")},
+        "sequences": {split: world.split_sequences(split) for split in SPLIT_FILES},
         "dynamic_objects": {seq: [d.class_name for d in t.dynamic]
                             for seq, t in world.trajectories.items()},
         "objects": [{"id": o.id, "class": o.class_name, "class_id": o.class_id,
@@ -1031,8 +1057,9 @@ class SyntheticScene(SevenScenes):
             :func:`build_synthetic`); default the cache.
         preset (str): ``"tiny"``, ``"small"`` or ``"full"``.
         seed (int): the scene seed.
-        split (str): ``"train"`` or ``"test"`` (appearance-shifted, more dynamic
-            objects).
+        split (str): ``"train"``, ``"in_distribution"`` (held-out walks, training
+            appearance) or ``"shifted"`` (appearance-shifted, more dynamic objects;
+            ``"test"`` is the same frames).
         options (dict, optional): :class:`SyntheticConfig` fields to override.
         build (bool): build when missing (else a missing build is an error).
         **kwargs: see :class:`~org_pyg.data.datasets.common.RelocDataset`
@@ -1133,4 +1160,5 @@ __all__ = ["SyntheticScene", "SyntheticWorld", "SyntheticConfig", "PRESETS", "SC
            "CLASS_NAMES", "STATIC_CLASSES", "DYNAMIC_CLASSES", "build_synthetic",
            "build_name", "cache_dir", "read_metadata", "read_complete", "visible_boxes",
            "preset_config", "box_corners", "camera_rotation", "Appearance",
-           "TRAIN_APPEARANCE", "TEST_APPEARANCE", "FrameRender", "SYNTH_COMMAND"]
+           "TRAIN_APPEARANCE", "TEST_APPEARANCE", "FrameRender", "SYNTH_COMMAND",
+           "IN_DISTRIBUTION", "SHIFTED", "SPLIT_FILES"]
