@@ -28,8 +28,9 @@ whatever stage proposed the candidates. Backends (``backend=``):
   graphs on CPU. Graphs are spread over ``num_workers`` threads.
 * ``"torch_cluster"``: ``torch_cluster.radius`` proposes the candidates (CPU only).
 * ``"auto"``: on CPU, ``"scipy"`` (or ``"torch_cluster"`` when scipy is missing) for
-  points with at most :data:`_TREE_MAX_FEATURES` features in graphs of at least
-  :data:`_TREE_MIN_NODES` nodes, else ``"torch"``; ``"torch"`` on other devices.
+  points with at most 8 features when the largest graph has at least 256 nodes, else
+  ``"torch"``; ``"torch"`` on other devices. The scipy path with its exact check is
+  faster than torch-cluster's own search, so torch-cluster is only the fallback.
 
 Under :func:`torch.autocast` the distances are still computed in float32 or float64,
 never in a reduced precision.
@@ -49,13 +50,13 @@ from .knn import _check_batch, _check_flow, _num_graphs, _pad
 
 BACKENDS = ("auto", "torch", "scipy", "torch_cluster")
 
-#: ``"auto"`` uses a tree (scipy or torch-cluster) on CPU only for points with at most
-#: this many features (trees lose their edge in higher dimensions) ...
+#: ``"auto"`` uses a tree (scipy, else torch-cluster) on CPU only for points with at
+#: most this many features (trees lose their edge as the dimension grows) ...
 _TREE_MAX_FEATURES = 8
-#: ... and only when the largest graph has at least this many nodes (below that the
-#: batched matmul wins; measured by ``tests/nn/test_radius.py``'s benchmark notes in
-#: docs/layers.md).
-_TREE_MIN_NODES = 2048
+#: ... and only when the largest graph has at least this many nodes: below it the
+#: batched matmul over all graphs wins (a tree costs a Python-level step per graph).
+#: Timings behind both numbers are in docs/layers.md.
+_TREE_MIN_NODES = 256
 
 # Upper bound on elements of one distance block of the "torch" backend.
 _MAX_BLOCK = 1 << 24
@@ -143,7 +144,7 @@ def _resolve_backend(backend: str, device: torch.device, num_features: int,
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     on_cpu = device.type == "cpu"
     if backend == "auto":
-        if (on_cpu and num_features <= _TREE_MAX_FEATURES and n_max >= _TREE_MIN_NODES
+        if (on_cpu and 1 <= num_features <= _TREE_MAX_FEATURES and n_max >= _TREE_MIN_NODES
                 and not torch.compiler.is_compiling()):
             if _scipy_spatial() is not None:
                 return "scipy"
@@ -172,20 +173,31 @@ def _ptr(batch: Tensor, num_graphs: int) -> tuple[Tensor, Tensor]:
 # ----------------------------------------------------------------------------------
 # Exact check and selection, shared by every backend.
 
-def _select(query: Tensor, neighbor: Tensor, x64: Tensor, y64: Tensor, r2: float,
+def _columns(x64: Tensor) -> tuple[Tensor, ...]:
+    """The coordinate columns, contiguous (1-D gathers from them are the fastest)."""
+    return tuple(x64.t().contiguous())
+
+
+def _select(query: Tensor, neighbor: Tensor, x_cols: tuple, y_cols: tuple, r2: float,
             max_nn: Optional[int]) -> tuple[Tensor, Tensor]:
-    """Keep candidate pairs with exact squared distance ``< r2``, ordered by (query,
-    distance, neighbour index), at most ``max_nn`` per query. Candidates may repeat
-    no pair."""
+    """Keep candidate pairs with exact squared distance ``< r2`` (float64 coordinate
+    differences), ordered by (query, distance, neighbour index), at most ``max_nn``
+    per query. Candidates may repeat no pair."""
     if query.numel() == 0:
         return query, neighbor
-    d2 = (x64[neighbor] - y64[query]).pow_(2).sum(-1)
+    d2 = None
+    for xc, yc in zip(x_cols, y_cols):
+        d = xc.index_select(0, neighbor).sub_(yc.index_select(0, query))
+        d2 = d.mul_(d) if d2 is None else d2.addcmul_(d, d)
+    if d2 is None:  # points with no coordinates: every distance is 0
+        d2 = torch.zeros(query.numel(), dtype=torch.float64, device=query.device)
     keep = d2 < r2
-    query, neighbor, d2 = query[keep], neighbor[keep], d2[keep]
+    if not bool(keep.all()):
+        query, neighbor, d2 = query[keep], neighbor[keep], d2[keep]
     if query.numel() == 0:
         return query, neighbor
     order = _lexsort(query, d2, neighbor, r2)
-    query, neighbor = query[order], neighbor[order]
+    query, neighbor = query.index_select(0, order), neighbor.index_select(0, order)
     if max_nn is not None:
         num_queries = int(query.max()) + 1
         counts = torch.bincount(query, minlength=num_queries)
@@ -265,16 +277,24 @@ def _torch_candidates(x: Tensor, y: Tensor, r2: float, x64: Tensor, y64: Tensor,
         norm2.scatter_reduce_(0, batch_y, yc64.pow(2).sum(-1), reduce="amax")
     eps = torch.finfo(work).eps
     thr = (r2 * (1.0 + 8.0 * eps) + (8.0 * num_features + 40.0) * eps * norm2)
-    thr = thr.to(work)[:, None, None]  # [B, 1, 1]
+    # |y|^2 + |x|^2 - 2 x.y <= thr  <=>  [y, 1] . [x, -|x|^2 / 2] >= (|y|^2 - thr) / 2:
+    # one bmm per block of rows and one comparison, no [rows, nx] broadcast sum
+    # (padded x columns hold -inf, padded y rows a bound of +inf)
+    row_bound = (yy_all - thr.to(work)[:, None]) * 0.5  # [B, ny]
+    xa = torch.cat([xd, (xx * -0.5)[..., None]], dim=-1)  # [B, nx, F + 1]
+    ya = torch.cat([yd, torch.ones_like(yd[..., :1])], dim=-1)  # [B, ny, F + 1]
+    xa_t = xa.transpose(1, 2)
 
+    x_cols = _columns(x64)
+    y_cols = x_cols if self_mode is not None else _columns(y64)
     chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))
     queries, neighbors = [], []
     for start in range(0, n_max_y, chunk):
-        yb = yd[:, start:start + chunk]
-        yy = yy_all[:, start:start + chunk, None]
-        dist = torch.baddbmm(xx[:, None, :] + yy, yb, xd.transpose(1, 2), alpha=-2.0)
+        yb = ya[:, start:start + chunk]
         rows = yb.size(1)
-        cand = (dist <= thr) & x_valid[:, None, :] & y_valid[:, start:start + rows, None]
+        cand = torch.bmm(yb, xa_t) >= row_bound[:, start:start + rows, None]
+        if not math.isfinite(r2):
+            cand &= x_valid[:, None, :] & y_valid[:, start:start + rows, None]
         if self_mode is not None:  # the diagonal of this block of rows
             diag = torch.diagonal(cand, offset=start, dim1=1, dim2=2)
             if self_mode:
@@ -282,9 +302,13 @@ def _torch_candidates(x: Tensor, y: Tensor, r2: float, x64: Tensor, y64: Tensor,
             else:
                 diag.fill_(False)
         b, i, j = cand.nonzero(as_tuple=True)
-        q, n = _select(ptr_y[b] + start + i, ptr_x[b] + j, x64, y64, r2, max_nn)
+        q = ptr_y.index_select(0, b).add_(i).add_(start)
+        n = ptr_x.index_select(0, b).add_(j)
+        q, n = _select(q, n, x_cols, y_cols, r2, max_nn)
         queries.append(q)
         neighbors.append(n)
+    if len(queries) == 1:
+        return queries[0], neighbors[0]
     query, neighbor = torch.cat(queries), torch.cat(neighbors)
     # each query lives in one chunk, already ordered there: a stable sort by query
     # restores the global order
@@ -416,7 +440,9 @@ def _radius_pairs(x: Tensor, y: Optional[Tensor], r, batch_x: Optional[Tensor],
             query, neighbor = _cluster_candidates(x, y, r, batch_x, batch_y, num_graphs,
                                                   self_mode, num_workers)
         query, neighbor = query.to(device), neighbor.to(device)
-        return _select(query, neighbor, x64, y64, r2, max_nn)
+        x_cols = _columns(x64)
+        y_cols = x_cols if same else _columns(y64)
+        return _select(query, neighbor, x_cols, y_cols, r2, max_nn)
 
 
 def radius(x: Tensor, y: Tensor, r: float, batch_x: Optional[Tensor] = None,
