@@ -24,7 +24,7 @@ from org_pyg.nn.blocks import ActSpec, NormSpec, make_act, make_norm
 __all__ = [
     "ResNetTrunk", "ImageBranch", "PoseHead", "PoseNet", "ORGPoseNet", "ORGOnly",
     "MapNet", "ORGMapNet", "MODELS", "register_model", "build_model",
-    "DEFAULT_ORG_CHANNELS",
+    "DEFAULT_ORG_CHANNELS", "graph_branch_of", "load_graph_branch_state",
 ]
 
 BACKBONES = {
@@ -227,6 +227,48 @@ def _as_batch(graphs: GraphsLike, num_graphs: int, device: torch.device) -> Batc
     return graphs.to(device)
 
 
+def graph_branch_of(model: torch.nn.Module) -> torch.nn.Module:
+    """The graph branch of a graph model (ORGPoseNet, ORGOnly, or the per-frame
+    network of ORGMapNet); :class:`ValueError` for a model without one."""
+    inner = getattr(model, "module", model)  # DDP
+    inner = getattr(inner, "model", inner)  # MapNet's per-frame network
+    branch = getattr(inner, "graph_branch", None)
+    if not isinstance(branch, torch.nn.Module):
+        raise ValueError(f"{type(model).__name__} has no graph branch")
+    return branch
+
+
+def load_graph_branch_state(branch: torch.nn.Module, state: Dict[str, Tensor],
+                            source: str = "state dict") -> None:
+    """Loads the graph branch of a trained graph model into ``branch`` (e.g. to
+    start an ORGPoseNet from a trained ORGOnly, as ``model.graph_weights`` does).
+
+    Args:
+        branch: the graph branch to fill (see :func:`graph_branch_of`).
+        state: the ``state_dict()`` of an ORGOnly, ORGPoseNet or ORGMapNet (its
+            ``graph_branch.*`` entries are used), or of the branch itself.
+        source: what ``state`` came from, for error messages.
+
+    Raises:
+        ValueError: naming ``source`` when it holds no graph branch of this shape.
+    """
+    own = branch.state_dict()
+    marker = "graph_branch."
+    picked = {k[k.index(marker) + len(marker):]: v for k, v in state.items()
+              if isinstance(k, str) and marker in k}
+    if not picked:
+        picked = dict(state)
+    missing = [k for k in own if k not in picked]
+    mismatched = [f"{k}: {tuple(picked[k].shape)} there, {tuple(own[k].shape)} here"
+                  for k in own if k in picked and picked[k].shape != own[k].shape]
+    if missing or mismatched:
+        problem = (f"{len(missing)} of its keys are missing ({', '.join(missing[:3])})"
+                   if missing else f"shapes differ ({'; '.join(mismatched[:3])})")
+        raise ValueError(f"{source} holds no graph branch of this model's configuration: "
+                         f"{problem}")
+    branch.load_state_dict({k: picked[k] for k in own})
+
+
 def _org_channels(org_layers: Optional[int], org_channels: Sequence[int]) -> tuple:
     channels = tuple(int(c) for c in org_channels)
     if org_layers is None:
@@ -340,6 +382,10 @@ class ORGPoseNet(torch.nn.Module):
         hidden_channels (int): head hidden width. (default: ``512``)
         dropout (float): head dropout. (default: ``0.5``)
         norm, act: norm and activation of the new blocks. (default: batch norm, LeakyReLU(0.2))
+        image_dropout (float): in training, the probability that a frame's image
+            feature :math:`\mathbf{x}_c` is zeroed before the head, so the head
+            also learns to locate a frame from its objects alone. (default: ``0``,
+            the paper)
 
     Shapes:
         - **input:** ``images`` :math:`(B, 3, H, W)`; ``graphs`` a ``Batch`` (or a
@@ -355,8 +401,12 @@ class ORGPoseNet(torch.nn.Module):
                  fuse_channels: int = 1024, k: int = 5, aggr: str = "max",
                  dynamic: bool = True, org_kwargs: Optional[dict] = None,
                  hidden_channels: int = 512, dropout: float = 0.5,
-                 norm: NormSpec = "batch_norm", act: ActSpec = "leaky_relu"):
+                 norm: NormSpec = "batch_norm", act: ActSpec = "leaky_relu",
+                 image_dropout: float = 0.0):
         super().__init__()
+        if not 0.0 <= image_dropout < 1.0:
+            raise ValueError(f"image_dropout must be in [0, 1), got {image_dropout}")
+        self.image_dropout = float(image_dropout)
         self.image_branch = ImageBranch(backbone, backbone_weights, conv_channels,
                                         image_channels, norm=norm, act=act)
         self.graph_branch, self.graph_channels = _build_graph_branch(
@@ -371,6 +421,9 @@ class ORGPoseNet(torch.nn.Module):
 
     def forward(self, images: Tensor, graphs: GraphsLike) -> Tensor:
         x_c = self.image_branch(images)
+        if self.training and self.image_dropout > 0:
+            keep = torch.rand(x_c.size(0), 1, device=x_c.device) >= self.image_dropout
+            x_c = x_c * keep.to(x_c.dtype)
         x_g = self.graph_branch(_as_batch(graphs, images.size(0), images.device))
         return self.head(torch.cat([x_g, x_c], dim=-1))
 

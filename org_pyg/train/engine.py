@@ -192,7 +192,8 @@ class Trainer:
 
     Attributes:
         model, criterion, optimizer, schedule, dist (:class:`~org_pyg.train.ddp.DistInfo`),
-        epoch (epochs completed), global_step (optimiser steps taken).
+        epoch (epochs completed), global_step (optimiser steps taken),
+        steps_per_epoch, last_step (the latest step's loss and its parts, floats).
     """
 
     def __init__(self, cfg: TrainConfig, resume=None, on_step: Optional[StepHook] = None):
@@ -211,6 +212,8 @@ class Trainer:
 
         seed_everything(cfg.seed)  # same initialisation on every process
         self.model = build_model_from_config(cfg).to(self.device)
+        if cfg.model.graph_weights and not resume:
+            self._init_graph_branch(cfg.model.graph_weights)
         self.criterion = build_criterion(cfg).to(self.device)
         if self.dist.distributed and cfg.sync_batchnorm:
             if self.device.type == "cpu":
@@ -253,8 +256,20 @@ class Trainer:
         self.step_in_epoch = 0
         self.global_step = 0
         self.last_val: Dict[str, float] = {}
+        self.last_step: Dict[str, float] = {}  # loss and its parts at the latest step
         if resume:
             self._resume(None if resume is True else resume)
+
+    def _init_graph_branch(self, spec: str) -> None:
+        """Copies the graph branch of the run or checkpoint ``spec`` into the model."""
+        from org_pyg.pose.models import graph_branch_of, load_graph_branch_state
+
+        path = find_checkpoint(spec, Path(spec))
+        try:
+            state = load_checkpoint(path)
+            load_graph_branch_state(graph_branch_of(self.model), state["model"], str(path))
+        except (CheckpointError, ValueError) as e:
+            raise ConfigError(f"model.graph_weights: {e}") from e
 
     # ---------------------------------------------------------------- data
     def _steps_per_epoch(self) -> int:
@@ -390,6 +405,7 @@ class Trainer:
                 self.global_step += 1
                 values = {"loss": float(loss.detach())}
                 values.update({k: float(v) for k, v in parts.items()})
+                self.last_step = values
                 for k, v in values.items():
                     sums[k] = sums.get(k, 0.0) + v
                 count += 1

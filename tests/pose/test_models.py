@@ -360,3 +360,45 @@ def test_overfit_eight_samples():
         loss.backward()
         opt.step()
     assert float(loss.detach()) < first / 10
+
+
+# -- fusion: image dropout and a graph branch started from another model -----------------
+def test_image_dropout_zeroes_the_image_feature_in_training_only():
+    torch.manual_seed(0)
+    model = small_org(image_dropout=0.999, dropout=0.0)
+    g = graphs([4, 3])
+    model.train()
+    torch.manual_seed(1)
+    a = model(images(2, seed=1), g)
+    torch.manual_seed(1)
+    b = model(images(2, seed=2), g)
+    assert torch.allclose(a, b)  # the images never reach the head
+    model.eval()
+    assert not torch.allclose(model(images(2, seed=1), g), model(images(2, seed=2), g))
+    plain = small_org(dropout=0.0).train()
+    assert not torch.allclose(plain(images(2, seed=1), g), plain(images(2, seed=2), g))
+    with pytest.raises(ValueError, match="image_dropout"):
+        small_org(image_dropout=1.0)
+
+
+def test_graph_branch_state_moves_from_orgonly_to_orgposenet():
+    from org_pyg.pose.models import graph_branch_of, load_graph_branch_state
+
+    graph_cfg = {k: v for k, v in SMALL.items()
+                 if k in ("org_channels", "fuse_channels", "graph_channels", "hidden_channels")}
+    torch.manual_seed(0)
+    donor = ORGOnly(**graph_cfg)
+    torch.manual_seed(1)
+    model = small_org()
+    load_graph_branch_state(graph_branch_of(model), donor.state_dict(), "donor")
+    for (k, v), (k2, v2) in zip(graph_branch_of(model).state_dict().items(),
+                                donor.graph_branch.state_dict().items()):
+        assert k == k2 and torch.equal(v, v2)
+    mapnet = ORGMapNet(**SMALL)
+    load_graph_branch_state(graph_branch_of(mapnet), model.state_dict(), "model")
+    assert torch.equal(graph_branch_of(mapnet).fuse.lin.weight, donor.graph_branch.fuse.lin.weight)
+    other = ORGOnly(**dict(graph_cfg, fuse_channels=64))
+    with pytest.raises(ValueError, match="shapes differ"):
+        load_graph_branch_state(graph_branch_of(model), other.state_dict(), "other.pt")
+    with pytest.raises(ValueError, match="no graph branch"):
+        graph_branch_of(PoseNet(backbone="resnet18"))

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from org_pyg.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from org_pyg.train.config import ConfigError
 from org_pyg.train.engine import Trainer, TrainingInterrupted, train
 from tests.train.helpers import make_scene, tiny_config
 
@@ -229,3 +230,27 @@ def test_sigint_to_the_command_leaves_a_resumable_checkpoint(scene, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")["global_step"] == \
         4 * (state["epoch"] + 1)
+
+
+def test_graph_weights_start_the_graph_branch_from_a_trained_run(scene, tmp_path):
+    from org_pyg.pose.models import graph_branch_of
+
+    donor = tiny_config(scene, tmp_path / "orgonly", "orgonly", ["epochs=1", "val_every=0"])
+    train(donor)
+    trained = load_checkpoint(tmp_path / "orgonly" / "checkpoints" / "last.pt")["model"]
+    cfg = tiny_config(scene, tmp_path / "fused", "orgposenet",
+                      ["epochs=1", "val_every=0", f"model.graph_weights={tmp_path / 'orgonly'}"])
+    branch = graph_branch_of(Trainer(cfg).model).state_dict()
+    assert all(torch.equal(v, trained[f"graph_branch.{k}"]) for k, v in branch.items())
+    fresh = graph_branch_of(Trainer(tiny_config(scene, tmp_path / "plain", "orgposenet",
+                                                ["val_every=0"])).model).state_dict()
+    assert not all(torch.equal(v, branch[k]) for k, v in fresh.items())
+    bad = tiny_config(scene, tmp_path / "bad", "orgposenet",
+                      ["val_every=0", "model.kwargs.fuse_channels=24",
+                       f"model.graph_weights={tmp_path / 'orgonly'}"])
+    with pytest.raises(ConfigError, match="model.graph_weights: .*shapes differ"):
+        Trainer(bad)
+    missing = tiny_config(scene, tmp_path / "bad", "orgposenet",
+                          ["val_every=0", f"model.graph_weights={tmp_path / 'nowhere'}"])
+    with pytest.raises(ConfigError, match="model.graph_weights: .*not found"):
+        Trainer(missing)
