@@ -37,9 +37,6 @@ _CLUSTER_MAX_FEATURES = 32
 # chunks of query rows so memory stays bounded (~256 MB in float32).
 _MAX_BLOCK = 1 << 26
 
-# Candidates per row taken from the matmul distances beyond the k needed; rows whose
-# k-set the rounding-error bound cannot prove are re-ranked exactly among them.
-_MARGIN = 4
 
 
 class NeighborTable(NamedTuple):
@@ -181,12 +178,14 @@ def _pad(x: Tensor, batch: Tensor, num_graphs: int):
 def _smallest_k(dist: Tensor, k: int) -> tuple[Tensor, Tensor]:
     """Indices of the ``k`` smallest entries of each row of ``dist [..., n]`` ordered
     by (distance, index), and whether each is finite."""
-    index, finite, _ = _smallest_k_values(dist, k)
+    index, finite, _ = _decode(_smallest_k_raw(dist, k))
     return index, finite
 
 
-def _smallest_k_values(dist: Tensor, k: int) -> tuple[Tensor, Tensor, Tensor]:
-    """Like :func:`_smallest_k`, also returning the selected distances."""
+def _smallest_k_raw(dist: Tensor, k: int) -> tuple[Tensor, ...]:
+    """The ``k`` smallest entries of each row ordered by (distance, index), in a form
+    that can be gathered row-wise before :func:`_decode`: one int64 key tensor for
+    float32, ``(values, index)`` otherwise."""
     k = min(k, dist.size(-1))
     if dist.dtype == torch.float32:
         # Non-negative float32 bit patterns order like their values, so one int64
@@ -194,14 +193,20 @@ def _smallest_k_values(dist: Tensor, k: int) -> tuple[Tensor, Tensor, Tensor]:
         # The sign bit is cleared so that -0.0 orders as 0.0.
         col = torch.arange(dist.size(-1), device=dist.device)
         key = ((dist.view(torch.int32) & 0x7FFFFFFF).to(torch.int64) << 32) | col
-        key, _ = torch.topk(key, k, dim=-1, largest=False, sorted=True)
-        index = key & 0xFFFFFFFF
+        return (torch.topk(key, k, dim=-1, largest=False, sorted=True)[0],)
+    values, index = torch.sort(dist, dim=-1, stable=True)
+    return values[..., :k], index[..., :k]
+
+
+def _decode(raw: tuple[Tensor, ...]) -> tuple[Tensor, Tensor, Tensor]:
+    """``(index, finite, values)`` from :func:`_smallest_k_raw`'s output."""
+    if len(raw) == 1:
+        key = raw[0]
         bits = key >> 32
         finite = bits < 0x7F800000  # below the bit pattern of +inf
-        return index, finite, bits.to(torch.int32).view(torch.float32)
-    values, index = torch.sort(dist, dim=-1, stable=True)
-    values = values[..., :k]
-    return index[..., :k], torch.isfinite(values), values
+        return key & 0xFFFFFFFF, finite, bits.to(torch.int32).view(torch.float32)
+    values, index = raw
+    return index, torch.isfinite(values), values
 
 
 def _exact_fp32_matmul(device: torch.device) -> bool:
@@ -225,7 +230,7 @@ def _exact_fp32_matmul(device: torch.device) -> bool:
 
 def _work_dtype(dtype: torch.dtype, device: torch.device) -> torch.dtype:
     """dtype of the candidate (matmul) stage: float32, or float64 for float64 and
-    integer points and when float32 matmuls would be rounded to fewer bits."""
+    integer points and when float32 matmuls would round their inputs to fewer bits."""
     if dtype == torch.float64 or not dtype.is_floating_point:
         return torch.float64
     return torch.float32 if _exact_fp32_matmul(device) else torch.float64
@@ -233,17 +238,17 @@ def _work_dtype(dtype: torch.dtype, device: torch.device) -> torch.dtype:
 
 def _torch_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
                  num_graphs: int, cosine: bool, self_mode: Optional[bool]) -> NeighborTable:
-    """Batched dense kNN, exact with respect to float64 distances of the given values.
+    r"""Batched dense kNN, exact with respect to float64 distances of the given values.
 
     ``self_mode`` is None when ``x`` and ``y`` are different sets, True to count each
     node as its own (first) neighbour, False to exclude it.
 
-    Candidates come from one batched matmul on coordinates shifted by each graph's
-    first reference point (so the rounding error scales with the graph's spread, not
-    its distance from the origin); a row is accepted when a rigorous bound on the
-    matmul's rounding error proves its ``k``-set, otherwise its candidates are
-    re-ranked by exact float64 differences and, if that still leaves doubt (ties at
-    the boundary), the row is scanned exactly.
+    Candidates come from one batched matmul, :math:`|x_j|^2 + |y_i|^2 - 2 x_j \cdot
+    y_i`, on coordinates from which each graph's mean is subtracted, so the rounding
+    error scales with the graph's spread and not with its distance from the origin.
+    A rigorous bound on that error (see :func:`_certify`) proves most rows' k-sets;
+    the other rows (near-ties at the k-th neighbour, duplicate points) are ranked by
+    exact float64 differences :math:`\sum_f (x_{jf} - y_{if})^2`.
     """
     device = y.device
     m = y.size(0)
@@ -274,7 +279,9 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
     else:
         yd, _, _, local_y = _pad(y.to(work), batch_y, num_graphs)
     if not cosine:
-        shift = xd[:, :1].clone()  # a point of each graph (zeros for an empty graph)
+        # Any shift is exact in the bound below (it is measured on the shifted
+        # values); the mean makes the shifted values as small as they get.
+        shift = xd.sum(1, keepdim=True) / nx.clamp(min=1)[:, None, None]
         xd.sub_(shift)
         if not same:
             yd.sub_(shift)
@@ -284,34 +291,50 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
     r2 = xx.masked_fill(~x_valid, 0.0).amax(1)  # largest |x_j|^2 per graph
     # Padding columns get |x|^2 = inf, so their distances are inf without a mask pass.
     xx.masked_fill_(~x_valid, float("inf"))
+    yy_all = xx if same else (yd * yd).sum(-1)
 
     width = min(k, n_max_x)
     others = n_max_x - 1 if same else n_max_x  # most neighbours a row can pick
     want = min(k - 1 if self_mode else k, others)  # besides the node itself
-    num_cand = min(want + _MARGIN, others)
-    rows_g = batch_y
-    if num_cand > 0:
+    if want > 0:
+        # One candidate more than needed: its gap to the last one is the certificate.
+        num_cand = min(want + 1, others)
         chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))
-        blocks = []
+        parts = []
         for start in range(0, n_max_y, chunk):
+            if chunk >= n_max_y:
+                rows = None  # all queries
+                b, loc = batch_y, local_y
+            else:
+                rows = ((local_y >= start) & (local_y < start + chunk)).nonzero().view(-1)
+                b, loc = batch_y[rows], local_y[rows] - start
             yb = yd[:, start:start + chunk]
-            yy = (yb * yb).sum(-1, keepdim=True)
-            dist = torch.baddbmm(xx[:, None, :] + yy, yb, xd.transpose(1, 2), alpha=-2.0)
-            dist.clamp_(min=0.0)
+            dist = torch.baddbmm(xx[:, None, :] + yy_all[:, start:start + chunk, None],
+                                 yb, xd.transpose(1, 2), alpha=-2.0)
             if same:  # the node itself is handled apart from the others
                 torch.diagonal(dist, offset=start, dim1=1, dim2=2).fill_(float("inf"))
-            blocks.append((*_smallest_k_values(dist, num_cand), yy.squeeze(-1)))
-        cand, fin, val, yy = (torch.cat([b[i] for b in blocks], dim=1)[rows_g, local_y]
-                              for i in range(4))
-        index, mask = _certify(x, y, cand, fin, val, yy, r2, nx, ptr_x, x_valid, batch_x,
-                               rows_g, local_y, want, same, num_features, work)
+            # Only the real queries' rows are ranked, not the padding's.
+            dist = dist[b, loc].clamp_(min=0.0)
+            parts.append((rows, _smallest_k_raw(dist, num_cand)))
+        if len(parts) == 1:
+            raw = parts[0][1]
+        else:
+            raw = tuple(torch.empty((m, num_cand), dtype=t.dtype, device=device)
+                        for t in parts[0][1])
+            for rows, block in parts:
+                for out, t in zip(raw, block):
+                    out[rows] = t
+        cand, fin, val = _decode(raw)
+        index, mask = _certify(x, y, cand, fin, val, yy_all[batch_y, local_y], r2, nx,
+                               ptr_x, batch_y, local_y if same else None, want,
+                               num_features, work)
     else:
         index = torch.zeros(m, 0, dtype=torch.long, device=device)
         mask = torch.zeros(m, 0, dtype=torch.bool, device=device)
-    if self_mode:
+    if self_mode:  # at distance 0, first, whatever duplicates the graph holds
         index = torch.cat([torch.arange(m, device=device)[:, None], index], dim=1)
         mask = torch.cat([torch.ones(m, 1, dtype=torch.bool, device=device), mask], dim=1)
-    if index.size(1) < width:  # keep the table width min(k, n_max) of every backend
+    if index.size(1) < width:  # the table width min(k, n_max) of every backend
         extra = width - index.size(1)
         index = torch.cat([index, index.new_zeros(m, extra)], dim=1)
         mask = torch.cat([mask, mask.new_zeros(m, extra)], dim=1)
@@ -319,64 +342,52 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
 
 
 def _certify(x: Tensor, y: Tensor, cand: Tensor, fin: Tensor, val: Tensor, yy: Tensor,
-             r2: Tensor, nx: Tensor, ptr_x: Tensor, x_valid: Tensor, batch_x: Tensor,
-             rows_g: Tensor, local_y: Tensor, want: int, same: bool, num_features: int,
+             r2: Tensor, nx: Tensor, ptr_x: Tensor, batch_y: Tensor,
+             self_local: Optional[Tensor], want: int, num_features: int,
              work: torch.dtype) -> tuple[Tensor, Tensor]:
-    """The exact ``want`` nearest columns of each row from its matmul candidates.
+    r"""The exact ``want`` nearest columns of each query from its matmul candidates.
 
-    ``cand``/``fin``/``val`` ``[M, C]`` are candidate columns (local to the row's
-    graph), their validity and their matmul distances, ordered by (distance, index).
-    The matmul distance of every column of row ``i`` is within ``err_i = c (|y_i|^2
-    + max_j |x_j|^2)`` of the true one (``c`` covers the rounding of the shift, the
-    squared norms, the dot product over F features and the final sum, with a factor
-    2 to spare). Hence the first ``want`` candidates are the exact set when the next
-    candidate is more than ``2 err_i`` farther (or there is none).
+    ``cand``/``fin``/``val`` ``[M, C]`` (``C <= want + 1``) are candidate columns
+    local to the query's graph, their validity and matmul distances, ordered by
+    (distance, index); ``yy`` is :math:`|y_i|^2` and ``r2`` the graph's largest
+    :math:`|x_j|^2`, both of the shifted values in the work dtype (unit roundoff
+    :math:`u`). Rounding the shift, the squared norms, the dot product over
+    :math:`F` features and the final sum moves every matmul distance of row
+    :math:`i` by at most :math:`(2F + 8)\,u\,(|y_i|^2 + \max_j |x_j|^2)`; ``err`` is
+    twice that. The first ``want`` candidates are then the exact set when the next
+    one is more than ``2 err`` farther, or when there is no other point. Rows left in
+    doubt are ranked by exact float64 differences over their whole graph, ties going
+    to the lower index; ``self_local`` excludes each query's own column.
     """
-    num_cand = cand.size(1)
     unit = 2.0 ** -24 if work == torch.float32 else 2.0 ** -53
-    err = (4.0 * (num_features + 8) * unit) * (yy + r2[rows_g])
-    avail = nx[rows_g] - int(same)  # columns this row may pick
+    err = (4.0 * (num_features + 4) * unit) * (yy + r2[batch_y])
+    avail = nx[batch_y] - int(self_local is not None)  # points the row may pick
     ok = avail <= want
-    if want > 0 and num_cand > want:
+    if cand.size(1) > want:
         ok |= (val[:, want] - val[:, want - 1]) > 2.0 * err
-    offset = ptr_x[rows_g][:, None]
+    offset = ptr_x[batch_y][:, None]
     index = cand[:, :want] + offset
-    mask = fin[:, :want].clone()
-    bad = (~ok).nonzero().view(-1)
-    if want == 0 or bad.numel() == 0:
-        return index, mask
-
-    # Re-rank the doubtful rows' candidates by exact float64 differences.
-    cand_g = torch.where(fin[bad], cand[bad] + offset[bad], offset[bad]).clamp_(max=x.size(0) - 1)
-    diff = x[cand_g].double() - y[bad].double()[:, None, :]
-    exact = (diff * diff).sum(-1).masked_fill_(~fin[bad], float("inf"))
-    order = torch.argsort(cand_g, dim=1, stable=True)  # ties -> lower index
-    cand_g, exact = cand_g.gather(1, order), exact.gather(1, order)
-    exact, order = torch.sort(exact, dim=1, stable=True)
-    cand_g = cand_g.gather(1, order)
-    index[bad] = cand_g[:, :want]
-    mask[bad] = torch.isfinite(exact[:, :want])
-    # Every column outside the candidates is at least this far (by the same bound).
-    lower = val[bad, num_cand - 1].double() - err[bad].double()
-    sure = (exact[:, want - 1] < lower) | (avail[bad] <= num_cand)
-    scan = bad[~sure]
+    mask = fin[:, :want]
+    scan = (~ok).nonzero().view(-1)
     if scan.numel() == 0:
         return index, mask
 
-    # Ties at the boundary (or a loose bound): scan those rows' graphs exactly.
-    xe, _, _, _ = _pad(x.double(), batch_x, nx.numel())
-    n_max = xe.size(1)
+    mask = mask.clone()
+    num_features = x.size(1)
+    n_max = int(nx.max())
     step = max(1, (_MAX_BLOCK // 8) // max(1, n_max * num_features))
     cols = torch.arange(n_max, device=x.device)
     for start in range(0, scan.numel(), step):
         rows = scan[start:start + step]
-        g = rows_g[rows]
-        diff = xe[g] - y[rows].double()[:, None, :]
-        dist = (diff * diff).sum(-1).masked_fill_(~x_valid[g], float("inf"))
-        if same:
-            dist.masked_fill_(cols[None, :] == local_y[rows][:, None], float("inf"))
-        dist, col = torch.sort(dist, dim=1, stable=True)
-        index[rows] = col[:, :want] + ptr_x[g][:, None]
+        count = nx[batch_y[rows]][:, None]
+        valid = cols < count
+        ref = (ptr_x[batch_y[rows]][:, None] + cols).clamp_(max=x.size(0) - 1)
+        diff = x[ref].double() - y[rows].double()[:, None, :]
+        dist = (diff * diff).sum(-1).masked_fill_(~valid, float("inf"))
+        if self_local is not None:
+            dist.masked_fill_(cols == self_local[rows][:, None], float("inf"))
+        dist, col = torch.sort(dist, dim=1, stable=True)  # ties -> lower index
+        index[rows] = col[:, :want] + ptr_x[batch_y[rows]][:, None]
         mask[rows] = torch.isfinite(dist[:, :want])
     return index, mask
 
