@@ -256,7 +256,7 @@ def restore() -> None:
         _undo()
 
 
-def is_active() -> tuple[str, ...]:
+def patched_kernels() -> tuple[str, ...]:
     """The kernels currently routed to this package (empty when none)."""
     with _lock:
         return tuple(_saved)

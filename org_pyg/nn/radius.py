@@ -234,7 +234,7 @@ def _lexsort(query: Tensor, d2: Tensor, neighbor: Tensor, r2: float) -> Tensor:
 def _padded_radius(r: float, num_features: int, dtype: torch.dtype) -> float:
     """A radius that an inexact search in ``dtype`` cannot shrink below ``r``."""
     eps = torch.finfo(dtype).eps
-    return r * math.sqrt(1.0 + 8.0 * (num_features + 2) * eps) + 0.0
+    return r * math.sqrt(1.0 + 8.0 * (num_features + 2) * eps)
 
 
 # ----------------------------------------------------------------------------------

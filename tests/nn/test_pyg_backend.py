@@ -32,7 +32,7 @@ def _backend():
     handle = use_as_pyg_backend()
     yield handle
     restore_pyg_backend()
-    assert not pyg_backend.is_active()
+    assert not pyg_backend.patched_kernels()
 
 
 def _batch(sizes):
@@ -212,17 +212,18 @@ def test_restore_brings_back_the_import_errors(_backend):
 @needs_no_pyg_lib
 def test_idempotent_and_nested(_backend):
     second = use_as_pyg_backend()
-    assert second.patched == _backend.patched and pyg_backend.is_active() == ("knn", "radius")
+    assert second.patched == _backend.patched
+    assert pyg_backend.patched_kernels() == ("knn", "radius")
     knn_kernel = torch.ops.pyg.knn
     third = use_as_pyg_backend()
     assert torch.ops.pyg.knn is knn_kernel  # nothing patched twice
     third.restore()
     third.restore()  # a second release of the same handle counts once
     _backend.restore()
-    assert pyg_backend.is_active()  # `second` still holds it
+    assert pyg_backend.patched_kernels()  # `second` still holds it
     assert torch_geometric.nn.knn_graph(torch.rand(4, 2), 1).size(1) == 4
     second.restore()
-    assert not pyg_backend.is_active()
+    assert not pyg_backend.patched_kernels()
     with pytest.raises(ImportError):
         torch_geometric.nn.knn_graph(torch.rand(4, 2), 1)
 
@@ -251,9 +252,9 @@ def test_stale_handle_does_not_undo_a_later_patch(_backend):
     restore_pyg_backend()  # undoes everything, _backend included
     fresh = use_as_pyg_backend()
     _backend.restore()  # from before restore(): must not touch the new patch
-    assert fresh.active and pyg_backend.is_active()
+    assert fresh.active and pyg_backend.patched_kernels()
     fresh.restore()
-    assert not pyg_backend.is_active()
+    assert not pyg_backend.patched_kernels()
 
 
 def test_a_kernel_pyg_lib_provides_is_left_alone(monkeypatch, caplog):
