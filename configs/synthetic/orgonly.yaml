@@ -1,5 +1,5 @@
 # ORGOnly: pose from the detections alone (no image branch)
-# on the rendered synthetic scene, 'small' preset (test split appearance-shifted).
+# on the rendered synthetic scene, 'small' preset (test splits: in_distribution, and shifted under another appearance).
 # The paper's hyper-parameters (Adam, weight decay 5e-4, backbone lr 1e-4, head lr 1e-3 / 10
 # at epoch 300 of 600, batch 64, short side 256 px). Every other field keeps its default;
 # `org-pyg train --config THIS --print-config` shows them all.
@@ -16,8 +16,8 @@ dataset:  # the frames
   root: ''  # dataset root folder (synthetic: the folder the scene is rendered into; '' = the cache)
   scene: small  # scene / route (7-Scenes: chess ...; RIO10: seq01 ...; RobotCar: full; synthetic: the preset tiny | small | full)
   train_split: train  # split trained on
-  val_split: test  # split validated on during training (RIO10: val)
-  test_split: test  # split `org-pyg eval` uses unless --split is given
+  val_split: in_distribution  # split validated on during training (synthetic: held-out walks, training appearance)
+  test_split: shifted  # split `org-pyg eval` uses unless --split is given (synthetic: in_distribution | shifted)
   image_size: 256  # short side of the network input in pixels (paper: 256)
   detections: optional  # optional (empty graph when a file is missing) | required | none (image-only) | instances (RIO10 masks)
   box_units: normalized  # units of the boxes fed to the graph models: normalized (cx, cy, w, h divided by the image width / height) | pixels (scaled by the graph's image_size, as the authors' code feeds them); applied to every split

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Optional
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -51,22 +52,11 @@ class RandomBlur(torch.nn.Module):
         sigma = float(torch.rand(())) * self.max_sigma
         if sigma < 0.1:
             return img
-        radius = max(1, int(3 * sigma + 0.5))
-        x = torch.arange(-radius, radius + 1, dtype=img.dtype)
-        kernel = torch.exp(-0.5 * (x / sigma) ** 2)
-        kernel = kernel / kernel.sum()
-        out = img.unsqueeze(0)
-        # separable blur with reflected borders, one channel at a time
-        pad = torch.nn.functional.pad
-        out = pad(out, (radius, radius, 0, 0), mode="reflect") if img.size(2) > radius else \
-            pad(out, (radius, radius, 0, 0), mode="replicate")
-        out = torch.nn.functional.conv2d(out, kernel.view(1, 1, 1, -1).expand(3, 1, 1, -1),
-                                         groups=3)
-        out = pad(out, (0, 0, radius, radius), mode="reflect") if img.size(1) > radius else \
-            pad(out, (0, 0, radius, radius), mode="replicate")
-        out = torch.nn.functional.conv2d(out, kernel.view(1, 1, -1, 1).expand(3, 1, -1, 1),
-                                         groups=3)
-        return out.squeeze(0)
+        import cv2  # a separable blur in C, with reflected borders
+
+        hwc = np.ascontiguousarray(img.permute(1, 2, 0).numpy(), dtype=np.float32)
+        out = cv2.GaussianBlur(hwc, (0, 0), sigma, borderType=cv2.BORDER_REFLECT_101)
+        return torch.from_numpy(out.reshape(hwc.shape)).permute(2, 0, 1).to(img.dtype)
 
     def extra_repr(self) -> str:
         return f"max_sigma={self.max_sigma}, p={self.p}"
