@@ -27,11 +27,16 @@ from torch import Tensor
 
 from .. import _optional
 
-BACKENDS = ("auto", "torch", "torch_cluster", "pyg_lib")
+BACKENDS = ("auto", "torch", "scipy", "torch_cluster", "pyg_lib")
 
 # On CPU, torch-cluster's tree search beats the batched matmul only for points with
 # few features; the crossover measured by benchmarks/layer_speed.py is ~32.
 _CLUSTER_MAX_FEATURES = 32
+
+# On CPU, a k-d tree per graph (scipy's cKDTree) beats the batched matmul for points
+# with few features once the largest graph is large enough: (max features, min nodes)
+# pairs, from the crossover measured by benchmarks/knn_scale.py (docs/benchmarks.md).
+_TREE_MIN_NODES = ((3, 256), (8, 512), (16, 2048))
 
 # Upper bound on elements of one distance block; larger problems are split into
 # chunks of query rows so memory stays bounded (~256 MB in float32).
@@ -69,13 +74,15 @@ class NeighborTable(NamedTuple):
         """
         _check_flow(flow)
         num_rows, k = self.index.shape
-        query = torch.arange(num_rows, device=self.index.device).repeat_interleave(k)
-        neighbor = self.index.reshape(-1)
-        keep = self.mask.reshape(-1)
-        query, neighbor = query[keep], neighbor[keep]
-        if flow == "source_to_target":
-            return torch.stack([neighbor, query])
-        return torch.stack([query, neighbor])
+        query = torch.arange(num_rows, device=self.index.device)[:, None].expand(num_rows, k)
+        if bool(self.mask.all()):
+            query, neighbor = query.reshape(-1), self.index.reshape(-1)
+        else:
+            query, neighbor = query[self.mask], self.index[self.mask]
+        out = torch.empty(2, query.numel(), dtype=torch.long, device=self.index.device)
+        out[0 if flow == "source_to_target" else 1] = neighbor
+        out[1 if flow == "source_to_target" else 0] = query
+        return out
 
 
 def _check_flow(flow: str) -> None:
@@ -142,16 +149,24 @@ def _num_graphs(batch_size: Optional[int], *batches: Tensor) -> int:
 
 
 def _resolve_backend(backend: str, device: torch.device, num_features: int,
-                     cosine: bool) -> str:
+                     cosine: bool, batch: Optional[Tensor] = None) -> str:
+    """The backend that runs; ``batch`` (the reference points' graph index) lets
+    ``"auto"`` see the graph sizes."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     on_cpu = device.type == "cpu"
     if backend == "auto":
-        if (_optional.WITH_TORCH_CLUSTER and on_cpu and not cosine
-                and num_features < _CLUSTER_MAX_FEATURES
-                and not torch.compiler.is_compiling()):  # its kernels are not traceable
-            return "torch_cluster"
+        if on_cpu and not torch.compiler.is_compiling():  # neither kernel is traceable
+            min_nodes = _tree_min_nodes(num_features)
+            if (batch is not None and batch.numel() >= min_nodes
+                    and _largest_graph(batch) >= min_nodes and _scipy_spatial() is not None):
+                return "scipy"
+            if (_optional.WITH_TORCH_CLUSTER and not cosine
+                    and num_features < _CLUSTER_MAX_FEATURES):
+                return "torch_cluster"
         return "torch"
+    if backend == "scipy" and _scipy_spatial() is None:
+        raise ImportError("backend='scipy' needs scipy>=1.9 (pip install scipy)")
     if backend == "torch_cluster" and cosine and on_cpu:
         raise ValueError("backend='torch_cluster' does not support cosine=True on CPU; "
                          "use backend='torch'")
@@ -161,6 +176,30 @@ def _resolve_backend(backend: str, device: torch.device, num_features: int,
     if backend == "pyg_lib" and not _optional.WITH_PYG_LIB_KNN:
         raise ImportError("backend='pyg_lib' needs pyg-lib>=0.6 with its knn kernel")
     return backend
+
+
+def _tree_min_nodes(num_features: int) -> float:
+    """Size of the largest graph from which ``"auto"`` takes the tree (inf: never)."""
+    for max_features, min_nodes in _TREE_MIN_NODES:
+        if num_features <= max_features:
+            return min_nodes
+    return float("inf")
+
+
+def _largest_graph(batch: Tensor) -> int:
+    """Number of nodes of the largest graph of a sorted ``batch`` vector."""
+    if batch.numel() == 0:
+        return 0
+    return int(torch.bincount(batch).max())
+
+
+def _scipy_spatial():
+    """``scipy.spatial``, or None when scipy is not importable."""
+    try:
+        from scipy import spatial
+    except ImportError:
+        return None
+    return spatial
 
 
 def _pad(x: Tensor, batch: Tensor, num_graphs: int):
@@ -392,6 +431,88 @@ def _certify(x: Tensor, y: Tensor, cand: Tensor, fin: Tensor, val: Tensor, yy: T
     return index, mask
 
 
+def _tree_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
+                num_graphs: int, cosine: bool, self_mode: Optional[bool],
+                num_workers: int) -> NeighborTable:
+    """kNN with one ``scipy.spatial.cKDTree`` per graph, in float64 (exact for
+    float32, bf16, fp16 and integer points below 2**53). Same table as
+    :func:`_torch_table`: the node itself first with ``self_mode=True``, ties
+    broken by index (a tie at the k-th neighbour is settled by an exact ball query)."""
+    import numpy as np
+
+    spatial = _scipy_spatial()
+    device = y.device
+    m = y.size(0)
+    same = self_mode is not None
+    xs = x.detach().to("cpu", torch.float64)
+    ys = xs if same else y.detach().to("cpu", torch.float64)
+    if cosine:
+        xs = torch.nn.functional.normalize(xs, dim=-1)
+        ys = xs if same else torch.nn.functional.normalize(ys, dim=-1)
+    xn, yn = xs.numpy(), ys.numpy()
+    counts_x = torch.bincount(batch_x.cpu(), minlength=num_graphs).numpy()
+    counts_y = torch.bincount(batch_y.cpu(), minlength=num_graphs).numpy()
+    ptr_x = np.concatenate([[0], np.cumsum(counts_x)])
+    ptr_y = np.concatenate([[0], np.cumsum(counts_y)])
+    width = min(k, int(counts_x.max()) if num_graphs else 0)
+    index = np.zeros((m, width), dtype=np.int64)
+    mask = np.zeros((m, width), dtype=bool)
+    workers = max(1, int(num_workers)) if num_workers != -1 else -1
+    for g in np.nonzero((counts_x > 0) & (counts_y > 0))[0]:
+        px, nx = int(ptr_x[g]), int(counts_x[g])
+        py, ny = int(ptr_y[g]), int(counts_y[g])
+        xg, yg = xn[px:px + nx], yn[py:py + ny]
+        first = 0
+        if self_mode:
+            index[py:py + ny, 0] = np.arange(py, py + ny)
+            mask[py:py + ny, 0] = True
+            first = 1
+        want = min(k - first, nx - int(same))
+        if want <= 0:
+            continue
+        tree = spatial.cKDTree(xg)
+        # one more than needed (two in a kNN graph, the node itself among them): a
+        # tie between the k-th and the next says the set needs the ball query below
+        num = min(want + 1 + int(same), nx)
+        dist, col = tree.query(yg, k=num, workers=workers)
+        dist, col = dist.reshape(ny, num), col.reshape(ny, num)
+        if same:  # drop the node itself, or the farthest when it was not returned
+            own = col == np.arange(ny)[:, None]
+            if own[:, 0].all():  # no duplicates: the node came first everywhere
+                dist, col = dist[:, 1:], col[:, 1:]
+            else:
+                slot = np.where(own, num, np.arange(num)[None, :])
+                keep = np.argsort(slot, axis=1, kind="stable")[:, :num - 1]
+                dist = np.take_along_axis(dist, keep, axis=1)
+                col = np.take_along_axis(col, keep, axis=1)
+        tied = np.nonzero((dist[:, 1:] == dist[:, :-1]).any(axis=1))[0]
+        if tied.size:  # rows with equal distances: order those by index
+            order = np.lexsort((col[tied], dist[tied]), axis=1)
+            dist[tied] = np.take_along_axis(dist[tied], order, axis=1)
+            col[tied] = np.take_along_axis(col[tied], order, axis=1)
+        if dist.shape[1] > want:
+            for row in np.nonzero(dist[:, want] == dist[:, want - 1])[0]:
+                col[row, :want] = _ball_nearest(tree, xg, yg[row], dist[row, want - 1],
+                                                want, row if same else None)
+        index[py:py + ny, first:first + want] = col[:, :want] + px
+        mask[py:py + ny, first:first + want] = True
+    index_t = torch.from_numpy(index).to(device)
+    mask_t = torch.from_numpy(mask).to(device)
+    return NeighborTable(_pad_rows(index_t, mask_t, same), mask_t)
+
+
+def _ball_nearest(tree, xg, point, radius: float, want: int, own: Optional[int]):
+    """The ``want`` nearest points by exact float64 distance, ties to the lower
+    index, among those the tree finds within ``radius`` (the k-th distance)."""
+    import numpy as np
+
+    near = np.asarray(tree.query_ball_point(point, radius * (1 + 1e-9)), dtype=np.int64)
+    if own is not None:
+        near = near[near != own]
+    dist = ((xg[near] - point) ** 2).sum(1)
+    return near[np.lexsort((near, dist))[:want]]
+
+
 def _pad_rows(index: Tensor, mask: Tensor, self_pad: bool) -> Tensor:
     """Fill padded slots with the row's first neighbour (see :class:`NeighborTable`)."""
     if index.size(1) == 0:
@@ -484,11 +605,14 @@ def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] 
     batch_x = _check_batch("batch_x" if not same else "batch", batch_x, x.size(0), x.device)
     batch_y = batch_x if same else _check_batch("batch_y", batch_y, y.size(0), x.device)
     num_graphs = _num_graphs(batch_size, batch_x, batch_y)
-    backend = _resolve_backend(backend, x.device, x.size(1), cosine)
+    backend = _resolve_backend(backend, x.device, x.size(1), cosine, batch_x)
 
     if backend == "torch":
         return _torch_table(x, y, k, batch_x, batch_y, num_graphs, cosine,
                             self_mode=loop if same else None)
+    if backend == "scipy":
+        return _tree_table(x, y, k, batch_x, batch_y, num_graphs, cosine,
+                           self_mode=loop if same else None, num_workers=num_workers)
 
     kk = k + (1 if same and not loop else 0)
     edges = _external_edges(backend, _float_points(x.detach()), _float_points(y.detach()), kk, batch_x, batch_y,
