@@ -25,6 +25,7 @@ __all__ = [
     "ResNetTrunk", "ImageBranch", "PoseHead", "PoseNet", "ORGPoseNet", "ORGOnly",
     "MapNet", "ORGMapNet", "MODELS", "register_model", "build_model",
     "DEFAULT_ORG_CHANNELS", "graph_branch_of", "load_graph_branch_state",
+    "start_from_graph_model",
 ]
 
 BACKBONES = {
@@ -267,6 +268,53 @@ def load_graph_branch_state(branch: torch.nn.Module, state: Dict[str, Tensor],
         raise ValueError(f"{source} holds no graph branch of this model's configuration: "
                          f"{problem}")
     branch.load_state_dict({k: picked[k] for k in own})
+
+
+def _sub_state(state: Dict[str, Tensor], prefix: str) -> Dict[str, Tensor]:
+    return {k[len(prefix):]: v for k, v in state.items()
+            if isinstance(k, str) and k.startswith(prefix)}
+
+
+def start_from_graph_model(model: torch.nn.Module, state: Dict[str, Tensor],
+                           source: str = "state dict") -> None:
+    r"""Starts ``model`` from a trained graph model's ``state_dict()`` (``state``):
+    its graph branch, and its pose head where it fits.
+
+    * ORGPoseNet (or ORGMapNet's per-frame network) from an ORGOnly: the graph
+      branch and the pose head are copied, the head's first layer getting zero
+      weights on :math:`\mathbf{x}_c`. The model then predicts exactly what the
+      ORGOnly does, and training adds what the image contributes.
+    * from a model with a head of the same shape: both are copied.
+    * otherwise only the graph branch is.
+
+    Raises:
+        ValueError: naming ``source`` when ``state`` holds no graph branch of
+            this configuration.
+    """
+    inner = getattr(model, "module", model)  # DDP
+    inner = getattr(inner, "model", inner)  # MapNet's per-frame network
+    load_graph_branch_state(graph_branch_of(inner), state, source)
+    if not any(isinstance(k, str) and k.startswith("model.") for k in state):
+        head = _sub_state(state, "head.")
+    else:
+        head = _sub_state(state, "model.head.")
+    own_head = getattr(inner, "head", None)
+    if not head or not isinstance(own_head, PoseHead):
+        return
+    own = own_head.state_dict()
+    if all(k in head and head[k].shape == v.shape for k, v in own.items()):
+        own_head.load_state_dict({k: head[k] for k in own})
+        return
+    w, own_w = head.get("fc.lin.weight"), own["fc.lin.weight"]
+    width = getattr(inner, "graph_channels", None)
+    fits = (w is not None and width is not None and w.shape == (own_w.size(0), width)
+            and all(k in head and head[k].shape == v.shape
+                    for k, v in own.items() if k != "fc.lin.weight"))
+    if not fits:
+        return
+    grown = torch.zeros_like(own_w)
+    grown[:, :width] = w  # the head sees [x_g, x_c]
+    own_head.load_state_dict({k: grown if k == "fc.lin.weight" else head[k] for k in own})
 
 
 def _org_channels(org_layers: Optional[int], org_channels: Sequence[int]) -> tuple:

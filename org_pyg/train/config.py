@@ -81,10 +81,11 @@ class ModelConfig:
     kwargs: Dict[str, Any] = _f({}, "constructor arguments of the model (mapnet / orgmapnet: "
                                     "those of the per-frame network), e.g. backbone: resnet34, "
                                     "backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4")
-    graph_weights: Optional[str] = _f(None, "graph models: a checkpoint of a trained ORGOnly / "
-                                            "ORGPoseNet run whose graph branch initialises "
-                                            "this model's when training starts (not on "
-                                            "--resume, not in eval); null = random init")
+    graph_weights: Optional[str] = _f(None, "graph models: a run folder or checkpoint of a "
+                                            "trained ORGOnly / ORGPoseNet this model starts "
+                                            "from (graph branch, and the pose head where it "
+                                            "fits) when training starts (not on --resume, not "
+                                            "in eval); null = random init")
 
 
 @dataclass

@@ -261,13 +261,14 @@ class Trainer:
             self._resume(None if resume is True else resume)
 
     def _init_graph_branch(self, spec: str) -> None:
-        """Copies the graph branch of the run or checkpoint ``spec`` into the model."""
-        from org_pyg.pose.models import graph_branch_of, load_graph_branch_state
+        """Starts the model from the graph model of the run or checkpoint ``spec``
+        (see :func:`~org_pyg.pose.models.start_from_graph_model`)."""
+        from org_pyg.pose.models import start_from_graph_model
 
         path = find_checkpoint(spec, Path(spec))
         try:
             state = load_checkpoint(path)
-            load_graph_branch_state(graph_branch_of(self.model), state["model"], str(path))
+            start_from_graph_model(self.model, state["model"], str(path))
         except (CheckpointError, ValueError) as e:
             raise ConfigError(f"model.graph_weights: {e}") from e
 

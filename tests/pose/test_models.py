@@ -402,3 +402,30 @@ def test_graph_branch_state_moves_from_orgonly_to_orgposenet():
         load_graph_branch_state(graph_branch_of(model), other.state_dict(), "other.pt")
     with pytest.raises(ValueError, match="no graph branch"):
         graph_branch_of(PoseNet(backbone="resnet18"))
+
+
+def test_orgposenet_started_from_orgonly_predicts_what_it_predicts():
+    from org_pyg.pose.models import start_from_graph_model
+
+    graph_cfg = {k: v for k, v in SMALL.items()
+                 if k in ("org_channels", "fuse_channels", "graph_channels", "hidden_channels")}
+    torch.manual_seed(0)
+    donor = ORGOnly(**graph_cfg).eval()
+    g = graphs([4, 0, 3])
+    # train the donor's BatchNorm statistics away from their initial values
+    donor.train()
+    for _ in range(3):
+        donor(graphs([5, 6, 2], seed=1))
+    donor.eval()
+    for model in (small_org(), ORGMapNet(**SMALL)):
+        start_from_graph_model(model, donor.state_dict(), "donor")
+        model.eval()
+        net = getattr(model, "model", model)
+        assert torch.allclose(net(images(3), g), donor(g), atol=1e-5)
+        assert torch.allclose(net(images(3, seed=5), g), donor(g), atol=1e-5)
+    # a donor with the same head shape is copied whole
+    fused, other = small_org(), small_org()
+    start_from_graph_model(fused, other.state_dict(), "other")
+    assert torch.equal(fused.head.fc.lin.weight, other.head.fc.lin.weight)
+    with pytest.raises(ValueError, match="no graph branch"):
+        start_from_graph_model(PoseNet(backbone="resnet18"), donor.state_dict(), "donor")
