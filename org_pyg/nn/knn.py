@@ -340,21 +340,27 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
         num_cand = min(want + 1, others)
         chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))
         parts = []
+        # Without padding rows (one graph, or graphs of one size) the blocks' rows
+        # are the queries in order; otherwise only the real queries' rows are
+        # gathered and ranked, not the padding's.
+        unpadded = num_graphs * n_max_y == m
         for start in range(0, n_max_y, chunk):
-            if chunk >= n_max_y:
-                rows = None  # all queries
-                b, loc = batch_y, local_y
+            stop = min(start + chunk, n_max_y)
+            if unpadded and (num_graphs == 1 or stop - start == n_max_y):
+                rows = slice(start, stop) if num_graphs == 1 else None
+                b = loc = None
+            elif stop - start == n_max_y:
+                rows, b, loc = None, batch_y, local_y  # all queries
             else:
-                rows = ((local_y >= start) & (local_y < start + chunk)).nonzero().view(-1)
+                rows = ((local_y >= start) & (local_y < stop)).nonzero().view(-1)
                 b, loc = batch_y[rows], local_y[rows] - start
-            yb = yd[:, start:start + chunk]
-            dist = torch.baddbmm(xx[:, None, :] + yy_all[:, start:start + chunk, None],
+            yb = yd[:, start:stop]
+            dist = torch.baddbmm(xx[:, None, :] + yy_all[:, start:stop, None],
                                  yb, xd.transpose(1, 2), alpha=-2.0)
             if same:  # the node itself is handled apart from the others
                 torch.diagonal(dist, offset=start, dim1=1, dim2=2).fill_(float("inf"))
-            # Only the real queries' rows are ranked, not the padding's.
-            dist = dist[b, loc].clamp_(min=0.0)
-            parts.append((rows, _smallest_k_raw(dist, num_cand)))
+            dist = dist.view(-1, n_max_x) if b is None else dist[b, loc]
+            parts.append((rows, _smallest_k_raw(dist.clamp_(min=0.0), num_cand)))
         if len(parts) == 1:
             raw = parts[0][1]
         else:

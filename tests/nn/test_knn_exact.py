@@ -210,6 +210,15 @@ def test_chunked_exact_far_from_origin(monkeypatch):
     _check_graph(x, batch, 6, loop=False)
 
 
+def test_single_graph_chunked_exact(monkeypatch):
+    monkeypatch.setattr(knn_module, "_MAX_BLOCK", 300)  # one graph, several row blocks
+    x = _points(90, 2, 1e6, torch.float32, seed=9)
+    batch = torch.zeros(90, dtype=torch.long)
+    a = _check_graph(x, batch, 7, loop=False)
+    monkeypatch.undo()
+    assert torch.equal(knn_table(x, None, 7, batch, loop=False).index, a.index)
+
+
 def test_table_width_is_min_k_n_max():
     batch = _batch([3, 2])
     x = torch.randn(5, 2)
