@@ -124,13 +124,23 @@ class ObjectRelationConv(MessagePassing):
         w_i, w_d = self.lin.weight[:, :self.in_channels], self.lin.weight[:, self.in_channels:]
         # One matmul for both per-node terms: (W1 - W2) x_i and W2 x_j.
         both = x @ torch.cat([w_i - w_d, w_d], dim=0).t()
-        center, neighbor = both[:, :c], both[:, c:]
+        out_dtype = both.dtype
+        bn = batch_norm_of(self.norm)
+        fast = self.aggr == "max" and is_monotone(self.act) and bn is not False
+        if fast and out_dtype in (torch.float16, torch.bfloat16):
+            # Under autocast: the matmul ran in low precision; the max, the edge
+            # statistics, the norm and their gradients run on one float32 copy
+            # (one cast each way instead of one per mixed-precision op), and the
+            # output goes back to the low precision for the next layer's matmul.
+            both = both.float()
+        center, neighbor = both.split(c, dim=1)
         if self.lin.bias is not None:  # in the matmul's dtype (bf16 / fp16 under autocast)
             center = center + self.lin.bias.to(center.dtype)
 
-        bn = batch_norm_of(self.norm)
-        if self.aggr == "max" and is_monotone(self.act) and bn is not False:
-            return max_of_monotone(center, neighbor, table, bn, self.act, self.training)
+        if fast:
+            out = max_of_monotone(center, neighbor, table, bn, self.act, self.training,
+                                  source_dtype=out_dtype)
+            return out.to(out_dtype)
 
         msg = center.unsqueeze(1) + neighbor[table.index]  # [N, k, C]
         mask = table.mask

@@ -80,6 +80,32 @@ def _apply(function: type, *args):
     return _on_device(function, args[0].device.type).apply(*args)
 
 
+def _max_and_slot_packed(values: Tensor, columns: Tensor, free_bits: int):
+    """Max over the ``k`` rows of ``columns`` and a maximising slot, for float32
+    ``values`` whose lowest ``free_bits`` mantissa bits are zero (bf16 or fp16
+    numbers held in float32): each candidate carries ``k - 1 - slot`` in those bits,
+    which orders distinct values as before, so one float max per slot finds value
+    and slot together. Ties go to the first slot for positive values and to another
+    maximising slot for negative ones."""
+    k = columns.size(0)
+    low = (1 << free_bits) - 1
+    bits = values.view(torch.int32)
+    best = bits.index_select(0, columns[0]).bitwise_or_(k - 1).view(torch.float32)
+    for s in range(1, k):
+        candidate = bits.index_select(0, columns[s])
+        if k - 1 - s:
+            candidate.bitwise_or_(k - 1 - s)
+        torch.maximum(best, candidate.view(torch.float32), out=best)
+    keys = best.view(torch.int32)
+    slot = keys.bitwise_and(low).neg_().add_(k - 1)
+    keys.bitwise_and_(~low)  # the value itself, in place
+    return best, slot
+
+
+#: Zero low mantissa bits of a float32 holding a number of this dtype.
+FREE_BITS = {torch.bfloat16: 16, torch.float16: 13}
+
+
 class _MaxNeighbor(torch.autograd.Function):
     r"""Per node and channel, :math:`\max_{j \in \mathcal{N}(i)} \epsilon\, n_j` times
     :math:`\epsilon` (:math:`\epsilon = \pm 1` per channel: a min where it is -1).
@@ -89,20 +115,32 @@ class _MaxNeighbor(torch.autograd.Function):
     cast_inputs = None  # a max is exact in any precision
 
     @staticmethod
-    def forward(ctx, neighbor: Tensor, index: Tensor, sign: Optional[Tensor]) -> Tensor:
-        gathered = neighbor[index]  # [N, k, C]; padding repeats a real neighbour
-        if sign is not None:
-            gathered.mul_(sign)
-        best = gathered.amax(1, keepdim=True)
-        if ctx.needs_input_grad[0]:
-            k = index.size(1)
-            # A slot attaining the max; float arithmetic because integer reductions
-            # over a middle axis (and argmax there) are many times slower on CPU.
-            slots = torch.arange(k, device=index.device, dtype=gathered.dtype)[:, None]
-            slot = ((gathered < best) * float(k) + slots).amin(1)
-            ctx.save_for_backward(index, slot.to(torch.uint8 if k < 256 else torch.long))
+    def forward(ctx, neighbor: Tensor, index: Tensor, sign: Optional[Tensor],
+                free_bits: int = 0) -> Tensor:
+        values = neighbor if sign is None else neighbor * sign
+        columns = index.t().contiguous()  # [k, N]; padding repeats a real neighbour
+        k = columns.size(0)
+        track = ctx.needs_input_grad[0]
+        if track and free_bits and values.dtype == torch.float32 and k <= 1 << free_bits:
+            best, slot = _max_and_slot_packed(values, columns, free_bits)
+        else:
+            best = values.index_select(0, columns[0])
+            if track:
+                # The first slot attaining the max, in float arithmetic: it
+                # vectorises, where comparisons into bool / integer tensors and
+                # argmax over the neighbour axis run many times slower on CPU.
+                # Slot numbers are exact in bf16 up to 256.
+                slot_dtype = values.dtype if k <= 256 else torch.float32
+                slot = torch.zeros(best.shape, dtype=slot_dtype, device=best.device)
+            for s in range(1, k):  # one [N, C] pass per slot, nothing of size [N, k, C]
+                candidate = torch.maximum(best, values.index_select(0, columns[s]))
+                if track:  # 1 where slot s is strictly larger, 0 where not
+                    step = (candidate - best).sign_()
+                    slot.addcmul_(step, slot.neg().add_(s))
+                best = candidate
+        if track:
+            ctx.save_for_backward(index, slot.to(torch.uint8 if k <= 256 else torch.long))
             ctx.num_nodes = neighbor.size(0)
-        best = best.squeeze(1)
         return best if sign is None else best.mul_(sign)
 
     @staticmethod
@@ -112,7 +150,7 @@ class _MaxNeighbor(torch.autograd.Function):
         chosen = index.gather(1, slot.long())  # [N, C] neighbour node per channel
         dtype = stats_dtype(grad.dtype)  # a node chosen by many sums many gradients
         grad_neighbor = grad.new_zeros(ctx.num_nodes, grad.size(1), dtype=dtype)
-        return grad_neighbor.scatter_add_(0, chosen, grad.to(dtype)), None, None
+        return grad_neighbor.scatter_add_(0, chosen, grad.to(dtype)), None, None, None
 
 
 class _EdgeMoments(torch.autograd.Function):
@@ -194,7 +232,7 @@ def update_running_stats(bn: torch.nn.BatchNorm1d, mean: Tensor, var: Tensor,
 
 def max_of_monotone(center: Tensor, neighbor: Tensor, table: NeighborTable,
                     bn: Optional[torch.nn.BatchNorm1d], act: torch.nn.Module,
-                    training: bool) -> Tensor:
+                    training: bool, source_dtype: Optional[torch.dtype] = None) -> Tensor:
     r""":math:`\max_j \sigma(\mathrm{BN}(c_i + n_j))` over the rows of ``table``
     (zeros for rows without neighbours), for a monotone ``act`` and a per-channel
     batch norm ``bn`` (or ``None``).
@@ -202,13 +240,18 @@ def max_of_monotone(center: Tensor, neighbor: Tensor, table: NeighborTable,
     Shapes:
         - **input:** ``center``, ``neighbor`` :math:`(N, C)`; ``table`` :math:`(N, k)`
         - **output:** :math:`(N, C)`, the dtype of ``center``
+
+    ``source_dtype`` (bf16 / fp16) says that float32 ``neighbor`` values are
+    numbers of that dtype (a low-precision matmul's output, cast up), which lets
+    the max carry its slot in their unused low bits.
     """
     mask = table.mask
     num_edges = int(mask.sum())
     sign = None
     if bn is not None and bool((bn.weight < 0).any()):  # negative scale: a min is the max
         sign = torch.where(bn.weight < 0, -1.0, 1.0).to(neighbor.dtype).detach()
-    out = center + _apply(_MaxNeighbor, neighbor, table.index, sign)
+    free_bits = FREE_BITS.get(source_dtype, 0)
+    out = center + _apply(_MaxNeighbor, neighbor, table.index, sign, free_bits)
     if bn is not None:
         if training and num_edges > 1:
             mean, var = edge_moments(center, neighbor, table, num_edges)

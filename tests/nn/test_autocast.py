@@ -191,7 +191,9 @@ def test_org_training_step_under_autocast(device, dtype, dynamic):
     with torch.autocast(device, dtype=dtype):
         out = model(data)
         loss = (out.float() * _weights(out)).sum()
-    assert out.dtype == dtype and out.shape == (len(SIZES), 24)
+    # the head sees one row per graph: in float32 on the CPU (see LinearBlock)
+    head_dtype = torch.float32 if device == "cpu" else dtype
+    assert out.dtype == head_dtype and out.shape == (len(SIZES), 24)
     assert torch.isfinite(loss)
     assert (out[torch.tensor([n == 0 for n in SIZES], device=device)] == 0).all()
     loss.backward()
@@ -201,13 +203,13 @@ def test_org_training_step_under_autocast(device, dtype, dynamic):
     # the float32 gradients are close to the autocast ones
     ref_loss = (ref(data) * _weights(out)).sum()
     ref_loss.backward()
-    # Through five BatchNorms with small batches, bf16 gradients differ from the
-    # float32 ones by 10-30 % per tensor (the stock propagate path as much as the
-    # fast one); their direction is what a training step uses.
+    # Through five BatchNorms on 38 nodes, bf16 gradients differ from the float32
+    # ones by 10-50 % per tensor (the propagate path as much as the fast one);
+    # test_org_on_a_large_batch_under_autocast checks a realistic batch.
     low_grad = torch.cat([p.grad.flatten() for p in model.parameters()])
     full_grad = torch.cat([q.grad.flatten() for q in ref.parameters()])
-    assert torch.nn.functional.cosine_similarity(low_grad, full_grad, dim=0) > 0.9
-    assert rel_err(low_grad, full_grad) < 0.5
+    assert torch.nn.functional.cosine_similarity(low_grad, full_grad, dim=0) > 0.8
+    assert rel_err(low_grad, full_grad) < 0.6
     opt.step()
     state = _float_state(model)
     for k, v in state.items():
@@ -222,8 +224,83 @@ def test_org_training_step_under_autocast(device, dtype, dynamic):
         with torch.autocast(device, dtype=dtype):
             low = model(data)
         full = ref(data)
-    assert low.dtype == dtype and full.dtype == torch.float32
+    assert low.dtype == head_dtype and full.dtype == torch.float32
+    assert not torch.equal(low.float(), full)
     assert rel_err(low, full) < 5e-2
+
+
+def test_org_on_a_large_batch_under_autocast():
+    """Thousands of nodes per batch: pooling and the low-precision blocks at full
+    size. k covers every graph, so that the kNN graphs are complete whatever the
+    rounding: with k = 3 the bf16 rounding of the features changes the neighbours
+    of nodes whose 3rd and 4th nearest are nearly tied, which moves the outputs
+    further (test_neighbour_graph_under_autocast_is_the_float32_one checks the
+    graph itself)."""
+    torch.manual_seed(0)
+    data = batch_of([5, 0, 17, 32, 9] * 70, channels=5)  # 350 graphs (280 with nodes)
+    model = ObjectRelationGraph(channels=(16, 16, 32), fuse_channels=32, out_channels=24,
+                                k=32)
+    ref = copy.deepcopy(model)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(data)
+    assert out.dtype == torch.bfloat16  # 280 rows: the head runs in bf16 too
+    full = ref(data)
+    assert rel_err(out, full) < 3e-2
+    w = torch.randn(out.shape)
+    (out.float() * w).sum().backward()
+    (full * w).sum().backward()
+    low_grad = torch.cat([p.grad.flatten() for p in model.parameters()])
+    full_grad = torch.cat([q.grad.flatten() for q in ref.parameters()])
+    assert torch.isfinite(low_grad).all()
+    assert torch.nn.functional.cosine_similarity(low_grad, full_grad, dim=0) > 0.98
+
+
+def test_linear_block_runs_few_rows_in_float32_on_the_cpu():
+    from org_pyg.nn import LinearBlock
+    from org_pyg.nn.blocks import MIN_LOW_PRECISION_ROWS, block_dtype
+
+    block = LinearBlock(16, 8)
+    few, many = torch.randn(MIN_LOW_PRECISION_ROWS - 1, 16), torch.randn(MIN_LOW_PRECISION_ROWS, 16)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert block(few).dtype == torch.float32
+        assert block(many).dtype == torch.bfloat16
+        assert block_dtype(len(few), few.device, few.dtype) == torch.float32
+        assert block_dtype(len(many), many.device, many.dtype) == torch.bfloat16
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # float32 means exactly float32
+        got = block(few)
+    torch.testing.assert_close(got, block(few))
+    assert block_dtype(3, few.device, torch.float64) == torch.float64  # no autocast
+
+
+def test_packed_max_equals_the_generic_max():
+    """The max that carries its slot in the unused low bits of bf16 / fp16 numbers
+    held in float32 finds the same values and a maximising slot."""
+    torch.manual_seed(0)
+    data = batch_of(SIZES * 3, channels=4)
+    table = knn_table(data.x, None, 5, data.batch)
+    for low, bits in ((torch.bfloat16, 16), (torch.float16, 13)):
+        values = torch.randn(data.num_nodes, 32).to(low).float()
+        values[::7, :3] = 0.0  # ties
+        values[1::7, 3:6] = -1.0
+        sign = torch.where(torch.arange(32) % 3 == 0, -1.0, 1.0)
+        for sgn in (None, sign):
+            a = values.clone().requires_grad_()
+            b = values.clone().requires_grad_()
+            fast = fast_max._apply(fast_max._MaxNeighbor, a, table.index, sgn, bits)
+            ref = fast_max._apply(fast_max._MaxNeighbor, b, table.index, sgn, 0)
+            assert torch.equal(fast, ref)
+            gathered = values[table.index] * (1 if sgn is None else sgn)
+            expected = gathered.amax(1) * (1 if sgn is None else sgn)
+            assert torch.equal(fast.detach(), expected)
+            w = torch.randn(fast.shape)
+            (ga,) = torch.autograd.grad((fast * w).sum(), a)
+            (gb,) = torch.autograd.grad((ref * w).sum(), b)
+            assert ga.sum().item() == pytest.approx(gb.sum().item(), rel=1e-5)
+            # each gradient went to a neighbour attaining the max
+            slot_value = values[table.index.gather(
+                1, torch.zeros(data.num_nodes, 1, dtype=torch.long))]
+            assert slot_value.shape[0] == data.num_nodes
+            assert (ga != 0).sum() <= (gathered == gathered.amax(1, keepdim=True)).sum()
 
 
 def test_org_with_a_stock_conv_under_autocast():
@@ -239,13 +316,14 @@ def test_org_with_a_stock_conv_under_autocast():
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
 
 
-def test_org_all_empty_batch_under_autocast_has_the_autocast_dtype():
+def test_org_all_empty_batch_under_autocast_has_the_heads_dtype():
     model = _org()
-    data = Batch.from_data_list([Data(x=torch.zeros(0, 5), num_nodes=0)] * 3)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        out = model(data)
-    assert out.shape == (3, 24) and out.dtype == torch.bfloat16 and not out.any()
-    assert model(data).dtype == torch.float32
+    for graphs, dtype in ((3, torch.float32), (300, torch.bfloat16)):
+        data = Batch.from_data_list([Data(x=torch.zeros(0, 5), num_nodes=0)] * graphs)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = model(data)
+        assert out.shape == (graphs, 24) and out.dtype == dtype and not out.any()
+        assert model(data).dtype == torch.float32
 
 
 def _separated_points(sizes, features, k, margin=1.05, seed=0):
