@@ -15,31 +15,6 @@ ActSpec = Union[str, None, Callable[..., torch.nn.Module]]
 #: Default keyword arguments per activation name; LeakyReLU(0.2) as in the paper's code.
 DEFAULT_ACT_KWARGS = {"leaky_relu": {"negative_slope": 0.2}}
 
-#: Under CPU autocast, a :class:`LinearBlock` with fewer input rows than this runs in
-#: float32: casting its float32 weight to bf16 (and the weight's gradient back) costs
-#: more than the low-precision matmul saves (e.g. the ORG head on one row per image).
-MIN_LOW_PRECISION_ROWS = 256
-
-
-def low_precision_pays(x: Tensor) -> bool:
-    """Whether a layer on the rows of ``x`` should follow an active autocast: always
-    on accelerators, on the CPU from :data:`MIN_LOW_PRECISION_ROWS` rows up."""
-    return low_precision_rows(x.size(0), x.device)
-
-
-def low_precision_rows(rows: int, device: torch.device) -> bool:
-    """:func:`low_precision_pays` for ``rows`` rows on ``device``."""
-    if not torch.is_autocast_enabled(device.type):
-        return False
-    return device.type != "cpu" or rows >= MIN_LOW_PRECISION_ROWS
-
-
-def block_dtype(rows: int, device: torch.device, dtype: torch.dtype) -> torch.dtype:
-    """The output dtype of a :class:`LinearBlock` on ``rows`` rows of ``dtype``."""
-    if low_precision_rows(rows, device):
-        return torch.get_autocast_dtype(device.type)
-    return torch.float32 if torch.is_autocast_enabled(device.type) else dtype
-
 
 def make_norm(norm: NormSpec, channels: int, **kwargs: Any) -> Optional[torch.nn.Module]:
     """A row-wise normalisation layer for ``[num_rows, channels]`` inputs.
@@ -94,10 +69,6 @@ class LinearBlock(torch.nn.Module):
         act (str, optional): activation name. (default: ``"leaky_relu"``, slope 0.2)
         act_kwargs (dict, optional): activation arguments.
 
-    Under CPU autocast a block of fewer than :data:`MIN_LOW_PRECISION_ROWS` rows
-    runs in float32 (the weight cast would cost more than it saves) and returns
-    float32; otherwise it follows autocast.
-
     Shapes:
         - **input:** :math:`(N, F_{in})`
         - **output:** :math:`(N, F_{out})`
@@ -119,12 +90,6 @@ class LinearBlock(torch.nn.Module):
             self.norm.reset_parameters()
 
     def forward(self, x: Tensor) -> Tensor:
-        if torch.is_autocast_enabled(x.device.type) and not low_precision_pays(x):
-            with torch.autocast(x.device.type, enabled=False):
-                return self._forward(x.float())
-        return self._forward(x)
-
-    def _forward(self, x: Tensor) -> Tensor:
         x = self.lin(x)
         if self.norm is not None:
             x = self.norm(x)

@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 from torch_geometric.data import Data
 
-from .blocks import ActSpec, NormSpec, LinearBlock, block_dtype
+from .blocks import ActSpec, NormSpec, LinearBlock
 from .conv import ObjectRelationConv
 from .encoder import DetectionEncoder
 from .knn import knn_table
@@ -153,8 +153,9 @@ class ObjectRelationGraph(torch.nn.Module):
             batch = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
         if num_graphs is None:
             num_graphs = int(batch.max()) + 1 if batch.numel() else 1
-        if x.size(0) == 0:  # the dtype the head would give
-            dtype = block_dtype(num_graphs, x.device, x.dtype)
+        if x.size(0) == 0:  # the dtype the head would give (autocast's, if on)
+            dtype = (torch.get_autocast_dtype(x.device.type)
+                     if torch.is_autocast_enabled(x.device.type) else x.dtype)
             return x.new_zeros(num_graphs, self.out_channels, dtype=dtype)
         h = self.node_features(x, batch)
         if h.dtype in (torch.float16, torch.bfloat16):

@@ -191,9 +191,7 @@ def test_org_training_step_under_autocast(device, dtype, dynamic):
     with torch.autocast(device, dtype=dtype):
         out = model(data)
         loss = (out.float() * _weights(out)).sum()
-    # the head sees one row per graph: in float32 on the CPU (see LinearBlock)
-    head_dtype = torch.float32 if device == "cpu" else dtype
-    assert out.dtype == head_dtype and out.shape == (len(SIZES), 24)
+    assert out.dtype == dtype and out.shape == (len(SIZES), 24)
     assert torch.isfinite(loss)
     assert (out[torch.tensor([n == 0 for n in SIZES], device=device)] == 0).all()
     loss.backward()
@@ -224,7 +222,7 @@ def test_org_training_step_under_autocast(device, dtype, dynamic):
         with torch.autocast(device, dtype=dtype):
             low = model(data)
         full = ref(data)
-    assert low.dtype == head_dtype and full.dtype == torch.float32
+    assert low.dtype == dtype and full.dtype == torch.float32
     assert not torch.equal(low.float(), full)
     assert rel_err(low, full) < 5e-2
 
@@ -243,7 +241,7 @@ def test_org_on_a_large_batch_under_autocast():
     ref = copy.deepcopy(model)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = model(data)
-    assert out.dtype == torch.bfloat16  # 280 rows: the head runs in bf16 too
+    assert out.dtype == torch.bfloat16
     full = ref(data)
     assert rel_err(out, full) < 3e-2
     w = torch.randn(out.shape)
@@ -253,23 +251,6 @@ def test_org_on_a_large_batch_under_autocast():
     full_grad = torch.cat([q.grad.flatten() for q in ref.parameters()])
     assert torch.isfinite(low_grad).all()
     assert torch.nn.functional.cosine_similarity(low_grad, full_grad, dim=0) > 0.98
-
-
-def test_linear_block_runs_few_rows_in_float32_on_the_cpu():
-    from org_pyg.nn import LinearBlock
-    from org_pyg.nn.blocks import MIN_LOW_PRECISION_ROWS, block_dtype
-
-    block = LinearBlock(16, 8)
-    few, many = torch.randn(MIN_LOW_PRECISION_ROWS - 1, 16), torch.randn(MIN_LOW_PRECISION_ROWS, 16)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        assert block(few).dtype == torch.float32
-        assert block(many).dtype == torch.bfloat16
-        assert block_dtype(len(few), few.device, few.dtype) == torch.float32
-        assert block_dtype(len(many), many.device, many.dtype) == torch.bfloat16
-    with torch.autocast("cpu", dtype=torch.bfloat16):  # float32 means exactly float32
-        got = block(few)
-    torch.testing.assert_close(got, block(few))
-    assert block_dtype(3, few.device, torch.float64) == torch.float64  # no autocast
 
 
 def test_packed_max_equals_the_generic_max():
@@ -316,14 +297,13 @@ def test_org_with_a_stock_conv_under_autocast():
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
 
 
-def test_org_all_empty_batch_under_autocast_has_the_heads_dtype():
+def test_org_all_empty_batch_under_autocast_has_the_autocast_dtype():
     model = _org()
-    for graphs, dtype in ((3, torch.float32), (300, torch.bfloat16)):
-        data = Batch.from_data_list([Data(x=torch.zeros(0, 5), num_nodes=0)] * graphs)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            out = model(data)
-        assert out.shape == (graphs, 24) and out.dtype == dtype and not out.any()
-        assert model(data).dtype == torch.float32
+    data = Batch.from_data_list([Data(x=torch.zeros(0, 5), num_nodes=0)] * 3)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(data)
+    assert out.shape == (3, 24) and out.dtype == torch.bfloat16 and not out.any()
+    assert model(data).dtype == torch.float32
 
 
 def _separated_points(sizes, features, k, margin=1.05, seed=0):
