@@ -15,6 +15,12 @@ for backward, the matmul GFLOP of a training step and the achieved GFLOP/s besid
 machine's own matmul rate; and the kNN graph alone with each backend at several
 feature widths, the measurement behind ``knn_graph(backend="auto")``.
 
+A second pair of tables runs the same steps under mixed precision
+(``torch.autocast("cpu", dtype=torch.bfloat16)``): ``org_pyg`` and ``stock PyG`` in
+float32 and in bf16, measured interleaved (A, B, C, A, B, C, ...) so that the ratios
+compare the same moments of a shared machine, with the 1024³ matmul rate in both
+dtypes measured the same way.
+
 Usage::
 
     python benchmarks/layer_speed.py                      # print the tables
@@ -24,7 +30,9 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import statistics
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, List
@@ -182,6 +190,139 @@ def matmul_gflops(size: int = 1024, reps: int = 10) -> float:
     return 2 * size ** 3 / (_median_ms(lambda: a @ b, reps) / 1e3) / 1e9
 
 
+# --------------------------------------------------------------------------- mixed precision
+AMP_DTYPE = torch.bfloat16
+PRECISIONS = {"float32": None, "bf16": AMP_DTYPE}
+
+
+def interleaved_ms(fns: Dict[str, Callable[[], object]], reps: int,
+                   warmup: int = 2) -> Dict[str, float]:
+    """Median milliseconds of each function, timed in turns (A, B, C, C, B, A, ...)
+    so that every one sees the same drift of a shared machine."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: Dict[str, List[float]] = {name: [] for name in fns}
+    order = list(fns)
+    for rep in range(reps):
+        for name in (order if rep % 2 == 0 else order[::-1]):
+            t0 = time.perf_counter()
+            fns[name]()
+            times[name].append(time.perf_counter() - t0)
+    return {name: 1e3 * statistics.median(t) for name, t in times.items()}
+
+
+def matmul_rates(size: int = 1024, reps: int = 10) -> Dict[str, float]:
+    """GFLOP/s of a ``size``³ matmul in float32 and in bf16, measured interleaved."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    a16, b16 = a.to(AMP_DTYPE), b.to(AMP_DTYPE)
+    ms = interleaved_ms({"float32": lambda: a @ b, "bf16": lambda: a16 @ b16}, reps)
+    return {name: 2 * size ** 3 / (t / 1e3) / 1e9 for name, t in ms.items()}
+
+
+def _cast(dtype):
+    return torch.autocast("cpu", dtype=dtype or AMP_DTYPE, enabled=dtype is not None)
+
+
+def measure_interleaved(variants: Dict[str, tuple], data: Batch, reps: int
+                        ) -> Dict[str, Measurement]:
+    """``variants``: name → (model, autocast dtype or None). Forward passes are timed
+    in turns, then training steps in turns."""
+    args = (data.x, data.batch, data.num_graphs)
+
+    def forward(model, dtype):
+        def run():
+            model.eval()
+            with torch.no_grad(), _cast(dtype):
+                model(*args)
+        return run
+
+    def train_step(model, dtype):
+        def run():
+            model.train()
+            model.zero_grad(set_to_none=True)
+            with _cast(dtype):
+                out = model(*args)
+            out.float().sum().backward()
+        return run
+
+    fwd = interleaved_ms({k: forward(*v) for k, v in variants.items()}, reps)
+    train = interleaved_ms({k: train_step(*v) for k, v in variants.items()}, reps)
+    out = {}
+    for name, (model, dtype) in variants.items():
+        model.train()
+        counter = FlopCounterMode(display=False)
+        with counter:
+            train_step(model, dtype)()
+        with _cast(dtype):
+            saved = _saved_mb(model, args)
+        out[name] = Measurement(fwd[name], train[name], saved, counter.get_total_flops() / 1e9)
+    return out
+
+
+@dataclass
+class AmpRow:
+    sizes: str
+    n: int
+    nodes: int
+    module: Dict[str, Measurement]
+    layers: Dict[str, Measurement]
+
+
+def run_amp(sizes: List[int], num_graphs: int, reps: int) -> List[AmpRow]:
+    rows = []
+    for uniform in (False, True):
+        for n in sizes:
+            data = make_batch(num_graphs, n, seed=n, uniform=uniform)
+            torch.manual_seed(0)
+            org, stock = ObjectRelationGraph(channels=CHANNELS), StockORG(knn_backend="torch")
+            parts = {}
+            for part, wrap in (("module", lambda m: m), ("layers", RelationLayers)):
+                variants = {}
+                for precision, dtype in PRECISIONS.items():
+                    variants[f"org_pyg {precision}"] = (wrap(org), dtype)
+                    variants[f"stock PyG {precision}"] = (wrap(stock), dtype)
+                parts[part] = measure_interleaved(variants, data, reps)
+            rows.append(AmpRow("uniform" if uniform else "variable", n, data.num_nodes,
+                               parts["module"], parts["layers"]))
+    return rows
+
+
+def _amp_table(rows: List[AmpRow], part: str, rates: Dict[str, float]) -> List[str]:
+    lines = ["| sizes | N | nodes | model | forward ms | fwd+bwd ms | forward: stock "
+             "float32 / this | fwd+bwd: stock float32 / this | fwd+bwd: org_pyg float32 / "
+             "this | saved MB | GFLOP/s | % of the dtype's matmul rate |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        results = getattr(row, part)
+        stock, own = results["stock PyG float32"], results["org_pyg float32"]
+        for name, m in results.items():
+            rate = rates[name.rsplit(" ", 1)[1]]
+            lines.append(
+                f"| {row.sizes} | {row.n} | {row.nodes} | {name} | {m.forward_ms:.2f} | "
+                f"{m.train_ms:.2f} | {stock.forward_ms / m.forward_ms:.2f}× | "
+                f"{stock.train_ms / m.train_ms:.2f}× | {own.train_ms / m.train_ms:.2f}× | "
+                f"{m.saved_mb:.1f} | {m.gflops:.0f} | {100 * m.gflops / rate:.0f} % |")
+    return lines
+
+
+def format_amp_table(rows: List[AmpRow], num_graphs: int, rates: Dict[str, float]) -> str:
+    lines = ["### Mixed precision (bf16 autocast)", "",
+             f"The same B = {num_graphs} graphs, widths {CHANNELS}, k = 5; `bf16` runs "
+             "the forward pass under `torch.autocast(\"cpu\", dtype=torch.bfloat16)` "
+             "(forward: eval mode, no grad, also under autocast; fwd+bwd: a training "
+             "step, backward outside autocast). The four variants of a row group are timed "
+             "in turns, so their ratios compare the same moments of the machine. "
+             f"1024³ matmul, measured the same way: {rates['float32']:.0f} GFLOP/s in "
+             f"float32, {rates['bf16']:.0f} GFLOP/s in bf16; the last column sets a "
+             "variant's GFLOP/s against the rate of its own dtype.", "",
+             "The whole module:", ""]
+    lines += _amp_table(rows, "module", rates)
+    lines += ["", "The encoder and the four relation layers only, with their kNN graphs:", ""]
+    lines += _amp_table(rows, "layers", rates)
+    return "\n".join(lines)
+
+
 def run(sizes: List[int], num_graphs: int, reps: int) -> List[Row]:
     rows = []
     for uniform in (False, True):
@@ -263,11 +404,17 @@ def main(argv=None) -> int:
     parser.add_argument("--graphs", type=int, default=64, help="graphs per batch B")
     parser.add_argument("--reps", type=int, default=20, help="timed repetitions")
     parser.add_argument("--write", type=Path, help="Markdown file to update")
+    parser.add_argument("--no-amp", action="store_true",
+                        help="skip the mixed-precision (bf16 autocast) tables")
     args = parser.parse_args(argv)
 
     peak = matmul_gflops()
     rows = run(args.sizes, args.graphs, args.reps)
     table = format_table(rows, args.graphs, peak)
+    if not args.no_amp:
+        rates = matmul_rates()
+        table += "\n\n" + format_amp_table(run_amp(args.sizes, args.graphs, args.reps),
+                                              args.graphs, rates)
     print(table)
     if args.write:
         argv_text = " ".join(sys.argv[1:] if argv is None else argv)
