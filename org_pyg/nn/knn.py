@@ -36,7 +36,7 @@ _CLUSTER_MAX_FEATURES = 32
 # On CPU, a k-d tree per graph (scipy's cKDTree) beats the batched matmul for points
 # with few features once the largest graph is large enough: (max features, min nodes)
 # pairs, from the crossover measured by benchmarks/knn_scale.py (docs/benchmarks.md).
-_TREE_MIN_NODES = ((3, 256), (8, 512), (16, 2048))
+_TREE_MIN_NODES = ((3, 256), (8, 256), (16, 1024))
 
 # Upper bound on elements of one distance block; larger problems are split into
 # chunks of query rows so memory stays bounded (~256 MB in float32).
@@ -317,62 +317,28 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
         yd, local_y = xd, torch.arange(m, device=device) - ptr_x[batch_y]
     else:
         yd, _, _, local_y = _pad(y.to(work), batch_y, num_graphs)
-    if not cosine:
-        # Any shift is exact in the bound below (it is measured on the shifted
-        # values); the mean makes the shifted values as small as they get.
-        shift = xd.sum(1, keepdim=True) / nx.clamp(min=1)[:, None, None]
-        xd.sub_(shift)
-        if not same:
-            yd.sub_(shift)
-    n_max_x, n_max_y, num_features = xd.size(1), yd.size(1), xd.size(2)
-    x_valid = torch.arange(n_max_x, device=device) < nx[:, None]  # [B, nx]
-    xx = (xd * xd).sum(-1)
-    r2 = xx.masked_fill(~x_valid, 0.0).amax(1)  # largest |x_j|^2 per graph
-    # Padding columns get |x|^2 = inf, so their distances are inf without a mask pass.
-    xx.masked_fill_(~x_valid, float("inf"))
-    yy_all = xx if same else (yd * yd).sum(-1)
+    n_max_x = xd.size(1)
+    x_pad = torch.arange(n_max_x, device=device) >= nx[:, None]  # [B, nx]
 
     width = min(k, n_max_x)
     others = n_max_x - 1 if same else n_max_x  # most neighbours a row can pick
     want = min(k - 1 if self_mode else k, others)  # besides the node itself
+    ranked = None
     if want > 0:
-        # One candidate more than needed: its gap to the last one is the certificate.
-        num_cand = min(want + 1, others)
-        chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))
-        parts = []
-        # Without padding rows (one graph, or graphs of one size) the blocks' rows
-        # are the queries in order; otherwise only the real queries' rows are
-        # gathered and ranked, not the padding's.
-        unpadded = num_graphs * n_max_y == m
-        for start in range(0, n_max_y, chunk):
-            stop = min(start + chunk, n_max_y)
-            if unpadded and (num_graphs == 1 or stop - start == n_max_y):
-                rows = slice(start, stop) if num_graphs == 1 else None
-                b = loc = None
-            elif stop - start == n_max_y:
-                rows, b, loc = None, batch_y, local_y  # all queries
-            else:
-                rows = ((local_y >= start) & (local_y < stop)).nonzero().view(-1)
-                b, loc = batch_y[rows], local_y[rows] - start
-            yb = yd[:, start:stop]
-            dist = torch.baddbmm(xx[:, None, :] + yy_all[:, start:stop, None],
-                                 yb, xd.transpose(1, 2), alpha=-2.0)
-            if same:  # the node itself is handled apart from the others
-                torch.diagonal(dist, offset=start, dim1=1, dim2=2).fill_(float("inf"))
-            dist = dist.view(-1, n_max_x) if b is None else dist[b, loc]
-            parts.append((rows, _smallest_k_raw(dist.clamp_(min=0.0), num_cand)))
-        if len(parts) == 1:
-            raw = parts[0][1]
-        else:
-            raw = tuple(torch.empty((m, num_cand), dtype=t.dtype, device=device)
-                        for t in parts[0][1])
-            for rows, block in parts:
-                for out, t in zip(raw, block):
-                    out[rows] = t
-        cand, fin, val = _decode(raw)
-        index, mask = _certify(x, y, cand, fin, val, yy_all[batch_y, local_y], r2, nx,
-                               ptr_x, batch_y, local_y if same else None, want,
-                               num_features, work)
+        # First as given; when the certificate leaves many rows in doubt (points far
+        # from the origin: the rounding error grows with |x|^2), once more with each
+        # graph's mean subtracted. Any shift is sound for the bound, which is
+        # measured on the values the matmul sees; the mean makes them smallest.
+        ctx = (x, y, xd, yd, x_pad, nx, ptr_x, batch_y, local_y, num_graphs, m, same,
+               want, others, work)
+        ranked = _rank(*ctx, max_doubt=None if cosine else 4 + m // 32)
+        if ranked is None:
+            shift = xd.sum(1, keepdim=True) / nx.clamp(min=1)[:, None, None]
+            xd.sub_(shift)
+            if not same:
+                yd.sub_(shift)
+            ranked = _rank(*ctx, max_doubt=None)
+        index, mask = ranked
     else:
         index = torch.zeros(m, 0, dtype=torch.long, device=device)
         mask = torch.zeros(m, 0, dtype=torch.bool, device=device)
@@ -386,53 +352,112 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
     return NeighborTable(_pad_rows(index, mask, same), mask)
 
 
+def _rank(x: Tensor, y: Tensor, xd: Tensor, yd: Tensor, x_pad: Tensor, nx: Tensor,
+          ptr_x: Tensor, batch_y: Tensor, local_y: Tensor, num_graphs: int, m: int,
+          same: bool, want: int, others: int, work: torch.dtype,
+          max_doubt: Optional[int]) -> Optional[tuple[Tensor, Tensor]]:
+    """Matmul candidates for the padded ``xd``/``yd`` and their certificate (see
+    :func:`_certify`); None when more than ``max_doubt`` rows are in doubt."""
+    device = xd.device
+    n_max_x, n_max_y, num_features = xd.size(1), yd.size(1), xd.size(2)
+    xx = (xd * xd).sum(-1)
+    r2 = xx.masked_fill(x_pad, 0.0).amax(1)  # largest |x_j|^2 per graph
+    # Padding columns get |x|^2 = inf, so their distances are inf without a mask pass.
+    xx.masked_fill_(x_pad, float("inf"))
+    yy_all = xx if same else (yd * yd).sum(-1)
+    # One candidate more than needed: its gap to the last one is the certificate.
+    num_cand = min(want + 1, others)
+    chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))
+    parts = []
+    # Without padding rows (one graph, or graphs of one size) the blocks' rows are
+    # the queries in order; otherwise only the real queries' rows are gathered and
+    # ranked, not the padding's.
+    unpadded = num_graphs * n_max_y == m
+    for start in range(0, n_max_y, chunk):
+        stop = min(start + chunk, n_max_y)
+        if unpadded and (num_graphs == 1 or stop - start == n_max_y):
+            rows = slice(start, stop) if num_graphs == 1 else None
+            b = loc = None
+        elif stop - start == n_max_y:
+            rows, b, loc = None, batch_y, local_y  # all queries
+        else:
+            rows = ((local_y >= start) & (local_y < stop)).nonzero().view(-1)
+            b, loc = batch_y[rows], local_y[rows] - start
+        yb = yd[:, start:stop]
+        dist = torch.baddbmm(xx[:, None, :] + yy_all[:, start:stop, None],
+                             yb, xd.transpose(1, 2), alpha=-2.0)
+        if same:  # the node itself is handled apart from the others
+            torch.diagonal(dist, offset=start, dim1=1, dim2=2).fill_(float("inf"))
+        dist = dist.view(-1, n_max_x) if b is None else dist[b, loc]
+        parts.append((rows, _smallest_k_raw(dist.clamp_(min=0.0), num_cand)))
+    if len(parts) == 1:
+        raw = parts[0][1]
+    else:
+        raw = tuple(torch.empty((m, num_cand), dtype=t.dtype, device=device)
+                    for t in parts[0][1])
+        for rows, block in parts:
+            for out, t in zip(raw, block):
+                out[rows] = t
+    cand, fin, val = _decode(raw)
+    return _certify(x, y, cand, fin, val, yy_all[batch_y, local_y], r2, nx, ptr_x,
+                    batch_y, local_y if same else None, want, num_features, work,
+                    max_doubt)
+
+
 def _certify(x: Tensor, y: Tensor, cand: Tensor, fin: Tensor, val: Tensor, yy: Tensor,
              r2: Tensor, nx: Tensor, ptr_x: Tensor, batch_y: Tensor,
              self_local: Optional[Tensor], want: int, num_features: int,
-             work: torch.dtype) -> tuple[Tensor, Tensor]:
+             work: torch.dtype, max_doubt: Optional[int] = None
+             ) -> Optional[tuple[Tensor, Tensor]]:
     r"""The exact ``want`` nearest columns of each query from its matmul candidates.
 
     ``cand``/``fin``/``val`` ``[M, C]`` (``C <= want + 1``) are candidate columns
     local to the query's graph, their validity and matmul distances, ordered by
     (distance, index); ``yy`` is :math:`|y_i|^2` and ``r2`` the graph's largest
     :math:`|x_j|^2`, both of the shifted values in the work dtype (unit roundoff
-    :math:`u`). Rounding the shift, the squared norms, the dot product over
-    :math:`F` features and the final sum moves every matmul distance of row
-    :math:`i` by at most :math:`(2F + 8)\,u\,(|y_i|^2 + \max_j |x_j|^2)`; ``err`` is
-    twice that. The first ``want`` candidates are then the exact set when the next
-    one is more than ``2 err`` farther, or when there is no other point. Rows left in
-    doubt are ranked by exact float64 differences over their whole graph, ties going
-    to the lower index; ``self_local`` excludes each query's own column.
+    :math:`u`). With :math:`S = |x_j|^2 + |y_i|^2`, rounding the shift moves a
+    squared distance by at most :math:`4uS`, the squared norms and the dot product
+    over :math:`F` features (any summation order) by :math:`FuS` each, and the two
+    final additions by :math:`3uS`; so every matmul distance of row :math:`i` is
+    within ``err`` :math:`= (2F + 8)\,u\,(|y_i|^2 + \max_j |x_j|^2)` of the true one
+    (the terms in :math:`u^2` are covered by rounding 7 up to 8). The first ``want``
+    candidates are then the exact set when the next one is more than ``2 err``
+    farther, or when there is no other point. Rows left in doubt are ranked by exact
+    float64 differences over their whole graph, ties going to the lower index;
+    ``self_local`` excludes each query's own column.
     """
     unit = 2.0 ** -24 if work == torch.float32 else 2.0 ** -53
-    err = (4.0 * (num_features + 4) * unit) * (yy + r2[batch_y])
-    avail = nx[batch_y] - int(self_local is not None)  # points the row may pick
-    ok = avail <= want
-    if cand.size(1) > want:
-        ok |= (val[:, want] - val[:, want - 1]) > 2.0 * err
     offset = ptr_x[batch_y][:, None]
     index = cand[:, :want] + offset
     mask = fin[:, :want]
-    scan = (~ok).nonzero().view(-1)
+    if cand.size(1) == want:  # every row holds all its graph's points
+        return index, mask
+    # in doubt: a next candidate exists and is at most 2 err farther (NaN: none either)
+    gap = val[:, want] - val[:, want - 1]
+    doubt = (gap <= (2.0 * (2.0 * num_features + 8.0) * unit) * (yy + r2[batch_y])) \
+        & fin[:, want]
+    scan = doubt.nonzero().view(-1)
     if scan.numel() == 0:
         return index, mask
+    if max_doubt is not None and scan.numel() > max_doubt:
+        return None
 
     mask = mask.clone()
-    num_features = x.size(1)
     n_max = int(nx.max())
-    step = max(1, (_MAX_BLOCK // 8) // max(1, n_max * num_features))
+    step = max(1, (_MAX_BLOCK // 8) // max(1, n_max * x.size(1)))
     cols = torch.arange(n_max, device=x.device)
     for start in range(0, scan.numel(), step):
         rows = scan[start:start + step]
-        count = nx[batch_y[rows]][:, None]
-        valid = cols < count
-        ref = (ptr_x[batch_y[rows]][:, None] + cols).clamp_(max=x.size(0) - 1)
+        base = offset[rows]  # [R, 1]: first node of each row's graph
+        ref = (base + cols).clamp_(max=x.size(0) - 1)
         diff = x[ref].double() - y[rows].double()[:, None, :]
-        dist = (diff * diff).sum(-1).masked_fill_(~valid, float("inf"))
+        dist = (diff * diff).sum(-1)
+        # padding columns, and the node itself in a kNN graph, are never picked
+        far = cols >= (nx[batch_y[rows]][:, None])
         if self_local is not None:
-            dist.masked_fill_(cols == self_local[rows][:, None], float("inf"))
-        dist, col = torch.sort(dist, dim=1, stable=True)  # ties -> lower index
-        index[rows] = col[:, :want] + ptr_x[batch_y[rows]][:, None]
+            far |= cols == self_local[rows][:, None]
+        dist, col = torch.sort(dist.masked_fill_(far, float("inf")), dim=1, stable=True)
+        index[rows] = col[:, :want] + base  # ties -> lower index (stable sort)
         mask[rows] = torch.isfinite(dist[:, :want])
     return index, mask
 

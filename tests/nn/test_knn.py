@@ -171,3 +171,73 @@ def test_auto_backend_choice(monkeypatch):
     assert knn_module._resolve_backend("auto", torch.device("cuda"), 5, False) == "torch"
     monkeypatch.setattr(_optional, "WITH_TORCH_CLUSTER", False)
     assert knn_module._resolve_backend("auto", cpu, 5, False) == "torch"
+
+
+def test_auto_takes_the_tree_for_large_low_dimensional_graphs():
+    knn_module = __import__("importlib").import_module("org_pyg.nn.knn")
+    cpu = torch.device("cpu")
+    resolve = knn_module._resolve_backend
+    for max_features, min_nodes in knn_module._TREE_MIN_NODES:
+        big = torch.zeros(min_nodes, dtype=torch.long)
+        small = torch.arange(4).repeat_interleave(min_nodes // 4 + 1)  # many, each below
+        assert resolve("auto", cpu, max_features, False, big) == "scipy"
+        assert resolve("auto", cpu, max_features, True, big) == "scipy"  # cosine too
+        assert resolve("auto", cpu, max_features, False, big[1:]) != "scipy"
+        assert resolve("auto", cpu, max_features, False, small) != "scipy"
+        assert resolve("auto", torch.device("cuda"), max_features, False, big) == "torch"
+    widest = knn_module._TREE_MIN_NODES[-1][0]
+    assert resolve("auto", cpu, widest + 1, False, torch.zeros(10 ** 5, dtype=torch.long)) \
+        == "torch"
+    # what knn_graph runs: the same edges either way
+    torch.manual_seed(5)
+    x = torch.rand(300, 3)
+    assert torch.equal(knn_graph(x, 4), knn_graph(x, 4, backend="scipy"))
+
+
+def _sets(table):
+    return [set(r[m].tolist()) for r, m in zip(table.index, table.mask)]
+
+
+@pytest.mark.parametrize("loop", [True, False])
+@pytest.mark.parametrize("k", [1, 3, 5, 12])
+def test_scipy_backend_equals_torch(device, loop, k):
+    torch.manual_seed(k)
+    batch = _batch(SIZES, device)
+    x = torch.randn(batch.numel(), 3, device=device)
+    a = knn_table(x, None, k, batch, loop=loop, backend="torch", batch_size=len(SIZES))
+    b = knn_table(x, None, k, batch, loop=loop, backend="scipy", batch_size=len(SIZES))
+    assert b.index.device == x.device
+    assert a.index.shape == b.index.shape and torch.equal(a.mask, b.mask)
+    assert _sets(a) == _sets(b)
+    assert torch.equal(a.index[:, :1], b.index[:, :1])  # nearest (or the node) first
+    for flow in ("source_to_target", "target_to_source"):
+        ea = knn_graph(x, k, batch, loop=loop, flow=flow, backend="torch")
+        eb = knn_graph(x, k, batch, loop=loop, flow=flow, backend="scipy")
+        assert pairs_of(ea.cpu(), 1) == pairs_of(eb.cpu(), 1)
+
+
+def test_scipy_backend_bipartite_and_cosine():
+    torch.manual_seed(2)
+    batch_x, batch_y = _batch([4, 0, 7, 2]), _batch([3, 2, 0, 4])
+    x, y = torch.randn(13, 3), torch.randn(9, 3)
+    a = knn(x, y, 3, batch_x, batch_y, backend="scipy")
+    assert pairs_of(a, 0) == brute_force_knn(x, y, 3, batch_x, batch_y)
+    assert not (a[0] == 3).any() and not (a[0] == 4).any()  # graph 1 has no points in x
+    x = torch.tensor([[1.0, 0.0], [10.0, 1.0], [0.0, 1.0], [0.1, 0.0]])
+    assert pairs_of(knn_graph(x, 1, cosine=True, backend="scipy"), 1) >= {(0, 3), (3, 0)}
+
+
+def test_scipy_backend_ties_broken_by_index():
+    x = torch.zeros(6, 3)
+    for loop, want in ((False, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2], [0, 1, 2],
+                                [0, 1, 2]]),
+                       (True, [[0, 1, 2], [1, 0, 2], [2, 0, 1], [3, 0, 1], [4, 0, 1],
+                               [5, 0, 1]])):
+        assert knn_table(x, None, 3, loop=loop, backend="scipy").index.tolist() == want
+    # a grid: the k-th neighbour ties with others; both backends take the lower indices
+    g = torch.arange(6.0)
+    grid = torch.cartesian_prod(g, g, g)
+    for k in (4, 7, 10):
+        a = knn_table(grid, None, k, loop=False, backend="torch")
+        b = knn_table(grid, None, k, loop=False, backend="scipy")
+        assert _sets(a) == _sets(b)

@@ -57,8 +57,8 @@ def _wrong_rows(got, want):
     return [q for q, (a, b) in enumerate(zip(got, want)) if not torch.equal(a, b)]
 
 
-def _check_graph(x, batch, k, loop):
-    table = knn_table(x, None, k, batch, loop=loop, backend="torch")
+def _check_graph(x, batch, k, loop, backend="torch"):
+    table = knn_table(x, None, k, batch, loop=loop, backend=backend)
     want = _true_distances(x, x, k, batch, batch, exclude_self=not loop)
     assert _wrong_rows(_table_distances(table, x, x), want) == []
     if loop:  # the node itself, first, in every row
@@ -78,6 +78,21 @@ def test_knn_graph_exact_far_from_origin(device, offset, dtype, loop):
     batch = _batch(SIZES, device)
     x = _points(batch.numel(), 3, offset, dtype, seed=int(offset) % 97, device=device)
     _check_graph(x, batch, 5, loop)
+
+
+@pytest.mark.parametrize("offset", OFFSETS)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.int64], ids=str)
+@pytest.mark.parametrize("loop", [True, False])
+def test_tree_backend_exact_far_from_origin(offset, dtype, loop):
+    batch = _batch(SIZES)
+    x = _points(batch.numel(), 3, offset, dtype, seed=int(offset) % 89)
+    table = _check_graph(x, batch, 5, loop, backend="scipy")
+    assert torch.equal(table.mask, knn_table(x, None, 5, batch, loop=loop).mask)
+    y = _points(50, 3, offset, dtype, seed=3)
+    batch_y = _batch([10, 0, 5, 5, 20, 0, 10])
+    got = knn_table(x, y, 4, batch, batch_y, backend="scipy")
+    want = _true_distances(x, y, 4, batch, batch_y, exclude_self=False)
+    assert _wrong_rows(_table_distances(got, x, y), want) == []
 
 
 @pytest.mark.parametrize("offset", OFFSETS)
