@@ -408,5 +408,8 @@ def build_optimizer(cfg: TrainConfig, model: torch.nn.Module,
     o = cfg.optim
     groups = param_groups(model, criterion, backbone_lr=o.backbone_lr, lr=o.lr,
                           weight_decay=o.weight_decay)
-    opt = torch.optim.Adam(groups, lr=o.lr, betas=tuple(o.betas), eps=o.eps)
+    devices = {p.device.type for g in groups for p in g["params"]}
+    fused = o.fused and devices <= {"cpu", "cuda"}
+    opt = torch.optim.Adam(groups, lr=o.lr, betas=tuple(o.betas), eps=o.eps,
+                           **({"fused": True} if fused else {"foreach": False}))
     return opt, StepSchedule(opt, o.milestones, o.lr_gamma, o.decay_groups)

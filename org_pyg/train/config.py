@@ -151,6 +151,8 @@ class OptimConfig:
                                                    "(backbone | head | loss); the paper keeps "
                                                    "the backbone's lr constant")
     grad_clip: Optional[float] = _f(None, "clip the gradient norm to this value; null = off")
+    fused: bool = _f(True, "torch's fused Adam kernel on CPU / CUDA (the same update, several "
+                           "times faster per step than the per-tensor loop)")
 
 
 @dataclass

@@ -110,3 +110,21 @@ def test_photometric_augmentation_reaches_training_images_only(scene, tmp_path):
     for bad in ("augment.blur=-1", "augment.noise=2"):
         with pytest.raises(ConfigError, match=bad.split("=")[0]):
             tiny_config(scene, tmp_path / "run", overrides=[bad])
+
+
+def test_fused_adam_takes_the_same_step_as_the_loop(scene, tmp_path):
+    from org_pyg.train.builders import build_criterion, build_optimizer
+
+    params = {}
+    for fused in (True, False):
+        cfg = tiny_config(scene, tmp_path / "run", "orgonly", [f"optim.fused={fused}"])
+        torch.manual_seed(0)
+        model = build_model_from_config(cfg)
+        criterion = build_criterion(cfg)
+        opt, _ = build_optimizer(cfg, model, criterion)
+        assert bool(opt.defaults.get("fused")) is fused
+        for p in list(model.parameters()) + list(criterion.parameters()):
+            p.grad = torch.ones_like(p)
+        opt.step()
+        params[fused] = torch.cat([p.detach().flatten() for p in model.parameters()])
+    assert torch.allclose(params[True], params[False], atol=1e-6)
