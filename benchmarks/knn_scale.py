@@ -6,7 +6,8 @@ Three tables:
   ORG layers' call), F in {5, 16, 64, 256}. ``knn_table(backend="auto")`` against
   the previous ranking (plain float32 ``|x|^2 + |y|^2 - 2 x.y``, kept below as
   ``previous_knn_table``), timed interleaved (previous, current, previous, ...);
-  the ratio is the median of the per-pair ratios current / previous.
+  the ratio is the median of the per-pair ratios current / previous, beside the
+  same ratio of the previous ranking against itself (the measurement's noise).
 * **(b) growth**: one graph of N points uniform in the unit cube (3-D), k = 16:
   ``knn_graph(backend="auto")`` against ``scipy.spatial.cKDTree`` (build + query of
   k + 1, as the graph excludes the node itself), torch-cluster when importable and
@@ -155,7 +156,11 @@ def org_rows(reps: int) -> List[dict]:
         x, batch = org_batch(features, seed=features)
         old, new, ratio = interleaved(lambda: previous_knn_table(x, 5, batch),
                                       lambda: knn_table(x, None, 5, batch, loop=True), reps)
-        rows.append(dict(F=features, nodes=x.size(0), old=old, new=new, ratio=ratio))
+        # the same function against itself: how far the ratio moves by chance
+        _, _, noise = interleaved(lambda: previous_knn_table(x, 5, batch),
+                                  lambda: previous_knn_table(x, 5, batch), reps)
+        rows.append(dict(F=features, nodes=x.size(0), old=old, new=new, ratio=ratio,
+                         noise=noise))
     return rows
 
 
@@ -208,13 +213,16 @@ def _ms(value: Optional[float]) -> str:
 def format_tables(org: List[dict], growth: List[dict], cross: List[dict]) -> str:
     lines = ["**(a) ORG regime**: B = 64 graphs of 0..32 nodes, k = 5, node included, "
              "`knn_table(backend=\"auto\")`. *previous*: the plain float32 expansion "
-             "(inexact far from the origin); *current*: exact ranking (mean-shifted "
-             "matmul, rounding-error certificate, exact float64 scan of rows in doubt). "
-             "Interleaved A/B; ratio = median of per-pair current / previous.", "",
-             "| F | nodes | previous ms | current ms | ratio |", "|---|---|---|---|---|"]
+             "(inexact far from the origin); *current*: exact ranking (matmul "
+             "candidates, rounding-error certificate, exact float64 scan of the rows "
+             "in doubt, mean shift when many are). Interleaved A/B; ratio = median of "
+             "per-pair current / previous; A/A = the same for previous against itself "
+             "(the noise of the measurement).", "",
+             "| F | nodes | previous ms | current ms | ratio | A/A |",
+             "|---|---|---|---|---|---|"]
     for r in org:
         lines.append(f"| {r['F']} | {r['nodes']} | {r['old']:.3f} | {r['new']:.3f} | "
-                     f"{r['ratio']:.3f} |")
+                     f"{r['ratio']:.3f} | {r['noise']:.3f} |")
     lines += ["", "**(b) growth**: one graph of N points uniform in the unit cube, 3-D, "
               "k = 16, `knn_graph(x, 16)` (`\"auto\"`) against `cKDTree(x).query(x, 17)` "
               "(build + query, float64, 1 worker); exponent: slope of log time against "

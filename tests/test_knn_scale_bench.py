@@ -32,7 +32,7 @@ def test_knn_scale_quick(tmp_path, capsys, knn_scale):
     assert "## kNN: exact ranking and scale" in section and "Machine:" in section
     assert "Command: `python benchmarks/knn_scale.py --quick --threads 1" in section
     for features in knn_scale.ORG_FEATURES:  # one A/B row per width, with its ratio
-        assert any(line.startswith(f"| {features} | ") and line.count("|") == 6
+        assert any(line.startswith(f"| {features} | ") and line.count("|") == 7
                    for line in section.splitlines())
     assert "| 200 | " in section and "| 400 | " in section  # growth rows
     assert "| 3 | 64 | " in section and "| 3 | 256 | " in section  # crossover rows

@@ -1,18 +1,31 @@
 r"""k-nearest-neighbour graphs that run on a plain ``pip install``.
 
 PyG 2.8's :func:`torch_geometric.nn.knn_graph` needs ``pyg-lib``, which PyPI does not
-ship. The functions here keep PyG's contract and add a pure-torch backend:
+ship. The functions here keep PyG's contract and add two backends of their own:
 
 * ``"torch"``: all graphs of a batch at once. Nodes are padded per graph into a
-  ``[B, n_max, F]`` block, squared distances come from one batched matmul, padding
-  and (optionally) the diagonal are masked, and the ``k`` smallest are selected per
-  row. Ties are broken by node index, so results are deterministic on every device.
+  ``[B, n_max, F]`` block, candidate squared distances come from one batched matmul,
+  padding and the diagonal are masked, and the ``k + 1`` smallest are selected per
+  row. A rigorous bound on the matmul's rounding error certifies each row's
+  ``k``-set; rows it cannot certify (near-ties, duplicate points, points far from
+  the origin, where each graph's mean is subtracted first) are ranked by exact
+  float64 differences. Neighbour sets are therefore exact for the float64 distances
+  of the given values, whatever autocast region or float32 matmul precision is in
+  effect (reduced precision switches the matmul to float64). Ties are broken by
+  node index, so results are deterministic on every device.
+* ``"scipy"``: one ``scipy.spatial.cKDTree`` per graph, in float64, on CPU:
+  :math:`O(N \log N)` for low-dimensional points, same table and tie rule.
 * ``"torch_cluster"`` and ``"pyg_lib"``: used when importable.
-* ``"auto"``: ``"torch_cluster"`` on CPU for points with fewer than 32 features
-  when it is installed, else ``"torch"``. The crossover is measured by
-  ``benchmarks/layer_speed.py`` (docs/benchmarks.md): at the ORG layers' widths
-  (64 and up) the batched matmul wins; on CUDA it is one batched matmul, which is
-  what GPUs do best.
+* ``"auto"``: on CPU, ``"scipy"`` when the largest graph is large and the points
+  have few features (:data:`_TREE_MIN_NODES`), else ``"torch_cluster"`` for points
+  with fewer than 32 features when it is installed, else ``"torch"``; on other
+  devices and while ``torch.compile`` traces, ``"torch"``. The crossovers are
+  measured by ``benchmarks/knn_scale.py`` and ``benchmarks/layer_speed.py``
+  (docs/benchmarks.md).
+
+With ``loop=True`` every node is its own first neighbour, even among duplicates.
+Integer points are accepted (ranked exactly below :math:`2^{53}`); bf16 / fp16
+points are ranked in float32 or better.
 
 Besides the PyG-style edge lists, :func:`knn_table` returns the same neighbourhoods as
 a packed ``[num_queries, k]`` table, the form the fast path of
@@ -607,15 +620,21 @@ def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] 
     ``k`` candidates are padded (see :class:`NeighborTable`).
 
     Args:
-        x (Tensor): reference points :math:`(N, F)`, floating point.
+        x (Tensor): reference points :math:`(N, F)`, floating point or integer.
         y (Tensor, optional): query points :math:`(M, F)`; ``None`` for ``x``.
         k (int): neighbours per query, ``>= 1``.
         batch_x, batch_y (Tensor, optional): sorted graph index per point.
-        loop (bool): only with ``y=None``: include the node itself.
+        loop (bool): only with ``y=None``: include the node itself (always in
+            column 0, also among duplicate points).
         cosine (bool): rank by cosine distance instead of euclidean.
         batch_size (int, optional): number of graphs (for trailing empty graphs).
         backend (str): one of :data:`BACKENDS`.
-        num_workers (int): CPU threads for the ``torch_cluster`` backend.
+        num_workers (int): CPU threads for the ``torch_cluster`` and ``scipy``
+            backends.
+
+    Neighbour sets are exact (up to ties, which go to the lower index) for the
+    float64 squared distances :math:`\sum_f (x_{jf} - y_{if})^2` of the given
+    values with the ``"torch"`` and ``"scipy"`` backends.
 
     Shapes:
         - **output:** ``index`` and ``mask`` of shape :math:`(M, \min(k, n_{max}))`
@@ -660,12 +679,31 @@ def knn(x: Tensor, y: Tensor, k: int, batch_x: Optional[Tensor] = None,
         batch_size: Optional[int] = None, *, backend: str = "auto") -> Tensor:
     r"""For each point of ``y``, its ``k`` nearest points of ``x`` (same graph only).
 
-    Same contract as :func:`torch_geometric.nn.knn`.
+    Same contract as :func:`torch_geometric.nn.knn`: for query :math:`y_i` of graph
+    :math:`g`, the ``k`` points :math:`x_j` of graph :math:`g` with the smallest
+    :math:`\|x_j - y_i\|^2` (exact in float64 for the given values, ties to the
+    lower index).
+
+    Args:
+        x (Tensor): reference points :math:`(N, F)`, floating point or integer.
+        y (Tensor): query points :math:`(M, F)`.
+        k (int): neighbours per query, ``>= 1``.
+        batch_x, batch_y (Tensor, optional): sorted graph index per point.
+        cosine (bool): rank by cosine distance.
+        num_workers (int): CPU threads for the ``torch_cluster`` and ``scipy``
+            backends.
+        batch_size (int, optional): number of graphs.
+        backend (str): one of :data:`BACKENDS` (see :func:`knn_graph`).
 
     Returns:
         ``[2, E]``: row 0 indexes ``y``, row 1 indexes ``x``; grouped by ``y``,
-        nearest first (``"torch"`` backend). Graphs with fewer than ``k`` points in
-        ``x`` give all of them; queries in graphs with no points in ``x`` give none.
+        nearest first (``"torch"`` and ``"scipy"`` backends). Graphs with fewer than
+        ``k`` points in ``x`` give all of them; queries in graphs with no points in
+        ``x`` give none.
+
+    Shapes:
+        - **input:** :math:`(N, F)`, :math:`(M, F)`, batches :math:`(N,)`, :math:`(M,)`
+        - **output:** :math:`(2, E)` with :math:`E \le M k`, long
     """
     table = knn_table(x, y, k, batch_x, batch_y, cosine=cosine, batch_size=batch_size,
                       backend=backend, num_workers=num_workers)
@@ -681,23 +719,31 @@ def knn_graph(x: Tensor, k: int, batch: Optional[Tensor] = None, loop: bool = Fa
     Same contract as :func:`torch_geometric.nn.knn_graph`, without ``pyg-lib``.
 
     Args:
-        x (Tensor): node features :math:`(N, F)`, floating point.
+        x (Tensor): node features :math:`(N, F)`, floating point or integer.
         k (int): neighbours per node, ``>= 1``.
         batch (Tensor, optional): sorted graph index per node :math:`(N,)`.
         loop (bool): whether a node counts among its own neighbours (at
-            distance 0).
+            distance 0, first, also when other nodes duplicate it).
         flow (str): ``"source_to_target"``: ``edge_index[1]`` is the node and
             ``edge_index[0]`` its neighbours; ``"target_to_source"`` the reverse.
         cosine (bool): rank by cosine distance.
-        num_workers (int): CPU threads for the ``torch_cluster`` backend.
+        num_workers (int): CPU threads for the ``torch_cluster`` and ``scipy``
+            backends.
         batch_size (int, optional): number of graphs; needed only to be explicit
             about trailing empty graphs.
-        backend (str): ``"auto"``, ``"torch"``, ``"torch_cluster"`` or ``"pyg_lib"``.
+        backend (str): ``"auto"``, ``"torch"``, ``"scipy"``, ``"torch_cluster"`` or
+            ``"pyg_lib"`` (see the module docstring).
 
     Returns:
         ``edge_index`` :math:`(2, E)`, grouped by node, nearest first (``"torch"``
-        backend); a graph with ``n <= k`` nodes connects each node to all ``n - 1``
-        others (plus itself with ``loop=True``); empty graphs give no edges.
+        and ``"scipy"`` backends); a graph with ``n <= k`` nodes connects each node
+        to all ``n - 1`` others (plus itself with ``loop=True``); empty graphs give
+        no edges. Neighbour sets are exact for the float64 distances of the given
+        values (see :func:`knn_table`).
+
+    Shapes:
+        - **input:** :math:`(N, F)`, batch :math:`(N,)`
+        - **output:** :math:`(2, E)` with :math:`E \le N k`, long
     """
     _check_flow(flow)
     table = knn_table(x, None, k, batch, loop=loop, cosine=cosine,
