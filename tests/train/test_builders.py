@@ -128,3 +128,17 @@ def test_fused_adam_takes_the_same_step_as_the_loop(scene, tmp_path):
         opt.step()
         params[fused] = torch.cat([p.detach().flatten() for p in model.parameters()])
     assert torch.allclose(params[True], params[False], atol=1e-6)
+
+
+def test_detection_files_are_read_once_per_dataset(scene, tmp_path, monkeypatch):
+    from org_pyg.data.datasets import common
+
+    cfg = tiny_config(scene, tmp_path / "run", "orgonly")
+    ds = build_dataset(cfg, "train")
+    reads = []
+    real = common.load_npz
+    monkeypatch.setattr(common, "load_npz", lambda *a, **k: reads.append(a[0]) or real(*a, **k))
+    first = [ds[i][2].x for i in range(len(ds))]
+    again = [ds[i][2].x for i in range(len(ds))]
+    assert len(reads) == len(ds)  # the second epoch reads no file
+    assert all(torch.equal(a, b) for a, b in zip(first, again))

@@ -263,9 +263,15 @@ class RelocDataset(Dataset):
 
     def detections_of(self, index: int, image_size: Tuple[int, int]) -> Detections:
         """The detections of frame ``index`` (``image_size = (width, height)`` of the
-        stored image), following the ``detections`` mode."""
+        stored image), following the ``detections`` mode. A file is read once per
+        dataset object, and later calls reuse what it held (training reads every
+        frame once an epoch); a missing file is looked for again each time."""
         if self.detections == "none":
             return Detections.empty(image_size)
+        key = (index, tuple(int(v) for v in image_size))
+        cache = self.__dict__.setdefault("_detections_cache", {})
+        if key in cache:
+            return cache[key]
         path = Path(self.detection_paths[index])
         if not path.is_file():
             if self.detections == "required":
@@ -274,7 +280,8 @@ class RelocDataset(Dataset):
                     f"{self.image_paths[index]}; detections='required' expects one .npz per "
                     f"image in the sibling folder <image folder>.npz/)")
             return Detections.empty(image_size)
-        return load_npz(path, image_size=image_size)
+        cache[key] = load_npz(path, image_size=image_size)
+        return cache[key]
 
     # ---------------------------------------------------------------- stats
     @property
