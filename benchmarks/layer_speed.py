@@ -406,6 +406,8 @@ def main(argv=None) -> int:
     parser.add_argument("--write", type=Path, help="Markdown file to update")
     parser.add_argument("--no-amp", action="store_true",
                         help="skip the mixed-precision (bf16 autocast) tables")
+    parser.add_argument("--amp-sizes", type=int, nargs="+", default=None,
+                        help="graph sizes N of the mixed-precision tables (default: --sizes)")
     args = parser.parse_args(argv)
 
     peak = matmul_gflops()
@@ -413,7 +415,8 @@ def main(argv=None) -> int:
     table = format_table(rows, args.graphs, peak)
     if not args.no_amp:
         rates = matmul_rates()
-        table += "\n\n" + format_amp_table(run_amp(args.sizes, args.graphs, args.reps),
+        amp_sizes = args.sizes if args.amp_sizes is None else args.amp_sizes
+        table += "\n\n" + format_amp_table(run_amp(amp_sizes, args.graphs, args.reps),
                                               args.graphs, rates)
     print(table)
     if args.write:
