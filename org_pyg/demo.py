@@ -68,9 +68,10 @@ GRAPH_RECIPE = {
 }
 #: ORGPoseNet only: how the two branches are fused and trained.
 FUSION_RECIPE = {
-    "model.kwargs.image_dropout=0.5": "ORGPoseNet: the image feature zeroed for half the "
-                                      "training frames, and the graph branch started from "
-                                      "the trained ORGOnly (paper: neither)",
+    "model.kwargs.image_dropout=0.25": "ORGPoseNet: starts from the trained ORGOnly (its "
+                                       "graph branch and head, zero weights on the image "
+                                       "feature), whose image feature is zeroed for a "
+                                       "quarter of the training frames (paper: neither)",
 }
 
 
