@@ -27,9 +27,10 @@ def global_max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
         if not tracked:
             return best
         hit = x.detach() == best[batch]
-        node = torch.arange(x.size(0), device=x.device, dtype=x.dtype)[:, None] * hit
-        chosen = x.new_zeros(size, channels).scatter_reduce_(0, index, node, "amax",
-                                                             include_self=False).long()
+        # node indices as integers: a bf16 / fp16 index is not exact past 256 / 2048
+        node = torch.arange(x.size(0), device=x.device)[:, None] * hit
+        chosen = torch.zeros(size, channels, dtype=torch.long, device=x.device)
+        chosen.scatter_reduce_(0, index, node, "amax", include_self=False)
     empty = torch.bincount(batch, minlength=size) == 0
     return x.gather(0, chosen).masked_fill(empty[:, None], 0.0)
 

@@ -37,3 +37,20 @@ def test_max_pool_without_grad_equals_with_grad():
         plain = global_max_pool(x, batch, 4)
     tracked = global_max_pool(x.clone().requires_grad_(), batch, 4)
     assert torch.equal(plain, tracked.detach()) and torch.all(plain[[1, 3]] == 0)
+
+
+def test_max_pool_gradient_in_bf16_past_256_nodes():
+    # node indices above 256 are not exact in bf16; the gradient must still reach
+    # the maximising node of every graph and channel
+    n = 3000
+    x = torch.randn(n, 4).to(torch.bfloat16).requires_grad_()
+    batch = torch.repeat_interleave(torch.arange(3), torch.tensor([10, 2000, 990]))
+    out = global_max_pool(x, batch, 3)
+    out.float().sum().backward()
+    ref = torch.stack([x.detach()[batch == b].max(0).values for b in range(3)])
+    assert torch.equal(out.detach(), ref)
+    assert int(x.grad.count_nonzero()) == 3 * 4
+    for b in range(3):
+        rows = (batch == b).nonzero().flatten()
+        hit = x.grad[rows] != 0
+        assert torch.equal(x.detach()[rows][hit], ref[b][hit.nonzero()[:, 1]])
