@@ -46,7 +46,7 @@ import torch
 from torch import Tensor
 
 from .. import _optional
-from .knn import _check_batch, _check_flow, _num_graphs, _pad
+from .knn import _check_batch, _check_flow, _exact_fp32_matmul, _num_graphs, _pad
 
 BACKENDS = ("auto", "torch", "scipy", "torch_cluster")
 
@@ -75,25 +75,6 @@ def _no_autocast(device: torch.device):
         return torch.autocast(device_type=device.type, enabled=False)
     except Exception:  # a device type autocast does not know
         return contextlib.nullcontext()
-
-
-def _float32_matmul_is_exact(device: torch.device) -> bool:
-    """Whether float32 matmuls on ``device`` keep full float32 inputs (no TF32 or bf16,
-    which ``torch.set_float32_matmul_precision("high" | "medium")`` allows)."""
-    try:
-        if device.type == "cuda":
-            precision = torch.backends.cuda.matmul.fp32_precision
-        elif device.type == "cpu":
-            precision = torch.backends.mkldnn.matmul.fp32_precision
-        else:
-            precision = "none"
-        if precision in ("tf32", "bf16"):
-            return False
-        if precision == "ieee":
-            return True
-        return torch.get_float32_matmul_precision() == "highest"
-    except (AttributeError, RuntimeError):  # settings this torch does not have
-        return torch.get_float32_matmul_precision() == "highest"
 
 
 def _as_points(name: str, x) -> Tensor:
@@ -245,7 +226,7 @@ def _torch_candidates(x: Tensor, y: Tensor, r2: float, x64: Tensor, y64: Tensor,
                       self_mode: Optional[bool], max_nn: Optional[int]):
     device = x.device
     work = torch.float64
-    if x.dtype != torch.float64 and _float32_matmul_is_exact(device):
+    if x.dtype != torch.float64 and _exact_fp32_matmul(device):
         work = torch.float32
     num_features = x.size(1)
     # centre each graph on the mean of its x points so that far-away coordinates do
