@@ -1,0 +1,45 @@
+"""The torch.compile benchmark runs at its smallest size (dynamo with the eager
+backend) and writes its section of the benchmarks page (no timing is checked)."""
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def benchmarks(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    yield
+    for name in ("compile_speed", "common"):
+        sys.modules.pop(name, None)
+
+
+@pytest.mark.slow
+def test_compile_speed_smoke(tmp_path, capsys, benchmarks):
+    import torch
+
+    import compile_speed
+
+    threads = torch.get_num_threads()
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n\nkept text\n")
+    try:
+        assert compile_speed.main(["--quick", "--write", str(doc)]) == 0
+    finally:
+        torch.set_num_threads(threads)
+        torch._dynamo.reset()
+    out = capsys.readouterr().out
+    assert "| eval | default |" in out and "failed" not in out
+    text = doc.read_text()
+    begin, end = compile_speed.common.markers(compile_speed.NAME)
+    assert "kept text" in text and text.count(begin) == 1 and end in text
+    section = text.split(begin, 1)[1].split(end, 1)[0]
+    assert "## torch.compile of ObjectRelationGraph" in section
+    assert "Command: `python benchmarks/compile_speed.py --quick" in section
+    assert "Machine:" in section and "| eval | default |" in section
+    row = next(line for line in section.splitlines() if line.startswith("| eval | default |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert len(cells) == 12 and cells[-1].endswith("×")
+    assert float(cells[8]) < 1e-4  # compiled output = eager output
