@@ -15,13 +15,13 @@ ship. The functions here keep PyG's contract and add two backends of their own:
   node index, so results are deterministic on every device.
 * ``"scipy"``: one ``scipy.spatial.cKDTree`` per graph, in float64, on CPU:
   :math:`O(N \log N)` for low-dimensional points, same table and tie rule.
-* ``"torch_cluster"`` and ``"pyg_lib"``: used when importable.
+* ``"torch_cluster"`` and ``"pyg_lib"``: when importable and asked for by name;
+  their own float precision and tie order, outside the exactness guarantee.
 * ``"auto"``: on CPU, ``"scipy"`` when the largest graph is large and the points
-  have few features (:data:`_TREE_MIN_NODES`), else ``"torch_cluster"`` for points
-  with fewer than 32 features when it is installed, else ``"torch"``; on other
-  devices and while ``torch.compile`` traces, ``"torch"``. The crossovers are
-  measured by ``benchmarks/knn_scale.py`` and ``benchmarks/layer_speed.py``
-  (docs/benchmarks.md).
+  have few features (:data:`_TREE_MIN_NODES`), else ``"torch"``; on other devices
+  and while ``torch.compile`` traces, ``"torch"``. It never picks an optional
+  backend, so the guarantees above hold whatever is installed. The crossover is
+  measured by ``benchmarks/knn_scale.py`` (docs/benchmarks.md).
 
 With ``loop=True`` every node is its own first neighbour, even among duplicates.
 Integer points are accepted (ranked exactly below :math:`2^{53}`); bf16 / fp16
@@ -41,10 +41,6 @@ from torch import Tensor
 from .. import _optional
 
 BACKENDS = ("auto", "torch", "scipy", "torch_cluster", "pyg_lib")
-
-# On CPU, torch-cluster's tree search beats the batched matmul only for points with
-# few features; the crossover measured by benchmarks/layer_speed.py is ~32.
-_CLUSTER_MAX_FEATURES = 32
 
 # On CPU, a k-d tree per graph (scipy's cKDTree) beats the batched matmul for points
 # with few features once the largest graph is large enough: (max features, min nodes)
@@ -174,9 +170,6 @@ def _resolve_backend(backend: str, device: torch.device, num_features: int,
             if (batch is not None and batch.numel() >= min_nodes
                     and _largest_graph(batch) >= min_nodes and _scipy_spatial() is not None):
                 return "scipy"
-            if (_optional.WITH_TORCH_CLUSTER and not cosine
-                    and num_features < _CLUSTER_MAX_FEATURES):
-                return "torch_cluster"
         return "torch"
     if backend == "scipy" and _scipy_spatial() is None:
         raise ImportError("backend='scipy' needs scipy>=1.9 (pip install scipy)")

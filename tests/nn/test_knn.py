@@ -165,7 +165,9 @@ def test_auto_backend_choice(monkeypatch):
     knn_module = __import__("importlib").import_module("org_pyg.nn.knn")
     cpu = torch.device("cpu")
     monkeypatch.setattr(_optional, "WITH_TORCH_CLUSTER", True)
-    assert knn_module._resolve_backend("auto", cpu, 5, False) == "torch_cluster"
+    # an installed torch-cluster is never picked implicitly: it is outside the
+    # exactness and loop guarantees
+    assert knn_module._resolve_backend("auto", cpu, 5, False) == "torch"
     assert knn_module._resolve_backend("auto", cpu, 64, False) == "torch"
     assert knn_module._resolve_backend("auto", cpu, 5, True) == "torch"
     assert knn_module._resolve_backend("auto", torch.device("cuda"), 5, False) == "torch"
