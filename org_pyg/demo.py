@@ -393,7 +393,7 @@ class _ProgressLine:
     def __call__(self, epoch: int, step_in_epoch: int) -> None:
         now = time.perf_counter()
         done = self.trainer.global_step
-        if now - self.last < self.every and done < self.total:
+        if now - self.last < self.every:
             return
         self.last = now
         elapsed = now - self.t0
