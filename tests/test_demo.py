@@ -69,3 +69,21 @@ def test_target_lines_report_ratios_and_verdicts():
 def test_demo_rejects_unknown_models(tmp_path, capsys):
     assert main(["demo", "--models", "posenet,resnet", "--out", str(tmp_path)]) == 2
     assert "unknown ['resnet']" in capsys.readouterr().err
+
+
+def test_progress_line_names_epoch_loss_elapsed_and_eta(capsys):
+    from types import SimpleNamespace
+
+    from org_pyg.demo import _ProgressLine
+
+    trainer = SimpleNamespace(cfg=SimpleNamespace(epochs=4), steps_per_epoch=10,
+                              global_step=0, last_step={})
+    line = _ProgressLine("posenet", trainer, every=0.0)
+    trainer.global_step, trainer.last_step = 15, {"loss": 0.25}
+    line(1, 5)
+    out = capsys.readouterr().out
+    assert out.startswith("[demo] posenet: epoch 2/4, loss 0.250, ")
+    assert "s elapsed, ETA " in out
+    quiet = _ProgressLine("posenet", trainer, every=3600.0)
+    quiet(1, 6)
+    assert capsys.readouterr().out == ""  # at most one line per `every` seconds
