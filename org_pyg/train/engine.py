@@ -213,7 +213,7 @@ class Trainer:
         seed_everything(cfg.seed)  # same initialisation on every process
         self.model = build_model_from_config(cfg).to(self.device)
         if cfg.model.graph_weights and not resume:
-            self._init_graph_branch(cfg.model.graph_weights)
+            self._start_from_graph_model(cfg.model.graph_weights)
         self.criterion = build_criterion(cfg).to(self.device)
         if self.dist.distributed and cfg.sync_batchnorm:
             if self.device.type == "cpu":
@@ -260,7 +260,7 @@ class Trainer:
         if resume:
             self._resume(None if resume is True else resume)
 
-    def _init_graph_branch(self, spec: str) -> None:
+    def _start_from_graph_model(self, spec: str) -> None:
         """Starts the model from the graph model of the run or checkpoint ``spec``
         (see :func:`~org_pyg.pose.models.start_from_graph_model`)."""
         from org_pyg.pose.models import start_from_graph_model
