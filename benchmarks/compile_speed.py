@@ -10,9 +10,9 @@ in train mode) and each compile variant
 * ``default``: ``torch.compile(model)`` (dynamo marks a size dynamic after the
   first recompile it causes);
 * ``dynamic=True``: ``torch.compile(model, dynamic=True)``;
-* ``mark_dynamic``: ``torch.compile(model)`` with
-  ``torch._dynamo.mark_dynamic`` on the node dimension of ``x`` and ``batch``
-  before each call;
+* ``mark_dynamic(x)``: ``torch.compile(model)`` with
+  ``torch._dynamo.mark_dynamic(x, 0)`` (the node dimension) on every batch;
+* ``mark_dynamic(x, batch)``: the same, and ``mark_dynamic(batch, 0)``;
 
 the wall time of the first call (compiling included) and of the first pass over
 all batches, the number of graphs dynamo compiled after each batch of the first
@@ -56,7 +56,7 @@ import common  # noqa: E402  (benchmarks/common.py)
 from org_pyg.nn import ObjectRelationGraph  # noqa: E402
 
 NAME = "compile_speed"
-VARIANTS = ("default", "dynamic=True", "mark_dynamic")
+VARIANTS = ("default", "dynamic=True", "mark_dynamic(x)", "mark_dynamic(x, batch)")
 MODES = ("eval", "train")
 
 
@@ -139,13 +139,14 @@ def measure(mode: str, variant: str, batches: List[Batch], args) -> Row:
     run = step_fn(model, mode, opt)
     compiled = torch.compile(model, dynamic=True if variant == "dynamic=True" else None,
                              backend=args.backend)
-    mark = variant == "mark_dynamic"
+    mark = variant.startswith("mark_dynamic")
     # fresh tensors per variant, so marks of one variant do not leak into another
     batches = [Batch.from_data_list(b.to_data_list()) for b in batches]
     if mark:
         for b in batches:
             torch._dynamo.mark_dynamic(b.x, 0)
-            torch._dynamo.mark_dynamic(b.batch, 0)
+            if "batch" in variant:
+                torch._dynamo.mark_dynamic(b.batch, 0)
     hits = _LimitHits()
     log = logging.getLogger("torch._dynamo")
     log.addHandler(hits)
