@@ -5,10 +5,10 @@ import copy
 
 import pytest
 import torch
-from torch_geometric.data import Batch, Data
 
 from org_pyg.pose import (MapNet, MapNetCriterion, ORGMapNet, ORGOnly, ORGPoseNet, PoseNet,
                           PoseNetCriterion)
+from tests.pose.test_models import graphs
 
 _NO_CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
 CASES = [
@@ -20,16 +20,6 @@ GRAPH = dict(org_channels=(16, 16), fuse_channels=32, graph_channels=32, hidden_
              k=3, dropout=0.0)
 IMAGE = dict(backbone="resnet18", conv_channels=32, image_channels=32)
 B, S, SIZE = 4, 2, 64
-
-
-def graphs(sizes, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    data = []
-    for n in sizes:
-        x = torch.rand(n, 5, generator=g)
-        x[:, 4] = torch.randint(0, 10, (n,), generator=g).float()
-        data.append(Data(x=x))
-    return Batch.from_data_list(data)
 
 
 def build(name):
