@@ -228,12 +228,16 @@ def _as_batch(graphs: GraphsLike, num_graphs: int, device: torch.device) -> Batc
     return graphs.to(device)
 
 
+def _per_frame(model: torch.nn.Module) -> torch.nn.Module:
+    """``model`` without its DDP wrapper, or a MapNet's per-frame network."""
+    inner = getattr(model, "module", model)
+    return getattr(inner, "model", inner)
+
+
 def graph_branch_of(model: torch.nn.Module) -> torch.nn.Module:
     """The graph branch of a graph model (ORGPoseNet, ORGOnly, or the per-frame
     network of ORGMapNet); :class:`ValueError` for a model without one."""
-    inner = getattr(model, "module", model)  # DDP
-    inner = getattr(inner, "model", inner)  # MapNet's per-frame network
-    branch = getattr(inner, "graph_branch", None)
+    branch = getattr(_per_frame(model), "graph_branch", None)
     if not isinstance(branch, torch.nn.Module):
         raise ValueError(f"{type(model).__name__} has no graph branch")
     return branch
@@ -291,8 +295,7 @@ def start_from_graph_model(model: torch.nn.Module, state: Dict[str, Tensor],
         ValueError: naming ``source`` when ``state`` holds no graph branch of
             this configuration.
     """
-    inner = getattr(model, "module", model)  # DDP
-    inner = getattr(inner, "model", inner)  # MapNet's per-frame network
+    inner = _per_frame(model)
     load_graph_branch_state(graph_branch_of(inner), state, source)
     if not any(isinstance(k, str) and k.startswith("model.") for k in state):
         head = _sub_state(state, "head.")
