@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import torch
 
 from org_pyg.data.detections import Detections, detection_path, save_npz
 from org_pyg.train.config import TrainConfig, load_config
@@ -45,3 +46,15 @@ def tiny_config(root: Path, out: Path, model: str = "orgposenet",
             "batch_size=2", f"output={out}", "val_every=1", "progress=false", "log_every=1",
             "model.kwargs.dropout=0.0", "tuples.skip=1", "optim.lr=1e-3"]
     return load_config(None, base + kwargs[model] + list(overrides))
+
+
+#: Overrides whose draws (dropout, graph augmentation) all come from the
+#: checkpointed generators, for tests of exact resumption.
+RANDOM = ["model.kwargs.dropout=0.3", "augment.keep_ratio=0.7", "augment.box_jitter=0.01"]
+
+
+def assert_same_state(a, b) -> None:
+    """Two state dicts hold the same keys and bit-identical tensors."""
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

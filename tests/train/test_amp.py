@@ -8,9 +8,8 @@ from org_pyg.train.builders import build_dataset
 from org_pyg.train.checkpoint import load_checkpoint
 from org_pyg.train.config import ConfigError, TrainConfig, config_to_dict, load_config
 from org_pyg.train.engine import Trainer, TrainingInterrupted, autocast, train
-from tests.train.helpers import make_scene, tiny_config
+from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
 
-RANDOM = ["model.kwargs.dropout=0.3", "augment.keep_ratio=0.7", "augment.box_jitter=0.01"]
 BF16 = ["amp=bf16", "val_every=0"]
 
 
@@ -19,12 +18,6 @@ def scene(tmp_path_factory):
     root = tmp_path_factory.mktemp("scene")
     make_scene(root, frames=4)
     return root
-
-
-def assert_same_state(a, b):
-    assert a.keys() == b.keys()
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
 
 
 # --------------------------------------------------------------------------- config

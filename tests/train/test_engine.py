@@ -8,10 +8,8 @@ import torch
 from org_pyg.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from org_pyg.train.config import ConfigError
 from org_pyg.train.engine import Trainer, TrainingInterrupted, train
-from tests.train.helpers import make_scene, tiny_config
+from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
 
-# Dropout and the random graph augmentations all draw from the checkpointed RNGs.
-RANDOM = ["model.kwargs.dropout=0.3", "augment.keep_ratio=0.7", "augment.box_jitter=0.01"]
 
 
 @pytest.fixture(scope="module")
@@ -24,12 +22,6 @@ def scene(tmp_path_factory):
 def records(run_dir, event):
     lines = (run_dir / "metrics.jsonl").read_text().splitlines()
     return [r for r in map(json.loads, lines) if r["event"] == event]
-
-
-def assert_same_state(a, b):
-    assert a.keys() == b.keys()
-    for k in a:
-        assert torch.equal(a[k], b[k]), k
 
 
 def test_tiny_run_lowers_the_loss(scene, tmp_path):
