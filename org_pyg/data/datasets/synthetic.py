@@ -61,14 +61,12 @@ On disk (see :func:`build_synthetic`)::
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
 import math
 import os
 import shutil
-import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -1127,38 +1125,9 @@ class SyntheticScene(SevenScenes):
                 f"{self.split!r}, frames={len(self)}, root={str(self.root)!r})")
 
 
-# --------------------------------------------------------------------------- command line
-SYNTH_HELP = "render a synthetic scene (7-Scenes layout plus detections) into a folder"
-
-
-def add_synth_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", choices=sorted(PRESETS), default="small")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--root", default=None,
-                   help="output folder (default: the cache, $ORG_PYG_CACHE/synthetic/...)")
-    p.add_argument("--no-noise", action="store_true",
-                   help="exact detections: no jitter, misses or false positives")
-    p.add_argument("--overwrite", action="store_true", help="rebuild an existing build")
-
-
-def run_synth(args: argparse.Namespace) -> int:
-    options = {"detection_noise": False} if args.no_noise else {}
-    try:
-        root = build_synthetic(args.preset, args.seed, root=args.root,
-                               overwrite=args.overwrite, progress=True, **options)
-    except (OSError, ValueError) as e:
-        print(f"org-pyg synth: error: {e}", file=sys.stderr)
-        return 1
-    print(f"{root}  (scene folder {root / SCENE}; read it with SevenScenes(root, "
-          f"{SCENE!r}, split))")
-    return 0
-
-
-SYNTH_COMMAND = ("synth", SYNTH_HELP, add_synth_arguments, run_synth)
-
 __all__ = ["SyntheticScene", "SyntheticWorld", "SyntheticConfig", "PRESETS", "SCENE",
            "CLASS_NAMES", "STATIC_CLASSES", "DYNAMIC_CLASSES", "build_synthetic",
            "build_name", "cache_dir", "read_metadata", "read_complete", "visible_boxes",
            "preset_config", "box_corners", "camera_rotation", "Appearance",
-           "TRAIN_APPEARANCE", "TEST_APPEARANCE", "FrameRender", "SYNTH_COMMAND",
+           "TRAIN_APPEARANCE", "TEST_APPEARANCE", "FrameRender",
            "IN_DISTRIBUTION", "SHIFTED", "SPLIT_FILES"]
