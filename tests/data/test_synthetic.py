@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from org_pyg.data import FilterClasses, SevenScenes, load_npz
-from org_pyg.data.datasets import synthetic as syn
-from org_pyg.data.datasets.render import (Camera, Lighting, box_mesh, concat_meshes,
-                                          prism_mesh, rasterize, shade)
+from org_pyg.data.datasets.synthetic import world as syn
+from org_pyg.data.datasets.synthetic.render import (Camera, Lighting, box_mesh, concat_meshes,
+                                                    prism_mesh, rasterize, shade)
 from org_pyg.data.datasets.synthetic import (CLASS_NAMES, SCENE, SyntheticScene,
                                              build_synthetic, camera_rotation, read_metadata,
                                              visible_boxes)
-from org_pyg.pose.geometry import matrix_to_pose6
+from org_pyg.geometry import matrix_to_pose6
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 

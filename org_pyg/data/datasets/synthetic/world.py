@@ -75,13 +75,13 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 import cv2
 import numpy as np
 
-from ..detections import Detections, detection_path, save_npz
-from ..stats import (PIXEL_STATS_FILE, POSE_STATS_FILE, PoseStats, compute_pixel_stats,
-                     compute_pose_stats, write_pixel_stats, write_pose_stats)
-from .common import RelocDataset
+from ...detections import Detections, detection_path, save_npz
+from ...stats import (PIXEL_STATS_FILE, POSE_STATS_FILE, PoseStats, compute_pixel_stats,
+                      compute_pose_stats, write_pixel_stats, write_pose_stats)
+from ..common import RelocDataset
 from .render import (Camera, Lighting, Mesh, Raster, box_mesh, concat_meshes, prism_mesh,
                      rasterize, shade, world_points)
-from .seven_scenes import SevenScenes
+from ..seven_scenes import SevenScenes
 
 PathLike = Union[str, os.PathLike]
 
