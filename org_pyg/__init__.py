@@ -1,28 +1,24 @@
 """org_pyg: Object Relation Graph layers for PyTorch Geometric and the camera
 relocalization models built on them.
 
-``org_pyg.nn`` (the layers) is imported with the package; ``pose``, ``data``,
-``detect``, ``eval`` and ``train`` load on first use.
+Layers, lowest first (a module imports only its own layer or lower ones; see
+``docs/architecture.md``):
+
+0. private helpers (``org_pyg._*``) and :mod:`org_pyg.geometry`;
+1. :mod:`org_pyg.nn` (the layers), :mod:`org_pyg.data`, :mod:`org_pyg.detect`;
+2. :mod:`org_pyg.pose` (the pose networks and losses);
+3. :mod:`org_pyg.eval` (metrics, prediction, plots);
+4. :mod:`org_pyg.train` (configurations, checkpoints, the training loop);
+5. :mod:`org_pyg.experiments` (evaluation from a config, ablation, demo, the
+   commands) and :mod:`org_pyg.cli`.
+
+Every subpackage loads on first use: ``import org_pyg`` imports neither torch nor
+torch_geometric.
 """
-import importlib
-import warnings
+from ._lazy import attach
 
 __version__ = "0.1.0"
 
-with warnings.catch_warnings():
-    # torch_geometric 2.8 scripts functions at import time, which newer torch deprecates,
-    # and it notes that it ignores torch-cluster; neither concerns this package's users.
-    warnings.filterwarnings("ignore", message=r"`torch.jit.script` is deprecated",
-                            category=FutureWarning)
-    warnings.filterwarnings("ignore", message=r"'torch-cluster' is no longer necessary",
-                            category=DeprecationWarning)
-    from . import nn  # noqa: E402
-
-_LAZY = ("pose", "data", "detect", "eval", "train")
-__all__ = ["__version__", "nn", *_LAZY]
-
-
-def __getattr__(name):
-    if name in _LAZY:
-        return importlib.import_module(f".{name}", __name__)
-    raise AttributeError(f"module 'org_pyg' has no attribute {name!r}")
+__getattr__, __dir__, _PUBLIC = attach(
+    __name__, ("geometry", "nn", "data", "detect", "pose", "eval", "train", "experiments"))
+__all__ = ["__version__", *_PUBLIC]

@@ -1,38 +1,36 @@
 """Command line: ``org-pyg <command> ...``.
 
-Each command lives with the code it drives and registers itself here through a
-``(name, add_arguments, run)`` triple, so this module stays a thin dispatcher.
+Each command is a module of :mod:`org_pyg.experiments` (or its ``commands``
+subpackage) with ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``,
+importing nothing heavy at module level, so ``org-pyg --help`` and
+``org-pyg CMD --help`` import neither torch nor torch_geometric. Errors about what
+the user gave (:data:`org_pyg._errors.INPUT_ERRORS`) are printed here, once, as
+``org-pyg CMD: error: ...``; anything else is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import Optional, Sequence
 
-Command = Tuple[str, str, Callable[[argparse.ArgumentParser], None],
-                Callable[[argparse.Namespace], int]]
+from ._errors import INPUT_ERRORS
 
-
-def _commands() -> List[Command]:
-    """(name, help, add_arguments, run) of every command, imported lazily so that
-    ``org-pyg --help`` stays fast."""
-    commands: List[Command] = []
-    from .data.cli import commands as data_commands  # stats, prepare
-    commands.extend(data_commands())
-    from .detect.cli import COMMAND as detect_command
-    commands.append(detect_command)
-    from .data.datasets.synthetic import SYNTH_COMMAND  # synth
-    commands.append(SYNTH_COMMAND)
-    from .train.engine import COMMAND as train_command
-    from .eval.evaluate import COMMAND as eval_command
-    from .demo import COMMAND as demo_command
-    commands.extend([train_command, eval_command, demo_command])
-    from .eval.ablate import COMMAND as ablate_command
-    commands.append(ablate_command)
-    return commands
+#: Command name → the module that defines it, in ``--help`` order.
+COMMANDS = {
+    "stats": "org_pyg.experiments.commands.stats",
+    "prepare": "org_pyg.experiments.commands.prepare",
+    "detect": "org_pyg.experiments.commands.detect",
+    "synth": "org_pyg.experiments.commands.synth",
+    "configs": "org_pyg.experiments.commands.configs",
+    "train": "org_pyg.experiments.commands.train",
+    "eval": "org_pyg.experiments.commands.evaluate",
+    "demo": "org_pyg.experiments.demo",
+    "ablate": "org_pyg.experiments.ablate",
+}
 
 
-def build_parser(commands: Optional[Sequence[Command]] = None) -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser = argparse.ArgumentParser(
@@ -40,10 +38,11 @@ def build_parser(commands: Optional[Sequence[Command]] = None) -> argparse.Argum
         "detection, training, evaluation and the synthetic benchmark.")
     parser.add_argument("--version", action="version", version=f"org-pyg {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, help_text, add_arguments, run in (commands if commands is not None else _commands()):
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        add_arguments(p)
-        p.set_defaults(_run=run)
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
     return parser
 
 
@@ -53,7 +52,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if getattr(args, "_run", None) is None:
         parser.print_help()
         return 2
-    return int(args._run(args) or 0)
+    try:
+        return int(args._run(args) or 0)
+    except INPUT_ERRORS as e:
+        # bad input (a config, a data file, a checkpoint), named by the message
+        print(f"org-pyg {args.command}: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
+from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Data
 
 PathLike = Union[str, os.PathLike]

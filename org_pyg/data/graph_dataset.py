@@ -28,9 +28,10 @@ from typing import Any, Callable, Dict, Optional, Tuple, Union
 import numpy as np
 import torch
 from torch import Tensor
+from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Data, InMemoryDataset
 
-from ..pose.geometry import qexp
+from ..geometry import qexp
 from .datasets.common import RelocDataset
 from .detections import AUTHORS_FRAME, load_npz
 from .stats import PoseStats

@@ -22,6 +22,7 @@ from typing import Iterable, Optional, Union
 
 import torch
 from torch import Tensor
+from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 from torch_geometric.utils import subgraph

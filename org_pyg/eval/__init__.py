@@ -1,31 +1,44 @@
-"""Evaluation: pose errors and their summaries, RIO10's DCRE and Score, RIO10's text
-formats (:mod:`org_pyg.eval.rio10_format`, also as ``read_rio10_poses`` /
-``write_rio10_poses`` here), and figures.
+"""Evaluation: pose errors and their summaries, RIO10's DCRE and Score
+(:mod:`.metrics`, :mod:`.depth`), running a model over a split (:mod:`.prediction`),
+RIO10's text formats (:mod:`.rio10_format`, also as ``read_rio10_poses`` /
+``write_rio10_poses`` here) and figures (:mod:`.plots`, matplotlib).
 
-``org_pyg.eval.metrics`` needs only NumPy and torch; ``org_pyg.eval.plots`` (which
-imports matplotlib) loads on first use of one of its names.
+This layer knows models and datasets, not configurations or checkpoints (that is
+:mod:`org_pyg.experiments.evaluate`). Names load on first use.
 """
-import importlib
+from .._lazy import attach
 
-from .metrics import (DCRE_THRESHOLDS, INVALID_DEPTH, OUTLIER_THRESHOLD, THRESHOLDS, dcre,
-                      dcre_batch, dcre_summary, pose_errors, summarize, threshold_key)
-from .rio10_format import frame_name as rio10_frame_name
-from .rio10_format import read_poses as read_rio10_poses
-from .rio10_format import write_poses as write_rio10_poses
-
+_METRICS = ("DCRE_THRESHOLDS", "INVALID_DEPTH", "OUTLIER_THRESHOLD", "THRESHOLDS", "dcre",
+            "dcre_batch", "dcre_summary", "pose_errors", "summarize", "threshold_key",
+            "constant_pose_errors")
 _PLOTS = ("plot_trajectory", "plot_object_graph", "plot_error_cdf", "save_figure")
-_LAZY_MODULES = ("plots",)
+_PREDICT = ("Predictions", "predict", "errors_report", "write_report")
 
-__all__ = [
-    "THRESHOLDS", "pose_errors", "summarize", "threshold_key",
-    "INVALID_DEPTH", "DCRE_THRESHOLDS", "OUTLIER_THRESHOLD", "dcre", "dcre_batch",
-    "dcre_summary", "read_rio10_poses", "write_rio10_poses", "rio10_frame_name", *_PLOTS,
-]
+__getattr__, __dir__, _NAMES = attach(
+    __name__, ("metrics", "depth", "prediction", "plots", "rio10_format"),
+    {**{n: "metrics" for n in _METRICS}, **{n: "plots" for n in _PLOTS},
+     **{n: "prediction" for n in _PREDICT}})
 
 
-def __getattr__(name):
-    if name in _PLOTS:
-        return getattr(importlib.import_module(".plots", __name__), name)
-    if name in _LAZY_MODULES:
-        return importlib.import_module(f".{name}", __name__)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+def read_rio10_poses(*args, **kwargs):
+    """:func:`org_pyg.eval.rio10_format.read_poses`."""
+    from .rio10_format import read_poses
+
+    return read_poses(*args, **kwargs)
+
+
+def write_rio10_poses(*args, **kwargs):
+    """:func:`org_pyg.eval.rio10_format.write_poses`."""
+    from .rio10_format import write_poses
+
+    return write_poses(*args, **kwargs)
+
+
+def rio10_frame_name(*args, **kwargs):
+    """:func:`org_pyg.eval.rio10_format.frame_name`."""
+    from .rio10_format import frame_name
+
+    return frame_name(*args, **kwargs)
+
+
+__all__ = [*_NAMES, "read_rio10_poses", "write_rio10_poses", "rio10_frame_name"]

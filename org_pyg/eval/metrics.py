@@ -3,7 +3,7 @@ r"""Metrics for camera relocalization: pose errors and their summaries
 re-projection error with its aggregates and Score (:func:`dcre`,
 :func:`dcre_summary`).
 
-Conventions (shared with :mod:`org_pyg.pose.geometry`):
+Conventions (shared with :mod:`org_pyg.geometry`):
 
 * Poses are **camera-to-world**, either 4×4 matrices ``[N, 4, 4]`` or ``(t, q)``
   pairs with camera centres ``t [N, 3]`` (metres) and unit quaternions
@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..pose.geometry import matrix_to_tq, quaternion_angular_error, translation_error
+from ..geometry import matrix_to_tq, quaternion_angular_error, translation_error
 
 __all__ = [
     "THRESHOLDS", "threshold_key", "pose_errors", "summarize", "mean_pose",

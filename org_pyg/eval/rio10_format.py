@@ -22,7 +22,7 @@ from typing import List, Sequence, Tuple, Union
 
 import numpy as np
 
-from ..pose.geometry import matrix_to_tq, normalize_quaternion, tq_to_matrix
+from ..geometry import matrix_to_tq, normalize_quaternion, tq_to_matrix
 
 __all__ = ["FRAME_NAME", "frame_name", "parse_frame_name", "read_poses", "write_poses"]
 

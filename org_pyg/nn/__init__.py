@@ -1,6 +1,7 @@
 """PyG layers for object relation graphs: kNN and radius graphs without pyg-lib (also
 as a backend for PyG's own code), the ORG relation layer, a drop-in DynamicEdgeConv,
 the detection encoder and the ORG module."""
+from .. import _pyg  # noqa: F401  (torch_geometric first, quietly)
 from .blocks import LinearBlock
 from .conv import DynamicEdgeConv, ObjectRelationConv
 from .encoder import DetectionEncoder

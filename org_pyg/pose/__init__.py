@@ -1,12 +1,10 @@
-"""Camera pose regression: quaternion / pose geometry, the PoseNet and MapNet losses,
-and the PoseNet, MapNet and ORG models."""
-from . import geometry
-from .losses import MapNetCriterion, PoseNetCriterion, param_groups
-from .models import (MODELS, MapNet, ORGMapNet, ORGOnly, ORGPoseNet, PoseNet, build_model,
-                     register_model)
+"""Camera pose regression: the PoseNet and MapNet losses, and the PoseNet, MapNet
+and ORG models (pose geometry is :mod:`org_pyg.geometry`). Names load on first use."""
+from .._lazy import attach
 
-__all__ = [
-    "geometry", "PoseNet", "MapNet", "ORGPoseNet", "ORGMapNet", "ORGOnly",
-    "PoseNetCriterion", "MapNetCriterion", "build_model", "register_model", "MODELS",
-    "param_groups",
-]
+__getattr__, __dir__, __all__ = attach(__name__, ("losses", "models"), {
+    "PoseNet": "models", "MapNet": "models", "ORGPoseNet": "models", "ORGMapNet": "models",
+    "ORGOnly": "models", "build_model": "models", "register_model": "models",
+    "MODELS": "models", "PoseNetCriterion": "losses", "MapNetCriterion": "losses",
+    "param_groups": "losses",
+})

@@ -2,7 +2,7 @@ r"""Pose regression losses with learned weighting (PoseNet, MapNet) and the
 optimiser parameter groups of the paper.
 
 Poses are 6-vectors ``[t, r]``: ``t`` the (normalised) camera-to-world translation
-and ``r`` the MapNet log quaternion (see :mod:`org_pyg.pose.geometry`).
+and ``r`` the MapNet log quaternion (see :mod:`org_pyg.geometry`).
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Dict, List, Optional, Tuple
 import torch
 from torch import Tensor
 
-from .geometry import relative_pose6
+from ..geometry import relative_pose6
 
 __all__ = ["PoseNetCriterion", "MapNetCriterion", "param_groups"]
 
@@ -130,7 +130,7 @@ class MapNetCriterion(torch.nn.Module):
       :math:`i`'s camera frame, :math:`\mathbf{t}_{ij} =
       \mathbf{R}_i^\top(\mathbf{t}_j - \mathbf{t}_i)` and :math:`\mathbf{r}_{ij} =
       \log(\bar{\mathbf{q}}_i \otimes \mathbf{q}_j)` (see
-      :func:`~org_pyg.pose.geometry.relative_pose6`), for predictions and targets
+      :func:`~org_pyg.geometry.relative_pose6`), for predictions and targets
       alike. When the translations are standardised per axis with unequal
       standard deviations the rotated differences are in those scaled units.
 

@@ -6,24 +6,32 @@ translation (in the units of the training targets, usually standardised metres) 
 ``r`` the MapNet log quaternion (radians, half the rotation angle in norm).
 Backbones are torchvision ResNets built with random weights; ImageNet (or any other)
 weights come from a local state-dict file, never from the network.
+
+Every model is called the same way, ``model(images, graphs)``, and says what it
+takes through class attributes (:class:`PoseRegressor`), which training and
+evaluation read instead of model names; :func:`model_kind` reads them for a model,
+a class or a registered name.
 """
 from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from typing import Callable, Dict, Iterator, List, Optional, Sequence, Union
 
 import torch
 import torchvision
 from torch import Tensor
+from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Batch, Data
 
 from org_pyg.nn import LinearBlock, ObjectRelationGraph
 from org_pyg.nn.blocks import ActSpec, NormSpec, make_act, make_norm
 
 __all__ = [
-    "ResNetTrunk", "ImageBranch", "PoseHead", "PoseNet", "ORGPoseNet", "ORGOnly",
-    "MapNet", "ORGMapNet", "MODELS", "register_model", "build_model",
+    "ResNetTrunk", "ImageBranch", "PoseHead", "PoseRegressor", "ModelKind", "model_kind",
+    "PoseNet", "ORGPoseNet", "ORGOnly", "MapNet", "ORGMapNet", "MODELS", "register_model",
+    "build_model", "list_models", "unregister_model", "frame_network",
     "DEFAULT_ORG_CHANNELS", "graph_branch_of", "load_graph_branch_state",
     "start_from_graph_model",
 ]
@@ -228,16 +236,77 @@ def _as_batch(graphs: GraphsLike, num_graphs: int, device: torch.device) -> Batc
     return graphs.to(device)
 
 
-def _per_frame(model: torch.nn.Module) -> torch.nn.Module:
-    """``model`` without its DDP wrapper, or a MapNet's per-frame network."""
+class PoseRegressor(torch.nn.Module):
+    r"""Base class of the pose networks: what a model takes, declared once as class
+    attributes. A model registered with :func:`register_model` need not derive from
+    it; :func:`model_kind` gives such a model the defaults below unless it sets the
+    same attributes.
+
+    Every model is called as ``model(images, graphs)`` and returns :math:`(B, 6)`
+    (tuple models :math:`(B, S, 6)`); a model that does not read one of the two
+    ignores it.
+
+    Attributes:
+        takes_images (bool): reads the images (``False``: datasets skip decoding
+            them). (default: ``True``)
+        takes_graphs (bool): reads the detection graphs (``False``: datasets skip
+            reading detections unless required). (default: ``False``)
+        takes_tuples (bool): trains on MapNet tuples, ``images`` :math:`(B, S, 3, H, W)`,
+            with a multi-frame loss, and is evaluated per frame through
+            :attr:`frame_network`. (default: ``False``)
+        image_counterpart (str, optional): the registered name of the same network
+            without the graph (the paper's "0 GNN layers" row). (default: ``None``)
+    """
+
+    takes_images: bool = True
+    takes_graphs: bool = False
+    takes_tuples: bool = False
+    image_counterpart: Optional[str] = None
+
+    @property
+    def frame_network(self) -> torch.nn.Module:
+        """The network run on single frames at test time (``self`` unless a tuple model)."""
+        return self
+
+    def backbone_parameters(self) -> Iterator[torch.nn.Parameter]:
+        """The image backbone's parameters (trained at ``optim.backbone_lr``)."""
+        return iter(())
+
+
+@dataclass(frozen=True)
+class ModelKind:
+    """What a model takes (see :class:`PoseRegressor`)."""
+
+    takes_images: bool = True
+    takes_graphs: bool = False
+    takes_tuples: bool = False
+    image_counterpart: Optional[str] = None
+
+
+def model_kind(model: Union[str, torch.nn.Module, Callable]) -> ModelKind:
+    """The :class:`ModelKind` of a model, a model class or factory, or a registered
+    name (case-insensitive); a DDP wrapper is looked through."""
+    if isinstance(model, str):
+        key = model.lower()
+        if key not in MODELS:
+            raise ValueError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
+        model = MODELS[key]
+    model = getattr(model, "module", model) if isinstance(model, torch.nn.Module) else model
+    return ModelKind(**{f: getattr(model, f, ModelKind.__dataclass_fields__[f].default)
+                        for f in ModelKind.__dataclass_fields__})
+
+
+def frame_network(model: torch.nn.Module) -> torch.nn.Module:
+    """The single-frame network of a model: ``model`` itself, or a tuple model's
+    per-frame network; a DDP wrapper is looked through."""
     inner = getattr(model, "module", model)
-    return getattr(inner, "model", inner)
+    return getattr(inner, "frame_network", inner)
 
 
 def graph_branch_of(model: torch.nn.Module) -> torch.nn.Module:
     """The graph branch of a graph model (ORGPoseNet, ORGOnly, or the per-frame
     network of ORGMapNet); :class:`ValueError` for a model without one."""
-    branch = getattr(_per_frame(model), "graph_branch", None)
+    branch = getattr(frame_network(model), "graph_branch", None)
     if not isinstance(branch, torch.nn.Module):
         raise ValueError(f"{type(model).__name__} has no graph branch")
     return branch
@@ -295,7 +364,7 @@ def start_from_graph_model(model: torch.nn.Module, state: Dict[str, Tensor],
         ValueError: naming ``source`` when ``state`` holds no graph branch of
             this configuration.
     """
-    inner = _per_frame(model)
+    inner = frame_network(model)
     load_graph_branch_state(graph_branch_of(inner), state, source)
     if not any(isinstance(k, str) and k.startswith("model.") for k in state):
         head = _sub_state(state, "head.")
@@ -348,7 +417,7 @@ def _build_graph_branch(graph_branch: Optional[torch.nn.Module], graph_channels:
     return branch, branch.out_channels
 
 
-class PoseNet(torch.nn.Module):
+class PoseNet(PoseRegressor):
     r"""PoseNet as used by MapNet: a ResNet trunk, global average pooling,
     ``Linear(C, feat_channels)`` → ReLU → dropout, and two ``Linear(feat_channels, 3)``
     heads for translation and log quaternion.
@@ -362,7 +431,7 @@ class PoseNet(torch.nn.Module):
         dropout (float): dropout rate. (default: ``0.5``)
 
     Shapes:
-        - **input:** ``images`` :math:`(B, 3, H, W)`
+        - **input:** ``images`` :math:`(B, 3, H, W)`; ``graphs`` ignored
         - **output:** :math:`(B, 6)` as ``[t, r]``
     """
 
@@ -386,13 +455,13 @@ class PoseNet(torch.nn.Module):
     def backbone_parameters(self) -> Iterator[torch.nn.Parameter]:
         return self.backbone.parameters()
 
-    def forward(self, images: Tensor) -> Tensor:
+    def forward(self, images: Tensor, graphs: Optional[GraphsLike] = None) -> Tensor:
         x = self.backbone(images).mean(dim=(2, 3))
         x = self.dropout(torch.relu(self.fc(x)))
         return torch.cat([self.fc_t(x), self.fc_r(x)], dim=-1)
 
 
-class ORGPoseNet(torch.nn.Module):
+class ORGPoseNet(PoseRegressor):
     r"""PoseNet with an Object Relation Graph branch (Qiao et al.):
 
     .. math::
@@ -444,6 +513,9 @@ class ORGPoseNet(torch.nn.Module):
         - **output:** :math:`(B, 6)` as ``[t, r]``
     """
 
+    takes_graphs = True
+    image_counterpart = "posenet"
+
     def __init__(self, backbone: str = "resnet34", backbone_weights=None,
                  conv_channels: int = 512, image_channels: int = 1024,
                  graph_branch: Optional[torch.nn.Module] = None,
@@ -479,7 +551,7 @@ class ORGPoseNet(torch.nn.Module):
         return self.head(torch.cat([x_g, x_c], dim=-1))
 
 
-class ORGOnly(torch.nn.Module):
+class ORGOnly(PoseRegressor):
     r"""Pose from the detected objects alone: the ORG feature :math:`\mathbf{x}_g`
     through the ORGPoseNet head, no image branch. It measures how much the object
     relations carry by themselves; an image without detections gets the pose the
@@ -497,6 +569,9 @@ class ORGOnly(torch.nn.Module):
         - **output:** :math:`(B, 6)` as ``[t, r]``
     """
 
+    takes_images = False
+    takes_graphs = True
+
     def __init__(self, graph_branch: Optional[torch.nn.Module] = None,
                  graph_channels: Optional[int] = None, org_layers: Optional[int] = None,
                  org_channels: Sequence[int] = DEFAULT_ORG_CHANNELS, in_channels: int = 5,
@@ -511,9 +586,6 @@ class ORGOnly(torch.nn.Module):
                     dynamic=dynamic, norm=norm, act=act), **(org_kwargs or {})})
         self.head = PoseHead(self.graph_channels, hidden_channels, dropout, norm=norm, act=act)
 
-    def backbone_parameters(self) -> Iterator[torch.nn.Parameter]:
-        return iter(())
-
     def forward(self, images_or_graphs, graphs: Optional[GraphsLike] = None) -> Tensor:
         if graphs is None:
             graphs = images_or_graphs
@@ -526,14 +598,14 @@ class ORGOnly(torch.nn.Module):
         return self.head(self.graph_branch(_as_batch(graphs, num, device)))
 
 
-class MapNet(torch.nn.Module):
+class MapNet(PoseRegressor):
     r"""MapNet: a single-frame pose network applied to every frame of a tuple. The
     multi-frame constraint lives in the loss (:class:`~org_pyg.pose.MapNetCriterion`);
     at test time a MapNet is used on single frames like its inner model.
 
     Args:
-        model (Module, optional): the per-frame network, called as ``model(images)``
-            or ``model(images, graphs)``. (default: a :class:`PoseNet` built from
+        model (Module, optional): the per-frame network, called as
+            ``model(images, graphs)``. (default: a :class:`PoseNet` built from
             ``**kwargs``)
         **kwargs: :class:`PoseNet` arguments when ``model`` is not given.
 
@@ -543,6 +615,8 @@ class MapNet(torch.nn.Module):
           :math:`(b, s)` order
         - **output:** :math:`(B, S, 6)`
     """
+
+    takes_tuples = True
 
     def __init__(self, model: Optional[torch.nn.Module] = None, **kwargs):
         super().__init__()
@@ -555,6 +629,10 @@ class MapNet(torch.nn.Module):
     def default_model(**kwargs) -> torch.nn.Module:
         return PoseNet(**kwargs)
 
+    @property
+    def frame_network(self) -> torch.nn.Module:
+        return self.model
+
     def backbone_parameters(self) -> Iterator[torch.nn.Parameter]:
         fn = getattr(self.model, "backbone_parameters", None)
         return fn() if callable(fn) else iter(())
@@ -564,8 +642,7 @@ class MapNet(torch.nn.Module):
             raise ValueError(f"images must have shape [B, S, 3, H, W], got {tuple(images.shape)}")
         B, S = images.shape[:2]
         flat = images.reshape(B * S, *images.shape[2:])
-        out = self.model(flat) if graphs is None else self.model(flat, graphs)
-        return out.view(B, S, -1)
+        return self.model(flat, graphs).view(B, S, -1)
 
 
 class ORGMapNet(MapNet):
@@ -578,6 +655,9 @@ class ORGMapNet(MapNet):
             :class:`ORGPoseNet` built from ``**kwargs``)
         **kwargs: :class:`ORGPoseNet` arguments.
     """
+
+    takes_graphs = True
+    image_counterpart = "mapnet"
 
     @staticmethod
     def default_model(**kwargs) -> torch.nn.Module:
@@ -597,19 +677,44 @@ MODELS: Dict[str, Callable[..., torch.nn.Module]] = {
     "orgmapnet": ORGMapNet,
     "orgonly": ORGOnly,
 }
+_BUILTIN = frozenset(MODELS)
 
 
-def register_model(name: str) -> Callable:
-    """Decorator adding a model class or factory to :data:`MODELS` under ``name``."""
+def register_model(name: str, **kind) -> Callable:
+    """Decorator adding a model class or factory to :data:`MODELS` under ``name``.
+
+    The model is called as ``model(images, graphs)``. What it takes comes from its
+    class attributes (:class:`PoseRegressor`), or for a factory function from
+    ``kind`` (``takes_images``, ``takes_graphs``, ``takes_tuples``,
+    ``image_counterpart``), which are set on it as attributes.
+
+    Example:
+        >>> @register_model("boxes_mean", takes_images=False, takes_graphs=True)
+        ... def boxes_mean(**cfg): ...
+    """
+    unknown = sorted(set(kind) - set(ModelKind.__dataclass_fields__))
+    if unknown:
+        raise ValueError(f"register_model: unknown model attributes {unknown}; expected "
+                         f"some of {sorted(ModelKind.__dataclass_fields__)}")
 
     def wrap(factory):
         key = name.lower()
         if key in MODELS:
             raise ValueError(f"a model named {name!r} is already registered")
+        for attr, value in kind.items():
+            setattr(factory, attr, value)
         MODELS[key] = factory
         return factory
 
     return wrap
+
+
+def unregister_model(name: str) -> None:
+    """Removes a model added with :func:`register_model` (built-in models stay)."""
+    key = name.lower()
+    if key in _BUILTIN:
+        raise ValueError(f"{name!r} is a built-in model")
+    MODELS.pop(key, None)
 
 
 def build_model(name: str, **cfg) -> torch.nn.Module:

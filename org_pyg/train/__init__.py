@@ -1,16 +1,11 @@
 """Training: YAML configurations (:mod:`.config`), the objects built from them
 (:mod:`.builders`), the loop with checkpoints and ``torchrun`` support
-(:mod:`.engine`, :mod:`.checkpoint`, :mod:`.ddp`)."""
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .config import ConfigError, TrainConfig, apply_overrides, dump_config, load_config
+(:mod:`.engine`, :mod:`.checkpoint`, :mod:`.ddp`). Names load on first use."""
+from .._lazy import attach
 
-__all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "dump_config",
-           "CheckpointError", "load_checkpoint", "save_checkpoint", "Trainer", "train"]
-
-
-def __getattr__(name):
-    if name in ("Trainer", "train"):
-        from . import engine
-
-        return getattr(engine, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__, __dir__, __all__ = attach(
+    __name__, ("config", "builders", "engine", "checkpoint", "ddp"), {
+        "TrainConfig": "config", "ConfigError": "config", "load_config": "config",
+        "apply_overrides": "config", "dump_config": "config", "CheckpointError": "checkpoint",
+        "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
+        "Trainer": "engine", "train": "engine"})

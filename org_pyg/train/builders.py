@@ -19,49 +19,31 @@ import warnings
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
-import numpy as np
 import torch
 from torch.utils.data import Dataset
+from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.transforms import Compose
 
-from org_pyg.data.stats import PoseStats, compute_pose_stats
-
-from .config import TUPLE_MODELS, ConfigError, DatasetConfig, TrainConfig
+from ..data.datasets import DATASETS, collate
+from ..data.sequences import TupleDataset, collate_tuples
+from ..data.stats import PoseStats, compute_pose_stats
+from ..pose.losses import MapNetCriterion, PoseNetCriterion
+from ..pose.models import ModelKind, model_kind
+from .config import ConfigError, DatasetConfig, TrainConfig
 
 __all__ = [
     "FrameSubset", "build_dataset", "build_train_dataset", "build_model_from_config",
-    "build_criterion", "build_optimizer", "StepSchedule", "is_tuple_model",
-    "frame_model_name", "uses_graphs", "forward", "resolve_pose_stats", "count_classes",
+    "build_criterion", "build_optimizer", "StepSchedule", "resolve_pose_stats", "count_classes",
     "model_kwargs",
 ]
 
 
-# --------------------------------------------------------------------------- model kinds
-def is_tuple_model(name: str) -> bool:
-    """Whether the model trains on MapNet tuples (``mapnet``, ``orgmapnet``)."""
-    return name.lower() in TUPLE_MODELS
-
-
-def frame_model_name(name: str) -> str:
-    """The single-frame network a model runs at test time (MapNet → PoseNet,
-    ORGMapNet → ORGPoseNet, others unchanged)."""
-    return {"mapnet": "posenet", "orgmapnet": "orgposenet"}.get(name.lower(), name.lower())
-
-
-def uses_graphs(name: str) -> bool:
-    """Whether the model reads the detection graphs."""
-    return frame_model_name(name) != "posenet"
-
-
-def uses_images(name: str) -> bool:
-    """Whether the model reads the images (ORGOnly sees only the detections)."""
-    return frame_model_name(name) != "orgonly"
-
-
-def forward(model: torch.nn.Module, name: str, images: torch.Tensor, graphs) -> torch.Tensor:
-    """Calls ``model`` with what its kind takes: ``model(images)`` for PoseNet /
-    MapNet, ``model(images, graphs)`` for the graph models."""
-    return model(images, graphs) if uses_graphs(name) else model(images)
+def _kind(cfg: TrainConfig) -> ModelKind:
+    """What the configuration's model takes (its class attributes)."""
+    try:
+        return model_kind(cfg.model.name)
+    except ValueError as e:
+        raise ConfigError(f"model.name: {e}") from e
 
 
 # --------------------------------------------------------------------------- datasets
@@ -97,10 +79,7 @@ class FrameSubset(Dataset):
 
 
 def _dataset_class(name: str):
-    from org_pyg.data.datasets import RIO10, RobotCar, SevenScenes
-
-    return {"7scenes": SevenScenes, "rio10": RIO10, "robotcar": RobotCar,
-            "synthetic": SevenScenes}[name]
+    return DATASETS[name]
 
 
 def ensure_synthetic(cfg: DatasetConfig, progress: bool = False) -> Tuple[Path, str]:
@@ -221,7 +200,7 @@ def build_dataset(cfg: TrainConfig, split: str, train: bool = False):
     cls = _dataset_class(d.name)
     root, scene = _root_scene(d)
     pixel = None if d.pixel_stats == "none" else d.pixel_stats
-    detections = "none" if not uses_graphs(cfg.model.name) and d.detections == "optional" \
+    detections = "none" if not _kind(cfg).takes_graphs and d.detections == "optional" \
         else d.detections
     with warnings.catch_warnings():
         if pixel == "auto":
@@ -230,7 +209,7 @@ def build_dataset(cfg: TrainConfig, split: str, train: bool = False):
                  transform=_graph_transform(cfg, train),
                  image_transform=_image_transform(cfg, train),
                  pose_stats=resolve_pose_stats(d), pixel_stats=pixel,
-                 load_images=uses_images(cfg.model.name), **_dataset_kwargs(d, split))
+                 load_images=_kind(cfg).takes_images, **_dataset_kwargs(d, split))
     every = d.train_every if train else d.test_every
     if every > 1:
         ds = FrameSubset(ds, range(0, len(ds), every))
@@ -241,9 +220,7 @@ def build_train_dataset(cfg: TrainConfig):
     """The training dataset: frames, or :class:`~org_pyg.data.TupleDataset` tuples
     for MapNet / ORGMapNet."""
     ds = build_dataset(cfg, cfg.dataset.train_split, train=True)
-    if is_tuple_model(cfg.model.name):
-        from org_pyg.data.sequences import TupleDataset
-
+    if _kind(cfg).takes_tuples:
         t = cfg.tuples
         ds = TupleDataset(ds, steps=t.steps, skip=t.skip, variable_skip=t.variable_skip,
                           seed=cfg.seed)
@@ -252,10 +229,7 @@ def build_train_dataset(cfg: TrainConfig):
 
 def collate_fn(cfg: TrainConfig, train: bool = True):
     """``collate_tuples`` for tuple models in training, ``collate`` otherwise."""
-    from org_pyg.data.datasets import collate
-    from org_pyg.data.sequences import collate_tuples
-
-    return collate_tuples if train and is_tuple_model(cfg.model.name) else collate
+    return collate_tuples if train and _kind(cfg).takes_tuples else collate
 
 
 # --------------------------------------------------------------------------- classes
@@ -345,10 +319,8 @@ def build_model_from_config(cfg: TrainConfig) -> torch.nn.Module:
 def build_criterion(cfg: TrainConfig) -> torch.nn.Module:
     """:class:`~org_pyg.pose.MapNetCriterion` for tuple models,
     :class:`~org_pyg.pose.PoseNetCriterion` otherwise."""
-    from org_pyg.pose.losses import MapNetCriterion, PoseNetCriterion
-
     l = cfg.loss
-    if is_tuple_model(cfg.model.name):
+    if _kind(cfg).takes_tuples:
         return MapNetCriterion(beta=l.beta, gamma=l.gamma, rel_beta=l.rel_beta,
                                rel_gamma=l.rel_gamma, learn_beta=l.learn_beta,
                                learn_gamma=l.learn_gamma, learn_rel_beta=l.learn_rel_beta,

@@ -28,6 +28,8 @@ from typing import Any, Dict, Optional, Union
 
 import torch
 
+from .._errors import InputError
+
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "find_checkpoint",
            "LAST", "PREV"]
 
@@ -39,7 +41,7 @@ PREV = "prev.pt"
 PathLike = Union[str, os.PathLike]
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(InputError, RuntimeError):
     """A checkpoint file is missing, truncated, corrupted or not one of ours."""
 
 

@@ -14,7 +14,7 @@ verbatim), ``Optional[...]`` (``null`` / ``none`` for ``None``), lists (YAML flo
 syntax, ``[300, 400]``) and free-form dicts (the value parsed as YAML).
 
 Example:
-    >>> cfg = load_config("configs/7scenes/orgposenet.yaml", ["epochs=10"])
+    >>> cfg = load_config("7scenes/orgposenet", ["epochs=10"])
     >>> cfg.epochs, cfg.model.name
     (10, 'orgposenet')
 """
@@ -24,22 +24,23 @@ import dataclasses
 import os
 import typing
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import yaml
+
+from .._configs import find_config
+from ..data.datasets import NAMES
+from .._errors import InputError
 
 __all__ = [
     "ConfigError", "ModelConfig", "DatasetConfig", "TupleConfig", "OptimConfig",
     "LossConfig", "AugmentConfig", "EvalConfig", "TrainConfig", "load_config",
     "config_from_dict", "config_to_dict", "apply_overrides", "dump_config",
-    "TUPLE_MODELS", "DATASET_NAMES", "BOX_UNITS", "AMP_MODES", "AUTO",
+    "DATASET_NAMES", "BOX_UNITS", "AMP_MODES", "AUTO",
 ]
 
-#: Models trained on MapNet tuples (the others on single frames).
-TUPLE_MODELS = ("mapnet", "orgmapnet")
 #: Dataset names a configuration may use.
-DATASET_NAMES = ("7scenes", "rio10", "robotcar", "synthetic")
+DATASET_NAMES = NAMES
 #: Values of ``dataset.box_units``.
 BOX_UNITS = ("normalized", "pixels")
 #: ``model.kwargs.org_kwargs.num_classes`` counted from the dataset (see
@@ -60,7 +61,7 @@ def _on_cuda(device: str) -> bool:
     return False
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError, ValueError):
     """A configuration file or override is malformed; the message names the file,
     the key and what was expected."""
 
@@ -542,19 +543,18 @@ def apply_overrides(cfg: TrainConfig, overrides: Sequence[str], source: str = ""
 def load_config(path: Optional[Union[str, os.PathLike]] = None,
                 overrides: Sequence[str] = ()) -> TrainConfig:
     """Reads a YAML configuration (or the defaults when ``path`` is ``None``) and
-    applies the overrides.
+    applies the overrides. ``path`` is a file or the name of a built-in
+    configuration (``synthetic/orgonly``, see :func:`org_pyg._configs.find_config`).
 
     Raises:
-        FileNotFoundError: when ``path`` does not exist.
+        FileNotFoundError: when ``path`` is neither a file nor a built-in name.
         ConfigError: naming the file and key for unknown keys or wrong types.
     """
     if path is None:
         cfg = TrainConfig()
         validate(cfg)
     else:
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
+        path = find_config(path)  # a file, else a built-in name (synthetic/orgonly)
         try:
             data = yaml.safe_load(path.read_text())
         except yaml.YAMLError as e:

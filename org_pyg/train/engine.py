@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import random
 import signal
 import sys
@@ -47,10 +46,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, DistributedSampler
 
+from ..eval.prediction import errors_report, predict
+from ..pose.models import model_kind
 from . import ddp
 from .builders import (build_criterion, build_dataset, build_model_from_config,
-                       build_optimizer, build_train_dataset, collate_fn, forward,
-                       is_tuple_model)
+                       build_optimizer, build_train_dataset, collate_fn)
 from .checkpoint import LAST, CheckpointError, find_checkpoint, load_checkpoint, save_checkpoint
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
 
@@ -204,7 +204,7 @@ class Trainer:
         self.run_dir = Path(cfg.output)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.log = MetricsLog(self.run_dir, self.dist.is_main)
-        self.tuples = is_tuple_model(cfg.model.name)
+        self.tuples = model_kind(cfg.model.name).takes_tuples
         if cfg.batch_size % self.dist.world_size:
             raise ConfigError(f"batch_size: {cfg.batch_size} is not divisible by the "
                               f"{self.dist.world_size} processes (it is the global batch)")
@@ -229,12 +229,10 @@ class Trainer:
         if self.dist.distributed:
             from torch.nn.parallel import DistributedDataParallel as DDP
 
-            from .builders import uses_graphs
-
             ids = [self.device.index] if self.device.type == "cuda" else None
             unused = cfg.find_unused_parameters
             if unused is None:
-                unused = uses_graphs(cfg.model.name)
+                unused = model_kind(self.model).takes_graphs
             self.train_model = DDP(self.model, device_ids=ids, find_unused_parameters=unused)
             # The loss weights live outside the DDP module: their gradients are
             # averaged by hand after each backward (see _sync_criterion_grads).
@@ -359,7 +357,7 @@ class Trainer:
         images = images.to(self.device, non_blocking=True)
         poses = poses.to(self.device, non_blocking=True)
         with autocast(self.device, self.cfg.amp):
-            pred = forward(self.train_model, self.cfg.model.name, images, graphs)
+            pred = self.train_model(images, graphs)
             return self.criterion(pred, poses)
 
     def _sync_criterion_grads(self) -> None:
@@ -433,9 +431,7 @@ class Trainer:
         split (rank 0 computes; the others wait)."""
         result: Dict[str, float] = {}
         if self.val_set is not None and self.dist.is_main:
-            from org_pyg.eval.evaluate import errors_report, predict
-
-            pred = predict(self.model, self.cfg.model.name, self.val_set, self.device,
+            pred = predict(self.model, self.val_set, self.device,
                            batch_size=self.cfg.eval.batch_size,
                            num_workers=self.cfg.num_workers, amp=self.cfg.amp)
             s = errors_report(pred)["overall"]
@@ -506,50 +502,3 @@ class Trainer:
 def train(cfg: TrainConfig, resume=None, on_step: Optional[StepHook] = None) -> Dict[str, Any]:
     """Builds a :class:`Trainer` and runs :meth:`Trainer.fit`."""
     return Trainer(cfg, resume=resume, on_step=on_step).fit()
-
-
-# --------------------------------------------------------------------------- command line
-HELP = "train a pose network from a YAML configuration (torchrun for several processes)"
-
-
-def add_arguments(p) -> None:
-    p.add_argument("--config", default=None, help="YAML configuration (default: all defaults)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config field, e.g. --set optim.lr=1e-4 (repeatable)")
-    p.add_argument("--resume", nargs="?", const=True, default=None, metavar="CKPT",
-                   help="continue from <output>/checkpoints/last.pt, or from CKPT")
-    p.add_argument("--print-config", action="store_true",
-                   help="print the resolved configuration with comments and exit")
-
-
-def run(args) -> int:
-    from .config import load_config
-
-    try:
-        cfg = load_config(args.config, args.overrides)
-    except (ConfigError, FileNotFoundError) as e:
-        print(f"org-pyg train: error: {e}", file=sys.stderr)
-        return 2
-    if args.print_config:
-        print(dump_config(cfg), end="")
-        return 0
-    try:
-        result = train(cfg, resume=args.resume)
-    except TrainingInterrupted as e:
-        print(f"org-pyg train: interrupted; resume with --resume (checkpoint {e.checkpoint})",
-              file=sys.stderr)
-        return 130
-    except (ConfigError, CheckpointError, OSError, ValueError, KeyError) as e:
-        # bad input (config, data files, checkpoint) named by the message; anything
-        # else is a bug and keeps its traceback
-        print(f"org-pyg train: error: {e}", file=sys.stderr)
-        return 1
-    finally:
-        ddp.cleanup_distributed()
-    if int(os.environ.get("RANK", "0")) == 0:
-        print(f"trained {result['epochs']} epochs, {result['steps']} steps; checkpoint "
-              f"{result['checkpoint']}")
-    return 0
-
-
-COMMAND = ("train", HELP, add_arguments, run)

@@ -13,7 +13,7 @@ from torch_geometric.loader import DataLoader
 from org_pyg.data import Detections, FilterClasses, SevenScenes, load_npz, save_npz
 from org_pyg.data.datasets.synthetic import SyntheticScene, build_synthetic
 from org_pyg.data.graph_dataset import DetectionPoseDataset
-from org_pyg.pose.geometry import matrix_to_tq
+from org_pyg.geometry import matrix_to_tq
 
 from .fixtures import make_seven_scenes
 

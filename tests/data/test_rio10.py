@@ -7,7 +7,7 @@ from org_pyg.data import RIO10, Detections, collate, save_npz
 from org_pyg.data.datasets.rio10 import (PoseWarning, boxes_from_instances,
                                          read_instance_labels, read_intrinsics, scene_name)
 from org_pyg.data.stats import compute_pose_stats
-from org_pyg.pose.geometry import matrix_to_pose6
+from org_pyg.geometry import matrix_to_pose6
 
 from .fixtures import make_rio10
 

@@ -12,7 +12,7 @@ from org_pyg.data.datasets.robotcar import (ALIASES, BAYER_GBRG_TO_RGB, POSE_STA
                                             TRAVERSALS, Undistorter, demosaic,
                                             euler_to_rotation, interpolate_ins,
                                             prepare_robotcar, read_ins, resolve_traversals)
-from org_pyg.pose.geometry import matrix_to_pose6
+from org_pyg.geometry import matrix_to_pose6
 
 from .fixtures import bayer_gbrg, make_robotcar, rotation
 

@@ -11,7 +11,7 @@ from org_pyg.data import Detections, SevenScenes, collate, save_npz
 from org_pyg.data.datasets.common import StatsWarning
 from org_pyg.data.stats import PixelStats, PoseStats, write_pose_stats
 from org_pyg.data.transforms import MaxObjects
-from org_pyg.pose.geometry import qlog, rotation_matrix_to_quaternion
+from org_pyg.geometry import qlog, rotation_matrix_to_quaternion
 
 from .fixtures import make_seven_scenes
 

@@ -210,7 +210,7 @@ def test_cli_detect_writes_round_tripping_files(tmp_path, fcos_weights, capsys):
     # errors are reported with the file, not a traceback
     bad = args.copy()
     bad[bad.index("--weights") + 1] = str(tmp_path / "missing.pth")
-    assert main(bad) == 2
+    assert main(bad) == 1
     assert "missing.pth" in capsys.readouterr().err
 
 

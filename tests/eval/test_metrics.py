@@ -132,7 +132,7 @@ def test_mean_pose_and_constant_pose_errors():
     """The mean camera centre and the sign-blind chordal mean orientation; the
     constant prediction's errors are measured against it."""
     from org_pyg.eval.metrics import constant_pose_errors, mean_pose
-    from org_pyg.pose.geometry import tq_to_matrix
+    from org_pyg.geometry import tq_to_matrix
 
     # +30 and -30 degrees about z (the second stored with the opposite sign), and the
     # identity twice: the mean orientation is the identity

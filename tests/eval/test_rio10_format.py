@@ -4,7 +4,7 @@ import torch
 
 from org_pyg.eval.rio10_format import (frame_name, parse_frame_name, read_poses,
                                        write_poses)
-from org_pyg.pose.geometry import tq_to_matrix
+from org_pyg.geometry import tq_to_matrix
 
 
 def _poses(n, seed=0):

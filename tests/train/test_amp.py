@@ -3,7 +3,7 @@ Trainer and in ``predict``, the GradScaler in checkpoints, exact resumption."""
 import pytest
 import torch
 
-from org_pyg.eval.evaluate import predict
+from org_pyg.eval.prediction import predict
 from org_pyg.train.builders import build_dataset
 from org_pyg.train.checkpoint import load_checkpoint
 from org_pyg.train.config import ConfigError, TrainConfig, config_to_dict, load_config
@@ -142,17 +142,17 @@ def test_predict_runs_under_the_trained_autocast_and_can_turn_it_off(scene, tmp_
         return out
 
     monkeypatch.setattr(model, "forward", spy)
-    low = predict(model, cfg.model.name, dataset, torch.device("cpu"), amp=cfg.amp)
+    low = predict(model, dataset, torch.device("cpu"), amp=cfg.amp)
     assert seen and set(seen) == {torch.bfloat16}
     seen.clear()
-    full = predict(model, cfg.model.name, dataset, torch.device("cpu"), amp="off")
+    full = predict(model, dataset, torch.device("cpu"), amp="off")
     assert seen and set(seen) == {torch.float32}
     assert low.t.dtype == full.t.dtype
     assert not (low.t == full.t).all()
     scale = abs(full.t).max() + 1e-6
     assert abs(low.t - full.t).max() < 0.05 * scale
     with pytest.raises(ValueError, match="amp: fp16 runs on CUDA only"):
-        predict(model, cfg.model.name, dataset, torch.device("cpu"), amp="fp16")
+        predict(model, dataset, torch.device("cpu"), amp="fp16")
 
 
 # --------------------------------------------------------------------------- CUDA

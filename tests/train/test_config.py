@@ -1,15 +1,10 @@
-"""Configuration files: defaults, strict keys, typed overrides, the shipped configs."""
-from pathlib import Path
-
+"""Configuration files: defaults, strict keys, typed overrides (the shipped configs:
+tests/test_configs.py)."""
 import pytest
 import yaml
 
 from org_pyg.train.config import (ConfigError, TrainConfig, apply_overrides,
                                   config_from_dict, dump_config, load_config)
-
-#: One training configuration per model and dataset (configs/<dataset>/<model>.yaml).
-CONFIGS = sorted(p for d in ("7scenes", "rio10", "robotcar", "synthetic")
-                 for p in (Path(__file__).resolve().parents[2] / "configs" / d).glob("*.yaml"))
 
 
 def test_defaults_are_the_papers():
@@ -109,12 +104,3 @@ def test_dump_round_trips():
 def test_missing_file():
     with pytest.raises(FileNotFoundError, match="nosuch.yaml"):
         load_config("nosuch.yaml")
-
-
-@pytest.mark.parametrize("path", CONFIGS, ids=[str(p.relative_to(p.parents[1])) for p in CONFIGS])
-def test_shipped_configs_load(path):
-    assert len(CONFIGS) == 20  # every model on every dataset
-    cfg = load_config(path)
-    assert (cfg.model.name, cfg.dataset.name) == (path.stem, path.parent.name)
-    assert cfg.model.name in ("posenet", "mapnet", "orgposenet", "orgmapnet", "orgonly")
-    assert cfg.dataset.name in ("7scenes", "rio10", "robotcar", "synthetic")

@@ -1,15 +1,18 @@
 """Camera-relocalization datasets read from their official downloads: 7-Scenes,
-RIO10 and Oxford RobotCar, on one shared base, and the ``collate`` that batches
-their items."""
-from .common import FrameIndex, RelocDataset, StatsWarning, collate
-from .rio10 import RIO10, PoseWarning, boxes_from_instances
-from .robotcar import RobotCar, prepare_robotcar
-from .seven_scenes import SevenScenes
-from .synthetic import SyntheticScene, build_synthetic
+RIO10 and Oxford RobotCar, on one shared base, the rendered synthetic scene, and
+the ``collate`` that batches their items. Names load on first use."""
+from ..._lazy import attach
 
-#: Dataset classes by the names the command line uses.
-DATASETS = {"7scenes": SevenScenes, "rio10": RIO10, "robotcar": RobotCar}
+#: The dataset names of configurations (``dataset.name``) and of the command line:
+#: the one table of them; :data:`DATASETS` maps each to the class that reads it.
+NAMES = ("7scenes", "rio10", "robotcar", "synthetic")
 
-__all__ = ["RelocDataset", "FrameIndex", "StatsWarning", "PoseWarning", "SevenScenes",
-           "RIO10", "RobotCar", "collate", "boxes_from_instances", "prepare_robotcar",
-           "DATASETS", "SyntheticScene", "build_synthetic"]
+__getattr__, __dir__, _PUBLIC = attach(
+    __name__, ("common", "rio10", "robotcar", "seven_scenes", "synthetic", "registry"), {
+        "RelocDataset": "common", "FrameIndex": "common", "StatsWarning": "common",
+        "collate": "common", "RIO10": "rio10", "PoseWarning": "rio10",
+        "boxes_from_instances": "rio10", "RobotCar": "robotcar",
+        "prepare_robotcar": "robotcar", "SevenScenes": "seven_scenes",
+        "SyntheticScene": "synthetic", "build_synthetic": "synthetic",
+        "DATASETS": "registry"})
+__all__ = ["NAMES", *_PUBLIC]

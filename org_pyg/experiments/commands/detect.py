@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 HELP = "detect objects in a folder of images and write one .npz per image"
 
@@ -39,21 +38,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .fcos import FCOSDetector, detect_folder, read_class_names
+    from org_pyg.detect.fcos import FCOSDetector, detect_folder, read_class_names
 
-    try:
-        names = read_class_names(args.classes) if args.classes else None
-        detector = FCOSDetector(args.weights, class_names=names,
-                                score_threshold=args.score_threshold, keep=args.keep,
-                                drop=args.drop, batch_size=args.batch_size, device=args.device,
-                                min_size=args.min_size, max_size=args.max_size)
-        written = detect_folder(detector, args.images, args.out, pattern=args.pattern,
-                                overwrite=args.overwrite, progress=not args.no_progress)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"org-pyg detect: error: {exc}", file=sys.stderr)
-        return 2
+    names = read_class_names(args.classes) if args.classes else None
+    detector = FCOSDetector(args.weights, class_names=names,
+                            score_threshold=args.score_threshold, keep=args.keep,
+                            drop=args.drop, batch_size=args.batch_size, device=args.device,
+                            min_size=args.min_size, max_size=args.max_size)
+    written = detect_folder(detector, args.images, args.out, pattern=args.pattern,
+                            overwrite=args.overwrite, progress=not args.no_progress)
     print(f"wrote {len(written)} detection files")
     return 0
 
-
-COMMAND = ("detect", HELP, add_arguments, run)

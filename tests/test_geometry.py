@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from org_pyg.pose import geometry as G
+from org_pyg import geometry as G
 
 DT = torch.float64
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}

@@ -7,7 +7,7 @@ import re
 import pytest
 import torch
 from org_pyg.cli import main
-from org_pyg.eval import ablate
+from org_pyg.experiments import ablate
 from org_pyg.train.config import ConfigError, load_config
 
 BASE = "configs/synthetic/orgposenet.yaml"

@@ -80,8 +80,10 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
+from .._errors import InputError
+
 __all__ = ["Cell", "AblationError", "default_grid", "load_grid", "select_cells",
-           "cell_config", "run_ablation", "format_table", "add_arguments", "run", "COMMAND",
+           "cell_config", "run_ablation", "format_table", "add_arguments", "run",
            "BASE_CELL"]
 
 PathLike = Union[str, os.PathLike]
@@ -108,7 +110,7 @@ ORG_KWARGS = "model.kwargs.org_kwargs"
 _IMAGE_ONLY = {"orgposenet": ("posenet", "PoseNet"), "orgmapnet": ("mapnet", "MapNet")}
 
 
-class AblationError(ValueError):
+class AblationError(InputError, ValueError):
     """The grid, a cell or the output folder is inconsistent; the message names the
     cell, key or file."""
 
@@ -276,16 +278,17 @@ def default_grid(cfg) -> List[Cell]:
 def load_grid(path: PathLike) -> List[Cell]:
     """Cells from a YAML file: a list (or ``{cells: [...]}``) of mappings with
     ``name``, optional ``group`` / ``label`` and ``set`` (a list of ``KEY=VALUE``).
-    A ``base`` cell without overrides is put first when the file has none.
+    A ``base`` cell without overrides is put first when the file has none. ``path``
+    is a file or a built-in name (``ablation/keep_ratios``).
 
     Raises:
         FileNotFoundError, AblationError: naming the file and the entry.
     """
     import yaml
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"grid file not found: {path}")
+    from org_pyg._configs import find_config
+
+    path = find_config(path, "grid")  # a file, else a built-in name (ablation/keep_ratios)
     data = yaml.safe_load(path.read_text())
     if isinstance(data, dict):
         data = data.get("cells")
@@ -636,7 +639,7 @@ def _run_cell(p: _Prepared, results: Dict[str, Dict[str, Any]],
               quiet: bool) -> Dict[str, Any]:
     """Trains (unless test-time only) and evaluates one cell; writes its
     ``result.json`` atomically at the end."""
-    from org_pyg.eval.evaluate import evaluate
+    from org_pyg.experiments.evaluate import evaluate
     from org_pyg.train.checkpoint import LAST
     from org_pyg.train.config import config_to_dict
 
@@ -793,28 +796,19 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from org_pyg.train.checkpoint import CheckpointError
-    from org_pyg.train.config import ConfigError
-
     names = [n.strip() for n in args.cells.split(",") if n.strip()] if args.cells else None
-    try:
-        if args.list:
-            cfg = cell_config(args.config, args.overrides, Cell(BASE_CELL, "", ""))
-            grid = load_grid(args.grid) if args.grid else default_grid(cfg)
-            for c in select_cells(grid, names):
-                kind = " [test-time]" if c.test_only else ""
-                print(f"{c.name:<18} {c.group + ': ' + c.label:<44}{kind} "
-                      f"{' '.join(c.overrides) or '(no overrides)'}")
-            return 0
-        result = run_ablation(args.config, args.out, args.overrides, names, args.grid,
-                              quiet=args.quiet, jobs=args.jobs, threads=args.threads)
-    except (AblationError, ConfigError, CheckpointError, FileNotFoundError) as e:
-        print(f"org-pyg ablate: error: {e}", file=sys.stderr)
-        return 1
+    if args.list:
+        cfg = cell_config(args.config, args.overrides, Cell(BASE_CELL, "", ""))
+        grid = load_grid(args.grid) if args.grid else default_grid(cfg)
+        for c in select_cells(grid, names):
+            kind = " [test-time]" if c.test_only else ""
+            print(f"{c.name:<18} {c.group + ': ' + c.label:<44}{kind} "
+                  f"{' '.join(c.overrides) or '(no overrides)'}")
+        return 0
+    result = run_ablation(args.config, args.out, args.overrides, names, args.grid,
+                          quiet=args.quiet, jobs=args.jobs, threads=args.threads)
     print(Path(result["table"]).read_text(), end="")
     print(f"ran {len(result['ran'])} cell(s), skipped {len(result['skipped'])} finished; "
           f"wrote {result['table']} and {result['json']}")
     return 0
 
-
-COMMAND = ("ablate", HELP, add_arguments, run)

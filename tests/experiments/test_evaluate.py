@@ -1,13 +1,13 @@
 """`org-pyg eval`: metrics JSON, per-frame errors, trajectory PNG, and the DCRE
 family (on the 7-Scenes fixture and on the tiny synthetic scene)."""
-import argparse
 import json
 import shutil
 
 import numpy as np
 import pytest
 
-from org_pyg.eval import evaluate as ev
+from org_pyg.cli import main
+from org_pyg.eval import depth, prediction
 from org_pyg.train.config import dump_config
 from org_pyg.train.engine import train
 from tests.train.helpers import make_scene, tiny_config
@@ -27,9 +27,7 @@ def trained(tmp_path_factory):
 
 
 def run_eval(argv):
-    p = argparse.ArgumentParser()
-    ev.add_arguments(p)
-    return ev.run(p.parse_args(argv))
+    return main(["eval", *argv])
 
 
 def test_eval_writes_metrics_errors_and_plot(trained, tmp_path, capsys):
@@ -138,7 +136,7 @@ def synthetic(tmp_path_factory):
 def predictions(ds, dt=None, angle_deg=None):
     """Predictions equal to the ground truth, plus per-frame translation offsets
     ``dt [N, 3]`` and rotations about the camera's vertical axis."""
-    from org_pyg.pose.geometry import matrix_to_tq
+    from org_pyg.geometry import matrix_to_tq
 
     T = np.array(ds.poses, dtype=np.float64)
     if angle_deg is not None:
@@ -149,7 +147,7 @@ def predictions(ds, dt=None, angle_deg=None):
         T[:, :3, 3] += dt
     t, q = (np.asarray(v) for v in matrix_to_tq(T))
     gt_t, gt_q = (np.asarray(v) for v in matrix_to_tq(ds.poses))
-    return ev.Predictions(t=t, q=q, gt_t=gt_t, gt_q=gt_q, sequences=list(ds.sequences))
+    return prediction.Predictions(t=t, q=q, gt_t=gt_t, gt_q=gt_q, sequences=list(ds.sequences))
 
 
 def test_synthetic_dcre_identical_poses_is_zero(synthetic):
@@ -157,15 +155,15 @@ def test_synthetic_dcre_identical_poses_is_zero(synthetic):
 
     cfg, ds = synthetic
     m = read_metadata(ds.root)["intrinsics"]
-    K, source = ev.depth_intrinsics(cfg, ds)
+    K, source = depth.depth_intrinsics(ds, cfg.dataset.name, cfg.eval.dcre_intrinsics)
     np.testing.assert_allclose(K(0, (m["height"], m["width"])),
                                [[m["fx"], 0, m["cx"] - 0.5], [0, m["fy"], m["cy"] - 0.5],
                                 [0, 0, 1]])
     assert "synthetic.json" in source
-    r = ev.frame_dcre(cfg, ds, predictions(ds))
+    r = depth.frame_dcre(ds, predictions(ds), cfg.dataset.name, intrinsics=cfg.eval.dcre_intrinsics)
     assert len(r["values"]) == len(ds) == 12 and not r["missing"] and not r["no_valid"]
     assert np.max(r["values"]) < 1e-5
-    d = ev.dcre_report(r, ds.sequences)["overall"]
+    d = depth.dcre_report(r, ds.sequences)["overall"]
     assert d["DCRE(0.05)"] == d["DCRE(0.15)"] == 1.0 and d["Outlier(0.5)"] == 0.0
     assert d["Score"] == 2.0
 
@@ -175,14 +173,14 @@ def test_synthetic_dcre_grows_with_the_error_and_matches_the_score(synthetic):
     n = len(ds)
     dt = np.linspace(0.0, 3.0, n)[:, None] * np.array([1.0, 0.5, 0.0])
     pred = predictions(ds, dt=dt, angle_deg=np.linspace(0, 60, n))
-    r = ev.frame_dcre(cfg, ds, pred)
+    r = depth.frame_dcre(ds, pred, cfg.dataset.name, intrinsics=cfg.eval.dcre_intrinsics)
     v = r["values"]
     assert np.all((v >= 0) & (v <= 1)) and v[0] < 1e-5
     assert v[-1] > 0.5 and (v < 0.15).sum() >= 2  # both ends of the family are exercised
-    report = ev.dcre_report(r, ds.sequences)
+    report = depth.dcre_report(r, ds.sequences)
     assert_score_matches(report["overall"], v)
     # a pixel stride approximates the full-resolution value
-    coarse = ev.frame_dcre(cfg, ds, pred, stride=2)["values"]
+    coarse = depth.frame_dcre(ds, pred, cfg.dataset.name, stride=2, intrinsics=cfg.eval.dcre_intrinsics)["values"]
     np.testing.assert_allclose(coarse, v, atol=0.02)
 
 
@@ -200,7 +198,7 @@ def test_predictions_are_denormalised(trained):
         def forward(self, images, graphs=None):
             return torch.zeros(images.size(0), 6)
 
-    pred = ev.predict(Constant(), "orgonly", ds, torch.device("cpu"))
+    pred = prediction.predict(Constant(), ds, torch.device("cpu"))
     np.testing.assert_allclose(pred.t, np.tile(ds.pose_stats.mean, (len(ds), 1)))
     np.testing.assert_allclose(pred.q, np.tile([1.0, 0, 0, 0], (len(ds), 1)))
 
@@ -230,21 +228,21 @@ def test_rio10_dcre_rescales_the_intrinsics_to_the_depth(tmp_path):
     for i, a in enumerate(angles):  # a roll about the optical axis
         c, s = np.cos(a), np.sin(a)
         T[i, :3, :3] = T[i, :3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    from org_pyg.pose.geometry import matrix_to_tq
+    from org_pyg.geometry import matrix_to_tq
 
     t, q = (np.asarray(v) for v in matrix_to_tq(T))
     gt_t, gt_q = (np.asarray(v) for v in matrix_to_tq(ds.poses))
-    pred = ev.Predictions(t=t, q=q, gt_t=gt_t, gt_q=gt_q, sequences=list(ds.sequences))
-    full = ev.frame_dcre(cfg, ds, pred)["values"]
+    pred = prediction.Predictions(t=t, q=q, gt_t=gt_t, gt_q=gt_q, sequences=list(ds.sequences))
+    full = depth.frame_dcre(ds, pred, cfg.dataset.name, intrinsics=cfg.eval.dcre_intrinsics)["values"]
     assert full[0] < 1e-6 and 0 < full[1] < full[2] < 1
     for p in ds.depth_paths:
         cv2.imwrite(p, np.full((32, 18), 1500, np.uint16))
-    K, source = ev.depth_intrinsics(cfg, ds)
+    K, source = depth.depth_intrinsics(ds, cfg.dataset.name, cfg.eval.dcre_intrinsics)
     assert "RIO10.intrinsics" in source
     np.testing.assert_allclose(K(1, (32, 18)), np.diag([0.5, 0.5, 1.0]) @ ds.intrinsics(1))
-    np.testing.assert_allclose(ev.frame_dcre(cfg, ds, pred)["values"], full, rtol=0.01,
+    np.testing.assert_allclose(depth.frame_dcre(ds, pred, cfg.dataset.name, intrinsics=cfg.eval.dcre_intrinsics)["values"], full, rtol=0.01,
                                atol=1e-6)
     # an explicit camera replaces the dataset's
     own = load_config(None, ["dataset.name=rio10", "eval.dcre_intrinsics=[100, 100, 9, 16]"])
-    np.testing.assert_allclose(ev.depth_intrinsics(own, ds)[0](0, (32, 18)),
+    np.testing.assert_allclose(depth.depth_intrinsics(ds, own.dataset.name, own.eval.dcre_intrinsics)[0](0, (32, 18)),
                                [[100, 0, 9], [0, 100, 16], [0, 0, 1]])

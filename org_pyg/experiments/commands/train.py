@@ -1,0 +1,42 @@
+"""``org-pyg train``: train a pose network from a YAML configuration
+(:func:`org_pyg.train.engine.train`; ``torchrun`` for several processes)."""
+from __future__ import annotations
+
+import os
+import sys
+
+HELP = "train a pose network from a YAML configuration (torchrun for several processes)"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--config", default=None, help="YAML configuration (default: all defaults)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set optim.lr=1e-4 (repeatable)")
+    p.add_argument("--resume", nargs="?", const=True, default=None, metavar="CKPT",
+                   help="continue from <output>/checkpoints/last.pt, or from CKPT")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved configuration with comments and exit")
+
+
+def run(args) -> int:
+    from org_pyg.train import ddp
+    from org_pyg.train.config import dump_config, load_config
+    from org_pyg.train.engine import TrainingInterrupted, train
+
+    cfg = load_config(args.config, args.overrides)
+    if args.print_config:
+        print(dump_config(cfg), end="")
+        return 0
+    try:
+        result = train(cfg, resume=args.resume)
+    except TrainingInterrupted as e:
+        print(f"org-pyg train: interrupted; resume with --resume (checkpoint {e.checkpoint})",
+              file=sys.stderr)
+        return 130
+    finally:
+        ddp.cleanup_distributed()
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(f"trained {result['epochs']} epochs, {result['steps']} steps; checkpoint "
+              f"{result['checkpoint']}")
+    return 0
+

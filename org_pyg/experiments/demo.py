@@ -1,0 +1,488 @@
+r"""``org-pyg demo`` (``make demo``): does an object relation graph make camera
+relocalization more robust to appearance change, in a few minutes on a CPU?
+
+1. builds the ``small`` synthetic scene into the cache, or reuses it: 6 training
+   walks of 3 routes, and two test splits of 2 walks each, ``in_distribution``
+   (held-out walks under the training appearance) and ``shifted`` (other
+   lighting, fog, blur, noise and more moving people / cars);
+2. trains PoseNet, ORGPoseNet and ORGOnly with one recipe (:data:`RECIPE`, the
+   same augmentation, epochs, image size and schedule for every model; the graph
+   models add the graph), in parallel processes;
+3. evaluates each model on both test splits, beside the constant pose (the mean
+   of the training poses), and checks the demo's targets (:func:`target_lines`);
+4. writes ``table.md`` / ``table.json``, error CDFs with the constant baseline per
+   split, a trajectory plot per model and split, and one frame's object graph
+   (the paper's Fig. 5) to ``runs/demo/``.
+
+Everything is deterministic for ``--seed`` (on the CPU, with the same thread count).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+HELP = ("build the small synthetic scene, train PoseNet / ORGPoseNet / ORGOnly briefly on "
+        "the CPU, evaluate them on the in-distribution and appearance-shifted test splits "
+        "and print a table")
+
+#: Models compared, in table order.
+MODELS = ("posenet", "orgposenet", "orgonly")
+#: The test splits, in table order.
+SPLITS = ("in_distribution", "shifted")
+#: Name of the constant-pose baseline row.
+CONSTANT = "constant"
+CONSTANT_LABEL = "constant pose (mean of the training poses)"
+#: Default epochs per model (ORGOnly has no image branch and trains ~20× faster).
+EPOCHS = {"posenet": 30, "orgposenet": 30, "orgonly": 60}
+#: Detections of moving objects are dropped, as the paper keeps static classes only.
+DYNAMIC = ("person", "car")
+#: Seconds between two progress lines of a model trained in a worker process.
+PROGRESS_EVERY = 20.0
+
+#: The recipe every model of the demo trains with (``--set`` overrides), and why it
+#: differs from the paper (printed with the table).
+RECIPE = {
+    "loss.gamma=-1": "rotation weight initialised at gamma = -1 (paper: -3, set for "
+                     "translations in metres; here they are normalised to unit spread)",
+    "augment.color_jitter=0.5": "photometric augmentation: colour jitter 0.5, blur up to "
+                                "sigma 1.5 px, sensor noise up to 0.03 (paper: none)",
+    "augment.blur=1.5": None,
+    "augment.noise=0.03": None,
+    "optim.decay_groups=[backbone, head, loss]": "every learning rate / 10 at half the "
+                                                 "epochs (paper: the head's at epoch 300 "
+                                                 "of 600)",
+    "amp=bf16": "bf16 autocast on the CPU (paper: float32 on a GPU)",
+}
+#: The graph branch of ORGPoseNet and ORGOnly: one-hot classes and box
+#: augmentation, the changes the ORGOnly study found to matter.
+GRAPH_RECIPE = {
+    "model.kwargs.org_kwargs={class_encoding: onehot, num_classes: auto}":
+        "classes one-hot (paper: the class id as a number)",
+    "augment.box_jitter=0.02": "training boxes jittered by 0.02 and 20 % of the detections "
+                               "dropped at random (paper: none)",
+    "augment.keep_ratio=0.8": None,
+}
+#: ORGPoseNet only: how the two branches are fused and trained.
+FUSION_RECIPE = {
+    "model.kwargs.image_dropout=0.25": "ORGPoseNet: starts from the trained ORGOnly (its "
+                                       "graph branch and head, zero weights on the image "
+                                       "feature), whose image feature is zeroed for a "
+                                       "quarter of the training frames (paper: neither)",
+}
+
+
+def recipe_overrides(name: str) -> List[str]:
+    """The recipe's ``--set`` overrides of one model."""
+    out = list(RECIPE)
+    if name != "posenet":
+        out += list(GRAPH_RECIPE)
+    if name == "orgposenet":
+        out += list(FUSION_RECIPE)
+    return out
+
+
+def model_overrides(name: str, backbone: str, backbone_weights: Optional[str]) -> List[str]:
+    """The ``--set`` overrides of one demo model (paper widths, smaller backbone)."""
+    out = [f"model.name={name}"]
+    if name != "orgonly":
+        out.append(f"model.kwargs.backbone={backbone}")
+        if backbone_weights:
+            out.append(f"model.kwargs.backbone_weights={backbone_weights}")
+    if name != "posenet":
+        out.append(f"dataset.drop_classes=[{', '.join(DYNAMIC)}]")
+    return out
+
+
+def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: int,
+                image_size: int, batch_size: int, backbone: str,
+                backbone_weights: Optional[str], seed: int, progress: bool,
+                paper: bool = False, graph_weights: Optional[str] = None):
+    """The :class:`~org_pyg.train.config.TrainConfig` of one demo model: the
+    recipe (:data:`RECIPE`), or the paper's settings with ``paper=True``."""
+    from org_pyg.train.config import load_config
+
+    # A random-init backbone learns nothing at the paper's 1e-4 in a few epochs.
+    backbone_lr = 1e-4 if backbone_weights else 1e-3
+    overrides = [
+        "dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
+        f"dataset.kwargs.seed={seed}", f"dataset.image_size={image_size}",
+        "dataset.test_split=shifted", "dataset.val_split=in_distribution",
+        f"epochs={epochs}", f"batch_size={batch_size}", f"seed={seed}",
+        f"optim.milestones=[{max(1, epochs // 2)}]", f"optim.backbone_lr={backbone_lr}",
+        f"output={out / name}", "val_every=0", f"checkpoint_every={max(epochs, 1)}",
+        f"progress={'true' if progress else 'false'}", "log_every=10", "eval.batch_size=32",
+    ] + model_overrides(name, backbone, backbone_weights)
+    if not paper:
+        overrides += recipe_overrides(name)
+        if graph_weights and name == "orgposenet":
+            overrides.append(f"model.graph_weights={graph_weights}")
+    return load_config(None, overrides)
+
+
+def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str]:
+    """What the demo runs with, against the paper's setting."""
+    weights = (f"{args.backbone} from {args.backbone_weights}" if args.backbone_weights
+               else f"{args.backbone}, random initialisation (no ImageNet weights offline)")
+    lr = "1e-4" if args.backbone_weights else "1e-3 (random init needs it)"
+    lines = [
+        f"scene      : synthetic '{args.preset}' preset, {frames['train']} training / "
+        f"{frames['in_distribution']} in-distribution / {frames['shifted']} "
+        f"appearance-shifted test frames (paper: 7-Scenes, RobotCar, RIO10)",
+        f"backbone   : {weights} (paper: ResNet-34, ImageNet)",
+        f"image size : short side {args.image_size} px (paper: 256)",
+        "epochs     : " + ", ".join(f"{m} {e}" for m, e in epochs.items()) + " (paper: 600)",
+        f"batch      : {args.batch_size} frames (paper: 64)",
+        f"backbone lr: {lr} (paper: 1e-4); head 1e-3, weight decay 5e-4",
+        "ORG widths : as in the paper (4 layers 64-64-128-256, k = 5, 1024-d x_g); "
+        f"detections of {'/'.join(DYNAMIC)} dropped",
+        f"device     : CPU, {args.jobs} model(s) trained at a time",
+    ]
+    if args.paper_recipe:
+        return lines + ["recipe     : the paper's (gamma -3, no augmentation, the head's lr "
+                        "/ 10 at half the epochs)"]
+    notes = [n for table in (RECIPE, GRAPH_RECIPE, FUSION_RECIPE) for n in table.values() if n]
+    return lines + [f"recipe     : {n}" for n in notes]
+
+
+def _fmt(v, digits: int) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+def _label(model: str) -> str:
+    return CONSTANT_LABEL if model == CONSTANT else model
+
+
+def format_table(rows: Sequence[dict]) -> str:
+    """A Markdown table of the demo results, both test splits side by side."""
+    head = ("| model | params (M) | epochs | train (s) | "
+            + " | ".join(f"{s} median t (m) | {s} median r (°)" for s in SPLITS)
+            + " | ms / frame |")
+    lines = [head, "|---|---:|---:|---:|" + "---:|" * (2 * len(SPLITS)) + "---:|"]
+    for r in rows:
+        cells = []
+        for s in SPLITS:
+            o = r["splits"][s]["overall"]
+            cells += [_fmt(o["median_translation"], 3), _fmt(o["median_rotation"], 1)]
+        lines.append(f"| {_label(r['model'])} | {r['params'] / 1e6:.2f} | {r['epochs']} | "
+                     f"{r['train_seconds']:.0f} | " + " | ".join(cells)
+                     + f" | {_fmt(r['ms_per_frame'], 2)} |")
+    return "\n".join(lines)
+
+
+def target_lines(rows: Sequence[dict]) -> List[str]:
+    """One line per demo target, with its ratio and whether it is met:
+
+    * PoseNet on ``in_distribution``: median translation and median rotation each
+      at most 0.5× the constant pose's;
+    * ORGPoseNet on ``shifted``: median translation at most 0.7× PoseNet's, and
+      both medians below the constant pose's;
+    * ORGPoseNet on ``in_distribution``: median translation at most 1.15× PoseNet's.
+
+    Targets whose models were not run are left out.
+    """
+    med = {r["model"]: {s: r["splits"][s]["overall"] for s in SPLITS} for r in rows}
+
+    def line(text: str, value: float, limit: float, strict: bool = False) -> str:
+        ok = value < limit if strict else value <= limit
+        return f"{'met    ' if ok else 'NOT MET'}  {text}: {value:.2f} (target {'<' if strict else '<='} {limit:g})"
+
+    out = []
+    c = med.get(CONSTANT)
+    p, g = med.get("posenet"), med.get("orgposenet")
+    if p and c:
+        for key, what in (("median_translation", "translation"), ("median_rotation", "rotation")):
+            out.append(line(f"posenet in_distribution median {what} / constant pose's",
+                            p["in_distribution"][key] / c["in_distribution"][key], 0.5))
+    if g and p:
+        out.append(line("orgposenet shifted median translation / posenet's",
+                        g["shifted"]["median_translation"] / p["shifted"]["median_translation"],
+                        0.7))
+    if g and c:
+        for key, what in (("median_translation", "translation"), ("median_rotation", "rotation")):
+            out.append(line(f"orgposenet shifted median {what} / constant pose's",
+                            g["shifted"][key] / c["shifted"][key], 1.0, strict=True))
+    if g and p:
+        out.append(line("orgposenet in_distribution median translation / posenet's",
+                        g["in_distribution"]["median_translation"]
+                        / p["in_distribution"]["median_translation"], 1.15))
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="small", choices=("tiny", "small", "full"),
+                   help="synthetic scene size (default: small)")
+    p.add_argument("--epochs", type=int, default=None,
+                   help="epochs of every model (default: " + ", ".join(
+                       f"{m} {e}" for m, e in EPOCHS.items()) + ")")
+    p.add_argument("--models", default=",".join(MODELS),
+                   help=f"comma-separated models to compare (default: {','.join(MODELS)})")
+    p.add_argument("--image-size", type=int, default=64,
+                   help="short side of the network input in px (default: 64; paper: 256)")
+    p.add_argument("--batch-size", type=int, default=16, help="batch size (default: 16)")
+    p.add_argument("--backbone", default="resnet18", choices=("resnet18", "resnet34"),
+                   help="image backbone (default: resnet18)")
+    p.add_argument("--backbone-weights", default=None, metavar="PATH",
+                   help="local torchvision state dict of the backbone (e.g. ImageNet "
+                        "weights); default: random initialisation")
+    p.add_argument("--paper-recipe", action="store_true",
+                   help="train with the paper's loss weights and schedule, no augmentation "
+                        "(default: the demo's recipe, printed with the table)")
+    p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
+    p.add_argument("--data-root", default="",
+                   help="where the scene is built (default: the cache, $ORG_PYG_CACHE)")
+    p.add_argument("--seed", type=int, default=0, help="scene and training seed")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="models trained at the same time, one process each (default: 2, "
+                        "for 2 cores)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads per process (default: 1 with several jobs, "
+                        "else torch's choice)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars or lines")
+
+
+def _schedule(models: List[str], warm_start: bool) -> Dict[str, Optional[str]]:
+    """Model → the model it must wait for (ORGPoseNet starts its graph branch from
+    ORGOnly's), in the order tasks are started."""
+    order = sorted(models, key=lambda m: 0 if m == "orgonly" else 1)
+    return {m: ("orgonly" if warm_start and m == "orgposenet" else None) for m in order}
+
+
+def run(args: argparse.Namespace) -> int:
+    from org_pyg.train.builders import build_dataset, ensure_synthetic
+
+    t_start = time.perf_counter()
+    models = [m.strip().lower() for m in args.models.split(",") if m.strip()]
+    unknown = [m for m in models if m not in MODELS]
+    if unknown or not models:
+        print(f"org-pyg demo: error: --models: unknown {unknown}; choose from {list(MODELS)}",
+              file=sys.stderr)
+        return 2
+    warm_start = not args.paper_recipe and "orgposenet" in models
+    if warm_start and "orgonly" not in models:
+        models.append("orgonly")
+        print("[demo] orgposenet starts its graph branch from orgonly's: training orgonly too")
+    models = [m for m in MODELS if m in models]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = not args.no_progress
+    epochs = {m: args.epochs if args.epochs is not None else EPOCHS[m] for m in models}
+    common = dict(preset=args.preset, data_root=args.data_root, out=out,
+                  image_size=args.image_size, batch_size=args.batch_size,
+                  backbone=args.backbone, backbone_weights=args.backbone_weights,
+                  seed=args.seed, progress=progress, paper=args.paper_recipe)
+
+    print(f"[demo] building / reusing the synthetic '{args.preset}' scene ...", flush=True)
+    t0 = time.perf_counter()
+    first = demo_config(models[0], epochs=epochs[models[0]], **common)
+    try:
+        root, _ = ensure_synthetic(first.dataset, progress=progress)
+    except (OSError, ValueError) as e:
+        print(f"org-pyg demo: error: {e}", file=sys.stderr)
+        return 1
+    frames = {s: len(build_dataset(first, s)) for s in ("train",) + SPLITS}
+    print(f"[demo] scene at {root} ({frames['train']} train / {frames['in_distribution']} "
+          f"in-distribution / {frames['shifted']} shifted frames, "
+          f"{time.perf_counter() - t0:.0f} s)")
+    notes = reductions(args, epochs, frames)
+    print("[demo] reduced from the paper to fit a few CPU minutes:")
+    for line in notes:
+        print("   " + line)
+
+    jobs = max(1, min(args.jobs, len(models)))
+    threads = args.threads or (1 if jobs > 1 else None)
+    print(f"[demo] training {', '.join(f'{m} ({epochs[m]} epochs)' for m in models)} "
+          f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else ""),
+          flush=True)
+    results = _train_all(_schedule(models, warm_start), epochs, common, threads, jobs, out)
+    rows = [results[m][0] for m in models]
+    errors = {s: {m: results[m][1][s] for m in models} for s in SPLITS}
+    constant, constant_errors = constant_baseline(first)
+    rows.append(constant)
+    for s in SPLITS:
+        errors[s][CONSTANT_LABEL] = constant_errors[s]
+
+    table = format_table(rows)
+    targets = target_lines(rows)
+    total = time.perf_counter() - t_start
+    header = (f"Synthetic '{args.preset}' scene, seed {args.seed}: in-distribution test split "
+              f"({frames['in_distribution']} frames, held-out walks under the training "
+              f"appearance) and appearance-shifted test split ({frames['shifted']} frames); "
+              f"median errors of the camera centre (m) and orientation (°); time per frame = "
+              f"network forward on the CPU, batch 32, {rows[0]['threads']} thread(s).")
+    text = (header + "\n\n" + table + "\n\nTargets:\n\n" + "\n".join(f"- {t}" for t in targets)
+            + "\n\nReduced from the paper:\n\n" + "\n".join(f"- {n}" for n in notes)
+            + f"\n\nTotal wall time: {total:.0f} s\n")
+    (out / "table.md").write_text(text)
+    (out / "table.json").write_text(json.dumps(
+        {"seed": args.seed, "preset": args.preset, "rows": rows, "targets": targets,
+         "reductions": notes, "wall_seconds": total}, indent=2, default=float) + "\n")
+    _plot_cdfs(errors, out)
+    if "orgonly" in models or "orgposenet" in models:
+        _plot_graph(demo_config("orgonly", epochs=1, **common), out)
+    print()
+    print(header)
+    print(table)
+    print("\nTargets:")
+    for t in targets:
+        print("   " + t)
+    print(f"\n[demo] wrote {out / 'table.md'}, {out / 'table.json'}, error CDFs per split, "
+          f"object_graph.png and each model's eval-<split>/ (metrics.json, errors.json, "
+          f"trajectory.png) under {out}")
+    print(f"[demo] total wall time {total:.0f} s")
+    return 0
+
+
+def _train_all(schedule: Dict[str, Optional[str]], epochs: Dict[str, int], common: dict,
+               threads: Optional[int], jobs: int, out: Path) -> Dict[str, tuple]:
+    """Trains and evaluates every model of ``schedule``, ``jobs`` at a time, each
+    starting once the model it waits for is done; returns model → (row, errors)."""
+    def task(name):
+        after = schedule[name]
+        warm = str(out / after) if after else None
+        return (name, epochs[name], common, threads, jobs > 1, warm)
+
+    if jobs == 1:
+        return {name: _train_and_evaluate(*task(name)) for name in schedule}
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    results: Dict[str, tuple] = {}
+    pending = list(schedule)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        running = {}
+        while pending or running:
+            for name in list(pending):
+                after = schedule[name]
+                if len(running) < jobs and (after is None or after in results):
+                    running[pool.submit(_train_and_evaluate, *task(name))] = name
+                    pending.remove(name)
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                results[running.pop(fut)] = fut.result()
+    return results
+
+
+def constant_baseline(cfg):
+    """The table row of a constant prediction, the training split's mean camera
+    centre and mean orientation (the chordal L2 mean of its quaternions) for every
+    test frame: the error of a network that has learned nothing about the image.
+    Returns ``(row, {split: per-frame errors})``."""
+    from org_pyg.eval.metrics import constant_pose_errors, summarize
+    from org_pyg.train.builders import build_dataset
+
+    train = build_dataset(cfg, "train").poses
+    errors = {s: constant_pose_errors(train, build_dataset(cfg, s).poses) for s in SPLITS}
+    row = {"model": CONSTANT, "label": CONSTANT_LABEL, "params": 0, "epochs": 0, "steps": 0,
+           "train_seconds": 0.0, "ms_per_frame": None,
+           "splits": {s: {"overall": summarize(e)} for s, e in errors.items()}}
+    return row, errors
+
+
+class _ProgressLine:
+    """A progress line at most every ``every`` seconds: epoch, loss, elapsed, ETA."""
+
+    def __init__(self, name: str, trainer, every: float):
+        self.name, self.trainer, self.every = name, trainer, every
+        self.t0 = self.last = time.perf_counter()
+        self.total = trainer.cfg.epochs * trainer.steps_per_epoch
+
+    def __call__(self, epoch: int, step_in_epoch: int) -> None:
+        now = time.perf_counter()
+        done = self.trainer.global_step
+        if now - self.last < self.every:
+            return
+        self.last = now
+        elapsed = now - self.t0
+        eta = elapsed / max(done, 1) * (self.total - done)
+        loss = self.trainer.last_step.get("loss", float("nan"))
+        print(f"[demo] {self.name}: epoch {epoch + 1}/{self.trainer.cfg.epochs}, loss "
+              f"{loss:.3f}, {elapsed:.0f} s elapsed, ETA {eta:.0f} s", flush=True)
+
+
+def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[int],
+                        quiet: bool, graph_weights: Optional[str] = None):
+    """Trains one demo model and evaluates it on both test splits; returns its
+    table row and ``{split: per-frame errors}``. Runs in a worker process when
+    ``--jobs`` > 1, where it prints progress lines instead of bars."""
+    import torch
+
+    from org_pyg.experiments.evaluate import evaluate
+    from org_pyg.train.engine import Trainer
+
+    if threads:
+        torch.set_num_threads(threads)
+    lines = common["progress"] and quiet
+    common = dict(common, progress=common["progress"] and not quiet)
+    cfg = demo_config(name, epochs=epochs, graph_weights=graph_weights, **common)
+    t0 = time.perf_counter()
+    trainer = Trainer(cfg)
+    if lines:
+        trainer.on_step = _ProgressLine(name, trainer, PROGRESS_EVERY)
+    result = trainer.fit()
+    train_s = time.perf_counter() - t0
+    params = sum(p.numel() for p in trainer.model.parameters())
+    row = {"model": name, "params": params, "epochs": epochs, "steps": result["steps"],
+           "train_seconds": train_s, "final_train_loss": result["train"].get("loss"),
+           "run": str(cfg.output), "threads": torch.get_num_threads(),
+           "graph_weights": graph_weights, "splits": {}}
+    errors = {}
+    for split in SPLITS:
+        metrics = evaluate(cfg, result["checkpoint"], split=split, progress=False,
+                           title=f"{name}, synthetic {split.replace('_', '-')}")
+        row["splits"][split] = {"overall": metrics["overall"],
+                                "sequences": metrics["sequences"]}
+        row["ms_per_frame"] = metrics["ms_per_frame"]
+        per_frame = json.loads(Path(metrics["paths"]["errors"]).read_text())["frames"]
+        errors[split] = {"translation": [f["translation_error_m"] for f in per_frame],
+                         "rotation": [f["rotation_error_deg"] for f in per_frame]}
+    o = {s: row["splits"][s]["overall"] for s in SPLITS}
+    print(f"[demo] {name}: {epochs} epochs in {train_s:.0f} s; median " + ", ".join(
+        f"{s} {_fmt(o[s]['median_translation'], 3)} m / {_fmt(o[s]['median_rotation'], 1)}°"
+        for s in SPLITS), flush=True)
+    return row, errors
+
+
+def _plot_cdfs(errors: Dict[str, Dict[str, dict]], out: Path) -> None:
+    """Error CDFs of every model and the constant pose, per split and kind."""
+    import numpy as np
+
+    from org_pyg.eval.plots import plot_error_cdf
+
+    for split, per_model in errors.items():
+        arrays = {m: {k: np.array([np.nan if x is None else x for x in v], dtype=float)
+                      for k, v in e.items()}
+                  for m, e in per_model.items()}
+        for kind in ("translation", "rotation"):
+            plot_error_cdf(arrays, kind, out / f"cdf_{kind}_{split}.png",
+                           title=f"{split.replace('_', '-')} test split: {kind} error")
+
+
+def _plot_graph(cfg, out: Path) -> None:
+    """The paper's Fig. 5 for the first in-distribution frame with the most
+    detections among its first ten: boxes on the image and the input kNN edges of
+    the largest box (k = 5, in the space of box and class, as the first ORG layer
+    sees them)."""
+    import cv2
+
+    from org_pyg.eval.plots import plot_object_graph
+    from org_pyg.nn import knn_graph
+    from org_pyg.train.builders import build_dataset
+
+    ds = build_dataset(cfg, "in_distribution")
+    pick = max(range(min(10, len(ds))), key=lambda i: ds[i][2].num_nodes)
+    _, _, graph = ds[pick]
+    if graph.num_nodes < 2:
+        return
+    edges = knn_graph(graph.x, k=min(5, graph.num_nodes - 1))
+    image = ds.read_image(pick)
+    scale = max(1, round(640 / image.shape[1]))  # readable labels on a small frame
+    image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+    plot_object_graph(image, graph.x[:, :4], edges, path=out / "object_graph.png",
+                      labels=list(graph.class_names),
+                      title=f"{Path(ds.image_paths[pick]).parent.name} frame {pick}: "
+                            f"the kNN edges of the largest box")
+

@@ -1,0 +1,104 @@
+r"""Evaluation from a configuration: the model of a
+:class:`~org_pyg.train.config.TrainConfig` with a checkpoint's weights, run over a
+split of its dataset (prepared exactly as in training, minus augmentation), and the
+report written (``org-pyg eval``).
+
+``org-pyg eval --config FILE --checkpoint CKPT [--split test]`` writes, into
+``<run>/eval-<split>/`` unless ``--out`` says otherwise:
+
+* ``metrics.json``: ``{"overall": summary, "sequences": {name: summary}, "frames",
+  "ms_per_frame", "ms_per_frame_total", "fps", ...}`` with the summaries of
+  :func:`org_pyg.eval.metrics.summarize` (median / mean errors in metres and
+  degrees, accuracy fractions);
+* ``errors.json``: one record per frame: sequence, image, translation error (m),
+  rotation error (°), predicted and true camera centre and quaternion, and its DCRE
+  (``null`` without depth);
+* ``trajectory.png``: predicted vs true camera centres (top view), coloured by error.
+
+DCRE (:mod:`org_pyg.eval.depth`) is reported whenever the split's frames have depth
+images (``eval.dcre``, on by default; ``--no-dcre`` turns it off).
+"""
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Dict, Optional, Union
+
+import torch
+
+from ..eval.depth import dcre_report, frame_dcre
+from ..eval.prediction import errors_report, predict, write_report
+from ..train.builders import build_dataset, build_model_from_config, model_kwargs
+from ..train.checkpoint import find_checkpoint, load_checkpoint
+from ..train.ddp import resolve_device
+
+__all__ = ["evaluate", "load_trained_model"]
+
+PathLike = Union[str, os.PathLike]
+
+
+def load_trained_model(cfg, checkpoint: PathLike, device: torch.device):
+    """The configuration's model with the weights of ``checkpoint``; returns
+    ``(model, state)``."""
+    state = load_checkpoint(checkpoint)
+    model = build_model_from_config(cfg)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        kwargs = model_kwargs(cfg)
+        resolved = "" if kwargs == cfg.model.kwargs else f" (resolved to {kwargs})"
+        raise ValueError(f"checkpoint {checkpoint} does not fit model {cfg.model.name!r} "
+                           f"with kwargs {cfg.model.kwargs}{resolved}: {e}") from e
+    return model.to(device).eval(), state
+
+
+def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
+             out_dir: Optional[PathLike] = None, device: Optional[str] = None,
+             progress: bool = True, title: Optional[str] = None) -> Dict[str, Any]:
+    """Evaluates ``checkpoint`` on a split and writes the report files.
+
+    Args:
+        cfg: the :class:`~org_pyg.train.config.TrainConfig` it was trained with.
+        checkpoint: a checkpoint file (or a run folder: its ``checkpoints/last.pt``).
+        split: dataset split (default: ``cfg.dataset.test_split``).
+        out_dir: where to write (default: ``<cfg.output>/eval-<split>``).
+        device: overrides ``cfg.device``.
+
+    With ``cfg.eval.dcre`` the DCRE family is added when the split has depth (see the
+    module docstring).
+
+    Returns:
+        the metrics (as written to ``metrics.json``) plus ``"paths"``.
+    """
+    split = split or cfg.dataset.test_split
+    ckpt = find_checkpoint(checkpoint, cfg.output)
+    dev = resolve_device(device or cfg.device)
+    model, state = load_trained_model(cfg, ckpt, dev)
+    dataset = build_dataset(cfg, split, train=False)
+    pred = predict(model, dataset, dev, batch_size=cfg.eval.batch_size,
+                   num_workers=cfg.num_workers, progress=progress,
+                   amp=getattr(cfg, "amp", "off"))  # as trained; --set amp=off for float32
+    report = errors_report(pred)
+    if cfg.eval.dcre:
+        try:
+            result = frame_dcre(dataset, pred, cfg.dataset.name, stride=cfg.eval.dcre_stride,
+                                intrinsics=cfg.eval.dcre_intrinsics)
+        except (OSError, KeyError, ValueError) as e:  # e.g. no intrinsics.txt line
+            warnings.warn(f"DCRE skipped: {e}", stacklevel=2)
+            result = {"skipped": f"failed: {e}"}
+        report["dcre"] = dcre_report(result, pred.sequences, cfg.eval.dcre_stride)
+        if "values" in result:
+            report["errors"]["dcre"] = result["values"]
+    else:
+        report["dcre"] = {"skipped": "turned off (eval.dcre: false / --no-dcre)"}
+    out = Path(out_dir) if out_dir is not None else Path(cfg.output) / f"eval-{split}"
+    extra = {"model": cfg.model.name, "dataset": cfg.dataset.name, "scene": cfg.dataset.scene,
+             "split": split, "checkpoint": str(ckpt), "epoch": state.get("epoch"),
+             "device": str(dev), "keep_ratio": cfg.eval.keep_ratio}
+    paths = write_report(pred, report, out, extra=extra, plot=cfg.eval.plot,
+                         title=title or f"{cfg.model.name} on {cfg.dataset.scene} / {split}")
+    metrics = json.loads(paths["metrics"].read_text())
+    metrics["paths"] = {k: str(v) for k, v in paths.items()}
+    return metrics
