@@ -33,9 +33,10 @@ import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset
+from ... import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Batch, Data
 
-from ...pose.geometry import matrix_to_pose6
+from ...geometry import matrix_to_pose6
 from ..detections import Detections, detection_path, load_npz
 from ..stats import (PIXEL_STATS_FILE, POSE_STATS_FILE, PixelStats, PoseStats,
                      compute_pixel_stats, compute_pose_stats, read_pixel_stats,

@@ -34,7 +34,7 @@ from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
 import cv2
 import numpy as np
 
-from ...pose.geometry import (quaternion_slerp, quaternion_to_rotation_matrix,
+from ...geometry import (quaternion_slerp, quaternion_to_rotation_matrix,
                               rotation_matrix_to_quaternion)
 from ..stats import PoseStats
 from .common import (FrameIndex, PathLike, RelocDataset, StatsWarning, _is_float, read_rgb,
