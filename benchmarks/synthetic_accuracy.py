@@ -4,7 +4,7 @@ ORGOnly, several seeds each, then the ablation grid of ``org-pyg ablate`` on ORG
 The scene is the ``full`` synthetic preset (6 training loops, 4 test loops of 250
 frames at 320×240; the test loops have other lighting, fog, blur and noise and
 more moving people and cars). Every model starts from its
-``configs/synthetic/<model>.yaml`` (the paper's optimiser, losses and widths) and
+``synthetic/<model>`` (the paper's optimiser, losses and widths) and
 is scaled down to fit a 2-core CPU in the same way for all of them (see
 :func:`run_overrides`): ResNet-18 from random weights (no ImageNet offline) at a
 64 px short side, backbone lr 1e-3 (random init needs it), the head's lr divided
@@ -70,13 +70,14 @@ COLUMNS = (("median t (m)", "median_translation", 3), ("median r (°)", "median_
            ("mean t (m)", "mean_translation", 3), ("mean r (°)", "mean_rotation", 1))
 
 
-def config_path(model: str) -> Path:
-    return ROOT / "configs" / "synthetic" / f"{model}.yaml"
+def config_path(model: str) -> str:
+    """The built-in configuration of ``model`` on the synthetic scene, by name."""
+    return f"synthetic/{model}"
 
 
 def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size: int,
                   backbone: str, data_root: str = "") -> List[str]:
-    """The ``--set`` overrides of one run (on top of ``configs/synthetic/<model>.yaml``)."""
+    """The ``--set`` overrides of one run (on top of the built-in ``synthetic/<model>``)."""
     sets = [f"dataset.scene={preset}", f"dataset.root={data_root}", "dataset.kwargs.seed=0",
             f"dataset.image_size={image_size}", f"epochs={epochs}",
             f"batch_size={BATCH[model]}", f"seed={seed}",

@@ -5,8 +5,8 @@
 # `org-pyg train --config THIS --print-config` shows them all.
 # The paper starts from ImageNet weights: --set model.kwargs.backbone_weights=PATH
 # (a local torchvision resnet34 state dict).
-# Train: org-pyg train --config configs/synthetic/posenet.yaml
-# Eval:  org-pyg eval --config configs/synthetic/posenet.yaml --checkpoint runs/synthetic/posenet
+# Train: org-pyg train --config synthetic/posenet
+# Eval:  org-pyg eval --config synthetic/posenet --checkpoint runs/synthetic/posenet
 model:  # the network
   name: posenet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
   kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4

@@ -1,14 +1,14 @@
-# ORGMapNet: ORGPoseNet trained on MapNet tuples
+# ORGPoseNet: PoseNet with the object relation graph branch (4 layers 64-64-128-256, k = 5)
 # on Oxford RobotCar, route 'full' (FULL1-5 test traversals).
 # The paper's hyper-parameters (Adam, weight decay 5e-4, backbone lr 1e-4, head lr 1e-3 / 10
-# at epoch 300 of 600, batch 20 tuples, short side 256 px). Every other field keeps its default;
+# at epoch 300 of 600, batch 64, short side 256 px). Every other field keeps its default;
 # `org-pyg train --config THIS --print-config` shows them all.
 # The paper starts from ImageNet weights: --set model.kwargs.backbone_weights=PATH
 # (a local torchvision resnet34 state dict).
-# Train: org-pyg train --config configs/robotcar/orgmapnet.yaml
-# Eval:  org-pyg eval --config configs/robotcar/orgmapnet.yaml --checkpoint runs/robotcar/orgmapnet
+# Train: org-pyg train --config robotcar/orgposenet
+# Eval:  org-pyg eval --config robotcar/orgposenet --checkpoint runs/robotcar/orgposenet
 model:  # the network
-  name: orgmapnet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
+  name: orgposenet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
   kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4
     org_layers: 4
     k: 5
@@ -29,10 +29,6 @@ dataset:  # the frames
   pixel_stats: auto  # auto (stats.txt beside the scene, else ImageNet's) | imagenet | none | a path
   kwargs:  # further dataset arguments (RobotCar: traversal, images; RIO10: intrinsics; synthetic: seed and SyntheticConfig fields); a value may be given per split, e.g. traversal: {train: [...], test: FULL1}
     images: auto
-tuples:  # MapNet tuples (mapnet / orgmapnet)
-  steps: 3  # frames per tuple s (paper: 3)
-  skip: 10  # gap k_f between consecutive frames of a tuple (paper: 10)
-  variable_skip: false  # draw each gap uniformly from [1, skip]
 optim:  # optimiser and schedule
   lr: 0.001  # learning rate of everything but the backbone (paper: 1e-3)
   backbone_lr: 0.0001  # learning rate of the image backbone (paper: 1e-4)
@@ -43,15 +39,11 @@ optim:  # optimiser and schedule
 loss:  # the criterion
   beta: 0.0  # initial translation weight beta (paper: 0)
   gamma: -3.0  # initial rotation weight gamma (paper: -3)
-  rel_beta: 0.0  # MapNet: initial weight of the relative translation term
-  rel_gamma: -3.0  # MapNet: initial weight of the relative rotation term
-  relative: difference  # MapNet relative term: difference (the authors' code) | geometric (true relative pose)
-  pairs: consecutive  # MapNet pairs: consecutive | all
 augment:  # training augmentation
   color_jitter: 0.7  # brightness / contrast / saturation jitter strength in [0, 1]; 0 = off
 epochs: 600  # training epochs (paper: 600)
-batch_size: 20  # frames (or tuples) per optimiser step, summed over all processes (paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)
+batch_size: 64  # frames (or tuples) per optimiser step, summed over all processes (paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)
 seed: 0  # seed of initialisation, shuffling and augmentation
-output: runs/robotcar/orgmapnet  # run folder: checkpoints/, metrics.jsonl, config.yaml
+output: runs/robotcar/orgposenet  # run folder: checkpoints/, metrics.jsonl, config.yaml
 val_every: 10  # validate every n epochs (and after the last); 0 = never
 num_workers: 0  # DataLoader worker processes per training process

@@ -1,14 +1,14 @@
-# ORGPoseNet: PoseNet with the object relation graph branch (4 layers 64-64-128-256, k = 5)
+# ORGMapNet: ORGPoseNet trained on MapNet tuples
 # on 7-Scenes (chess; any scene: --set dataset.scene=fire ...).
 # The paper's hyper-parameters (Adam, weight decay 5e-4, backbone lr 1e-4, head lr 1e-3 / 10
-# at epoch 300 of 600, batch 64, short side 256 px). Every other field keeps its default;
+# at epoch 300 of 600, batch 20 tuples, short side 256 px). Every other field keeps its default;
 # `org-pyg train --config THIS --print-config` shows them all.
 # The paper starts from ImageNet weights: --set model.kwargs.backbone_weights=PATH
 # (a local torchvision resnet34 state dict).
-# Train: org-pyg train --config configs/7scenes/orgposenet.yaml
-# Eval:  org-pyg eval --config configs/7scenes/orgposenet.yaml --checkpoint runs/7scenes/orgposenet
+# Train: org-pyg train --config 7scenes/orgmapnet
+# Eval:  org-pyg eval --config 7scenes/orgmapnet --checkpoint runs/7scenes/orgmapnet
 model:  # the network
-  name: orgposenet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
+  name: orgmapnet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
   kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4
     org_layers: 4
     k: 5
@@ -27,6 +27,10 @@ dataset:  # the frames
   box_units: normalized  # units of the boxes fed to the graph models: normalized (cx, cy, w, h divided by the image width / height) | pixels (scaled by the graph's image_size, as the authors' code feeds them); applied to every split
   pose_stats: auto  # auto (pose_stats.txt beside the scene, else the dataset's default) | computed (mean / std of the training split) | none (mean 0, std 1) | a path
   pixel_stats: auto  # auto (stats.txt beside the scene, else ImageNet's) | imagenet | none | a path
+tuples:  # MapNet tuples (mapnet / orgmapnet)
+  steps: 3  # frames per tuple s (paper: 3)
+  skip: 10  # gap k_f between consecutive frames of a tuple (paper: 10)
+  variable_skip: false  # draw each gap uniformly from [1, skip]
 optim:  # optimiser and schedule
   lr: 0.001  # learning rate of everything but the backbone (paper: 1e-3)
   backbone_lr: 0.0001  # learning rate of the image backbone (paper: 1e-4)
@@ -37,12 +41,16 @@ optim:  # optimiser and schedule
 loss:  # the criterion
   beta: 0.0  # initial translation weight beta (paper: 0)
   gamma: -3.0  # initial rotation weight gamma (paper: -3)
+  rel_beta: 0.0  # MapNet: initial weight of the relative translation term
+  rel_gamma: -3.0  # MapNet: initial weight of the relative rotation term
+  relative: difference  # MapNet relative term: difference (the authors' code) | geometric (true relative pose)
+  pairs: consecutive  # MapNet pairs: consecutive | all
 eval:  # evaluation; DCRE uses the 7-Scenes depth camera (focal 585, centre (320, 240)), not the RGB one (525)
   dcre: true  # report RIO10's DCRE family (DCRE(0.05), DCRE(0.15), Outlier(0.5), Score) when the split has depth images; `org-pyg eval --no-dcre` turns it off
   dcre_stride: 1  # DCRE on every n-th depth pixel in each direction (1 = every pixel, the metric as defined); >1 is faster and approximate
 epochs: 600  # training epochs (paper: 600)
-batch_size: 64  # frames (or tuples) per optimiser step, summed over all processes (paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)
+batch_size: 20  # frames (or tuples) per optimiser step, summed over all processes (paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)
 seed: 0  # seed of initialisation, shuffling and augmentation
-output: runs/7scenes/orgposenet  # run folder: checkpoints/, metrics.jsonl, config.yaml
+output: runs/7scenes/orgmapnet  # run folder: checkpoints/, metrics.jsonl, config.yaml
 val_every: 10  # validate every n epochs (and after the last); 0 = never
 num_workers: 0  # DataLoader worker processes per training process

@@ -1,20 +1,17 @@
-# ORGMapNet: ORGPoseNet trained on MapNet tuples
+# MapNet: PoseNet trained on tuples of 3 frames, gap 10, absolute + relative loss
 # on the rendered synthetic scene, 'small' preset (test splits: in_distribution, and shifted under another appearance).
 # The paper's hyper-parameters (Adam, weight decay 5e-4, backbone lr 1e-4, head lr 1e-3 / 10
 # at epoch 300 of 600, batch 20 tuples, short side 256 px). Every other field keeps its default;
 # `org-pyg train --config THIS --print-config` shows them all.
 # The paper starts from ImageNet weights: --set model.kwargs.backbone_weights=PATH
 # (a local torchvision resnet34 state dict).
-# Train: org-pyg train --config configs/synthetic/orgmapnet.yaml
-# Eval:  org-pyg eval --config configs/synthetic/orgmapnet.yaml --checkpoint runs/synthetic/orgmapnet
+# Train: org-pyg train --config synthetic/mapnet
+# Eval:  org-pyg eval --config synthetic/mapnet --checkpoint runs/synthetic/mapnet
 model:  # the network
-  name: orgmapnet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
+  name: mapnet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
   kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4
-    org_layers: 4
-    k: 5
     backbone: resnet34
     backbone_weights: null
-    # org_kwargs: {class_encoding: embedding, num_classes: auto}  # default class_encoding: scalar (the class id as one number, the paper); embedding / onehot need num_classes (auto: counted from the dataset)
 dataset:  # the frames
   name: synthetic  # 7scenes | rio10 | robotcar | synthetic
   root: ''  # dataset root folder (synthetic: the folder the scene is rendered into; '' = the cache)
@@ -24,8 +21,7 @@ dataset:  # the frames
   test_split: shifted  # split `org-pyg eval` uses unless --split is given (synthetic: in_distribution | shifted)
   image_size: 256  # short side of the network input in pixels (paper: 256)
   detections: optional  # optional (empty graph when a file is missing) | required | none (image-only) | instances (RIO10 masks)
-  box_units: normalized  # units of the boxes fed to the graph models: normalized (cx, cy, w, h divided by the image width / height) | pixels (scaled by the graph's image_size, as the authors' code feeds them); applied to every split
-  drop_classes: [person, car]  # detection classes removed before the graph is built (e.g. dynamic objects: [person, car])
+  drop_classes: []  # detection classes removed before the graph is built (e.g. dynamic objects: [person, car])
   pose_stats: auto  # auto (pose_stats.txt beside the scene, else the dataset's default) | computed (mean / std of the training split) | none (mean 0, std 1) | a path
   pixel_stats: auto  # auto (stats.txt beside the scene, else ImageNet's) | imagenet | none | a path
   kwargs:  # further dataset arguments (RobotCar: traversal, images; RIO10: intrinsics; synthetic: seed and SyntheticConfig fields); a value may be given per split, e.g. traversal: {train: [...], test: FULL1}
@@ -54,6 +50,6 @@ eval:  # evaluation; DCRE on the rendered depth with the camera of synthetic.jso
 epochs: 600  # training epochs (paper: 600)
 batch_size: 20  # frames (or tuples) per optimiser step, summed over all processes (paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)
 seed: 0  # seed of initialisation, shuffling and augmentation
-output: runs/synthetic/orgmapnet  # run folder: checkpoints/, metrics.jsonl, config.yaml
+output: runs/synthetic/mapnet  # run folder: checkpoints/, metrics.jsonl, config.yaml
 val_every: 10  # validate every n epochs (and after the last); 0 = never
 num_workers: 0  # DataLoader worker processes per training process

@@ -1,28 +1,39 @@
-# ORGOnly: pose from the detections alone (no image branch)
-# on RIO10 (seq01; train on seqXX_01, evaluate on seqXX_02).
+# ORGMapNet: ORGPoseNet trained on MapNet tuples
+# on the rendered synthetic scene, 'small' preset (test splits: in_distribution, and shifted under another appearance).
 # The paper's hyper-parameters (Adam, weight decay 5e-4, backbone lr 1e-4, head lr 1e-3 / 10
-# at epoch 300 of 600, batch 64, short side 256 px). Every other field keeps its default;
+# at epoch 300 of 600, batch 20 tuples, short side 256 px). Every other field keeps its default;
 # `org-pyg train --config THIS --print-config` shows them all.
-# Train: org-pyg train --config configs/rio10/orgonly.yaml
-# Eval:  org-pyg eval --config configs/rio10/orgonly.yaml --checkpoint runs/rio10/orgonly
+# The paper starts from ImageNet weights: --set model.kwargs.backbone_weights=PATH
+# (a local torchvision resnet34 state dict).
+# Train: org-pyg train --config synthetic/orgmapnet
+# Eval:  org-pyg eval --config synthetic/orgmapnet --checkpoint runs/synthetic/orgmapnet
 model:  # the network
-  name: orgonly  # posenet | mapnet | orgposenet | orgmapnet | orgonly
+  name: orgmapnet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
   kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4
     org_layers: 4
     k: 5
+    backbone: resnet34
+    backbone_weights: null
     # org_kwargs: {class_encoding: embedding, num_classes: auto}  # default class_encoding: scalar (the class id as one number, the paper); embedding / onehot need num_classes (auto: counted from the dataset)
 dataset:  # the frames
-  name: rio10  # 7scenes | rio10 | robotcar | synthetic
-  root: data/rio10  # dataset root folder (synthetic: the folder the scene is rendered into; '' = the cache)
-  scene: seq01  # scene / route (7-Scenes: chess ...; RIO10: seq01 ...; RobotCar: full; synthetic: the preset tiny | small | full)
+  name: synthetic  # 7scenes | rio10 | robotcar | synthetic
+  root: ''  # dataset root folder (synthetic: the folder the scene is rendered into; '' = the cache)
+  scene: small  # scene / route (7-Scenes: chess ...; RIO10: seq01 ...; RobotCar: full; synthetic: the preset tiny | small | full)
   train_split: train  # split trained on
-  val_split: val  # split validated on during training (RIO10: val)
-  test_split: val  # split `org-pyg eval` uses unless --split is given
+  val_split: in_distribution  # split validated on during training (synthetic: held-out walks, training appearance)
+  test_split: shifted  # split `org-pyg eval` uses unless --split is given (synthetic: in_distribution | shifted)
   image_size: 256  # short side of the network input in pixels (paper: 256)
-  detections: instances  # optional (empty graph when a file is missing) | required | none (image-only) | instances (RIO10 masks)
+  detections: optional  # optional (empty graph when a file is missing) | required | none (image-only) | instances (RIO10 masks)
   box_units: normalized  # units of the boxes fed to the graph models: normalized (cx, cy, w, h divided by the image width / height) | pixels (scaled by the graph's image_size, as the authors' code feeds them); applied to every split
+  drop_classes: [person, car]  # detection classes removed before the graph is built (e.g. dynamic objects: [person, car])
   pose_stats: auto  # auto (pose_stats.txt beside the scene, else the dataset's default) | computed (mean / std of the training split) | none (mean 0, std 1) | a path
   pixel_stats: auto  # auto (stats.txt beside the scene, else ImageNet's) | imagenet | none | a path
+  kwargs:  # further dataset arguments (RobotCar: traversal, images; RIO10: intrinsics; synthetic: seed and SyntheticConfig fields); a value may be given per split, e.g. traversal: {train: [...], test: FULL1}
+    seed: 0
+tuples:  # MapNet tuples (mapnet / orgmapnet)
+  steps: 3  # frames per tuple s (paper: 3)
+  skip: 10  # gap k_f between consecutive frames of a tuple (paper: 10)
+  variable_skip: false  # draw each gap uniformly from [1, skip]
 optim:  # optimiser and schedule
   lr: 0.001  # learning rate of everything but the backbone (paper: 1e-3)
   backbone_lr: 0.0001  # learning rate of the image backbone (paper: 1e-4)
@@ -33,12 +44,16 @@ optim:  # optimiser and schedule
 loss:  # the criterion
   beta: 0.0  # initial translation weight beta (paper: 0)
   gamma: -3.0  # initial rotation weight gamma (paper: -3)
-eval:  # evaluation; DCRE on the rendered depth, intrinsics.txt rescaled to its resolution
+  rel_beta: 0.0  # MapNet: initial weight of the relative translation term
+  rel_gamma: -3.0  # MapNet: initial weight of the relative rotation term
+  relative: difference  # MapNet relative term: difference (the authors' code) | geometric (true relative pose)
+  pairs: consecutive  # MapNet pairs: consecutive | all
+eval:  # evaluation; DCRE on the rendered depth with the camera of synthetic.json
   dcre: true  # report RIO10's DCRE family (DCRE(0.05), DCRE(0.15), Outlier(0.5), Score) when the split has depth images; `org-pyg eval --no-dcre` turns it off
   dcre_stride: 1  # DCRE on every n-th depth pixel in each direction (1 = every pixel, the metric as defined); >1 is faster and approximate
 epochs: 600  # training epochs (paper: 600)
-batch_size: 64  # frames (or tuples) per optimiser step, summed over all processes (paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)
+batch_size: 20  # frames (or tuples) per optimiser step, summed over all processes (paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)
 seed: 0  # seed of initialisation, shuffling and augmentation
-output: runs/rio10/orgonly  # run folder: checkpoints/, metrics.jsonl, config.yaml
+output: runs/synthetic/orgmapnet  # run folder: checkpoints/, metrics.jsonl, config.yaml
 val_every: 10  # validate every n epochs (and after the last); 0 = never
 num_workers: 0  # DataLoader worker processes per training process

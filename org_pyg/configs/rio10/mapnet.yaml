@@ -5,8 +5,8 @@
 # `org-pyg train --config THIS --print-config` shows them all.
 # The paper starts from ImageNet weights: --set model.kwargs.backbone_weights=PATH
 # (a local torchvision resnet34 state dict).
-# Train: org-pyg train --config configs/rio10/mapnet.yaml
-# Eval:  org-pyg eval --config configs/rio10/mapnet.yaml --checkpoint runs/rio10/mapnet
+# Train: org-pyg train --config rio10/mapnet
+# Eval:  org-pyg eval --config rio10/mapnet --checkpoint runs/rio10/mapnet
 model:  # the network
   name: mapnet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
   kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4

@@ -2,8 +2,8 @@
 # Every cell only sets eval.* fields, so `org-pyg ablate` trains the base config once
 # and evaluates its checkpoint with a fraction of the detections dropped per frame
 # (KeepRatio, seeded by eval.keep_ratio_seed).
-#   org-pyg ablate --config configs/synthetic/orgposenet.yaml \
-#       --grid configs/ablation/keep_ratios.yaml --out runs/ablation/keep_ratios
+#   org-pyg ablate --config synthetic/orgposenet \
+#       --grid ablation/keep_ratios --out runs/ablation/keep_ratios
 # Each cell: name (folder under <out>/cells), group and label (its table row), set
 # (overrides in --set syntax). The base cell takes no overrides; listed here, it gets
 # its row in the sweep (otherwise it is added first, in a group of its own).
