@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from org_pyg.data import FilterClasses, SevenScenes, load_npz
-from org_pyg.data.datasets.synthetic import world as syn
+from org_pyg.data.datasets import synthetic as syn
 from org_pyg.data.datasets.synthetic.render import (Camera, Lighting, box_mesh, concat_meshes,
                                                     prism_mesh, rasterize, shade)
 from org_pyg.data.datasets.synthetic import (CLASS_NAMES, SCENE, SyntheticScene,
                                              build_synthetic, camera_rotation, read_metadata,
                                              visible_boxes)
+from org_pyg.data.datasets.synthetic import build as syn_build
 from org_pyg.geometry import matrix_to_pose6
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -354,9 +355,9 @@ def test_cache_is_reused(tmp_path, monkeypatch):
     # a cached build of an older format is replaced without asking
     monkeypatch.undo()
     monkeypatch.setenv("ORG_PYG_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setattr(syn, "FORMAT_VERSION", syn.FORMAT_VERSION + 1)
+    monkeypatch.setattr(syn_build, "FORMAT_VERSION", syn.FORMAT_VERSION + 1)
     assert build_synthetic("tiny", 3) == root
-    assert syn.read_complete(root)["format_version"] == syn.FORMAT_VERSION
+    assert syn.read_complete(root)["format_version"] == syn_build.FORMAT_VERSION
     assert marker.stat().st_mtime_ns != stamps[0]
 
 
@@ -472,6 +473,6 @@ def test_in_distribution_split_missing_from_a_real_scene(tmp_path):
 
 
 def test_format_version_is_in_the_fingerprint():
-    fp = syn._fingerprint("tiny", 0, syn.PRESETS["tiny"])
+    fp = syn_build._fingerprint("tiny", 0, syn.PRESETS["tiny"])
     assert fp["format_version"] == syn.FORMAT_VERSION >= 2
     assert fp["config"]["in_distribution_sequences"] == 1
