@@ -1,0 +1,131 @@
+"""The package's one-way layering (docs/architecture.md), checked from the source, and
+the lazy facades it allows: cheap package imports and a command line whose --help
+imports neither torch nor torch_geometric."""
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "org_pyg"
+
+#: Top-level part of a module name → its layer (private helpers ``_*`` are layer 0).
+LAYERS = {"geometry": 0, "nn": 1, "data": 1, "detect": 1, "pose": 2, "eval": 3, "train": 4,
+          "experiments": 5, "cli": 5}
+
+
+def layer_of(module: str) -> int:
+    parts = module.split(".")
+    if len(parts) == 1:  # the facade org_pyg/__init__.py may re-export anything
+        return 99
+    top = parts[1]
+    return 0 if top.startswith("_") else LAYERS[top]
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports_of(path: Path):
+    """``(imported org_pyg module, line)`` of every import in the file, at the top or
+    inside a function."""
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target == "org_pyg":  # from org_pyg import x: x is the module
+                for alias in node.names:
+                    yield f"org_pyg.{alias.name}", node.lineno
+            elif target.startswith("org_pyg."):
+                yield target, node.lineno
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("org_pyg."):
+                    yield alias.name, node.lineno
+    for node in ast.walk(ast.parse(path.read_text())):  # importlib.import_module("org_pyg.x")
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                and node.value.startswith("org_pyg.") and " " not in node.value \
+                and node.value.split(".")[1] in {**LAYERS, "_": 0}:
+            yield node.value, node.lineno
+
+
+def test_every_module_imports_only_its_layer_or_lower():
+    files = sorted(PACKAGE.rglob("*.py"))
+    assert len(files) > 40
+    violations = []
+    for path in files:
+        own = layer_of(module_name(path))
+        for target, line in imports_of(path):
+            if layer_of(target) > own:
+                violations.append(f"{path.relative_to(PACKAGE.parent)}:{line} "
+                                  f"(layer {own}) imports {target} (layer {layer_of(target)})")
+    assert not violations, "\n".join(violations)
+
+
+def test_the_layer_check_sees_violations(tmp_path):
+    """The check itself: a lower layer importing a higher one is found, at the top or
+    inside a function, absolute or relative."""
+    bad = PACKAGE / "data" / "_layer_probe.py"
+    bad.write_text("from ..train import config\n\ndef f():\n    import org_pyg.eval.metrics\n")
+    try:
+        found = [t for t, _ in imports_of(bad) if layer_of(t) > layer_of("org_pyg.data")]
+    finally:
+        bad.unlink()
+    assert found == ["org_pyg.train", "org_pyg.eval.metrics"]
+
+
+def loaded_after(code: str) -> set:
+    """Modules in ``sys.modules`` after running ``code`` in a fresh interpreter."""
+    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint('\\n'.join(sys.modules))"],
+                         capture_output=True, text=True, check=True).stdout
+    return set(out.split())
+
+
+HEAVY = ("torchvision", "org_pyg.pose.models", "org_pyg.train", "org_pyg.experiments")
+
+
+@pytest.mark.parametrize("module", ["org_pyg", "org_pyg.nn", "org_pyg.data",
+                                    "org_pyg.eval.metrics", "org_pyg.geometry",
+                                    "org_pyg.data.datasets"])
+def test_package_imports_are_lazy(module):
+    loaded = loaded_after(f"import {module}")
+    assert module in loaded
+    assert not [m for m in HEAVY if m in loaded], sorted(m for m in HEAVY if m in loaded)
+
+
+def test_the_package_facade_imports_no_torch():
+    loaded = loaded_after("import org_pyg; org_pyg.__version__")
+    assert "torch" not in loaded and "torch_geometric" not in loaded
+
+
+def test_lazy_names_resolve():
+    import org_pyg
+    from org_pyg import data, eval as evaluation, pose
+
+    assert pose.ORGPoseNet.__name__ == "ORGPoseNet" and data.KeepRatio.__module__.endswith(
+        "transforms")
+    assert evaluation.summarize is evaluation.metrics.summarize
+    assert "ORGOnly" in dir(pose) and "nn" in dir(org_pyg)
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        pose.nope
+
+
+def test_help_imports_neither_torch_nor_pyg():
+    from org_pyg.cli import COMMANDS
+
+    code = ("import contextlib, io\nfrom org_pyg.cli import build_parser\np = build_parser()\n"
+            f"for argv in [['--help']] + [[c, '--help'] for c in {list(COMMANDS)!r}]:\n"
+            "    with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+            "        try:\n            p.parse_args(argv)\n        except SystemExit:\n"
+            "            pass\n"
+            "    assert 'usage: org-pyg' in out.getvalue(), argv\n")
+    loaded = loaded_after(code)
+    assert "org_pyg.cli" in loaded
+    assert "torch" not in loaded and "torch_geometric" not in loaded
