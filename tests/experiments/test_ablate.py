@@ -10,7 +10,7 @@ from org_pyg.cli import main
 from org_pyg.experiments import ablate
 from org_pyg.train.config import ConfigError, load_config
 
-BASE = "configs/synthetic/orgposenet.yaml"
+BASE = "synthetic/orgposenet"
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -68,7 +68,7 @@ def test_default_grid_of_the_paper_config():
 
 
 def test_grid_follows_the_base_settings():
-    cfg = load_config("configs/synthetic/orgmapnet.yaml",
+    cfg = load_config("synthetic/orgmapnet",
                       ["model.kwargs.k=3", "model.kwargs.org_layers=2",
                        "model.kwargs.org_kwargs={aggr: sum}", "eval.keep_ratio=0.6"])
     c = by_name(ablate.default_grid(cfg))
@@ -90,11 +90,11 @@ def test_grid_follows_the_base_settings():
     c = by_name(ablate.default_grid(load_config(BASE, ["model.kwargs.org_kwargs.num_classes=12"])))
     assert c["class_embedding"].overrides == ["model.kwargs.org_kwargs.class_encoding=embedding"]
 
-    only = load_config("configs/synthetic/orgonly.yaml")
+    only = load_config("synthetic/orgonly")
     assert by_name(ablate.default_grid(only))["layers0"].overrides == \
         ["model.kwargs.org_layers=0"]
     with pytest.raises(ablate.AblationError, match="model.name"):
-        ablate.default_grid(load_config("configs/synthetic/posenet.yaml"))
+        ablate.default_grid(load_config("synthetic/posenet"))
 
 
 def test_select_cells_and_errors(tmp_path):
@@ -117,7 +117,7 @@ def test_select_cells_and_errors(tmp_path):
     loaded = ablate.load_grid(grid)
     assert names(loaded) == ["base", "small_lr", "t2"]
     assert loaded[1].overrides == ["optim.lr=1e-4"] and loaded[2].test_only
-    sweep = ablate.load_grid("configs/ablation/keep_ratios.yaml")
+    sweep = ablate.load_grid("ablation/keep_ratios")
     assert sweep[0].name == "base" and sweep[0].group == "Objects detected"
     assert all(c.test_only for c in sweep[1:]) and len(sweep) == 8
     grid.write_text("- {name: a, sett: []}\n")

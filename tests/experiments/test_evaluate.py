@@ -127,7 +127,7 @@ def synthetic(tmp_path_factory):
     from org_pyg.train.config import load_config
 
     root = tmp_path_factory.mktemp("synthetic")
-    cfg = load_config("configs/synthetic/orgonly.yaml",
+    cfg = load_config("synthetic/orgonly",
                       [f"dataset.root={root}", "dataset.scene=tiny",
                        "dataset.pixel_stats=imagenet"])
     return cfg, build_dataset(cfg, "test")
