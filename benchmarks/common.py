@@ -12,6 +12,7 @@ from typing import Callable, Optional, Sequence
 import torch
 
 from org_pyg import _optional
+from org_pyg._io import atomic_write
 
 
 def machine() -> str:
@@ -74,9 +75,7 @@ def write_section(path: Path, body: str, name: str) -> None:
         text = head + section + rest.split(end, 1)[1]
     else:
         text = text.rstrip("\n") + "\n\n" + section + "\n"
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    atomic_write(path, text)
 
 
 def header(title: str, script: str, argv_text: str, machine_text: Optional[str] = None) -> str:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import os
 import pathlib
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from typing import Optional, Sequence, Tuple, Union
@@ -34,6 +33,8 @@ import numpy as np
 import torch
 from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Data
+
+from .._io import atomic_open
 
 PathLike = Union[str, os.PathLike]
 
@@ -353,16 +354,6 @@ def save_npz(path: PathLike, det: Detections) -> None:
     names = np.array(list(det.class_names), dtype=str).reshape(-1)
     if names.size == 0:
         names = np.zeros(0, dtype="<U1")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.stem + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, bbox=bbox, idx=det.class_ids.astype(np.int64), label_nm=names,
-                     image_size=np.array([w, h], np.int64))
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_open(path, "wb") as f:  # creates the parent folders
+        np.savez(f, bbox=bbox, idx=det.class_ids.astype(np.int64), label_nm=names,
+                 image_size=np.array([w, h], np.int64))

@@ -31,6 +31,7 @@ from torch import Tensor
 from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Data, InMemoryDataset
 
+from .._io import atomic_write
 from ..geometry import qexp
 from .datasets.common import RelocDataset
 from .detections import AUTHORS_FRAME, load_npz
@@ -169,10 +170,7 @@ class DetectionPoseDataset(InMemoryDataset):
             path = root / "raw" / "source.json"
             text = json.dumps(record, indent=1, sort_keys=True)
             if not path.is_file() or path.read_text() != text:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-                tmp.write_text(text)
-                os.replace(tmp, path)
+                atomic_write(path, text)  # creates raw/
         self.fingerprint: str = record["fingerprint"]
         self.record = record
         super().__init__(str(root), transform, pre_transform, pre_filter, log=log,
@@ -241,9 +239,7 @@ class DetectionPoseDataset(InMemoryDataset):
                                "std": source.pose_stats.std.tolist()},
                 "class_names": getattr(source, "class_names", None)}
         self.save(graphs, self.processed_paths[0])
-        tmp = Path(self.processed_paths[1] + ".tmp")
-        tmp.write_text(json.dumps(meta, indent=1))
-        os.replace(tmp, self.processed_paths[1])
+        atomic_write(self.processed_paths[1], json.dumps(meta, indent=1))
 
     # ------------------------------------------------------------ poses
     def to_poses(self, y: Tensor) -> Tuple[Tensor, Tensor]:

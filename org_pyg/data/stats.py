@@ -22,12 +22,13 @@ renamed over the target, so a reader never sees half a file.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
+
+from .._io import atomic_write
 
 PathLike = Union[str, os.PathLike]
 
@@ -220,26 +221,11 @@ def write_text_atomic(path: PathLike, text: str, overwrite: bool = False) -> Pat
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} already exists; refusing to overwrite it "
                               f"(pass overwrite=True, or --overwrite on the command line)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            try:  # a hard link never replaces: exclusive even against a concurrent writer
-                os.link(tmp, path)
-            except FileExistsError:
-                raise FileExistsError(f"{path} already exists; refusing to overwrite it (pass "
-                                      f"overwrite=True, or --overwrite on the command line)"
-                                      ) from None
-            except OSError:  # a file system without hard links
-                os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    try:  # without overwrite, exclusive even against a concurrent writer (a hard link)
+        return atomic_write(path, text, overwrite=overwrite)
+    except FileExistsError:
+        raise FileExistsError(f"{path} already exists; refusing to overwrite it (pass "
+                              f"overwrite=True, or --overwrite on the command line)") from None
 
 
 def _rows_text(a: np.ndarray, b: np.ndarray) -> str:

@@ -81,6 +81,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 from .._errors import InputError
+from .._io import atomic_write, atomic_write_json
 
 __all__ = ["Cell", "AblationError", "default_grid", "load_grid", "select_cells",
            "cell_config", "run_ablation", "format_table", "add_arguments", "run",
@@ -404,13 +405,7 @@ def cell_config(base_config: Optional[PathLike], base_overrides: Sequence[str], 
 
 # --------------------------------------------------------------------------- running
 def _write_json_atomic(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(json.dumps(data, indent=2, default=str) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write_json(path, data, indent=2, default=str)
 
 
 def _read_json(path: Path) -> Optional[Dict[str, Any]]:
@@ -762,9 +757,7 @@ def _write_outputs(out: Path, header: Dict[str, Any], cells: Sequence[Cell],
     lines.append(f"Median and mean translation (m) and rotation (°) errors on {split}; every "
                  f"cell uses seed {header.get('seed')}.")
     text = format_table(cells, results, title, "\n\n".join(lines))
-    tmp = out / "ablation.md.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, out / "ablation.md")
+    atomic_write(out / "ablation.md", text)
     _write_json_atomic(out / "ablation.json",
                        {**header, "cells": [results[c.name] for c in cells
                                             if c.name in results],

@@ -10,12 +10,13 @@ configuration. :func:`load_checkpoint` checks the size and the SHA-256 of the
 payload before unpickling it, so a truncated or corrupted file is refused with a
 :class:`CheckpointError` instead of loading garbage.
 
-:func:`save_checkpoint` writes ``<name>.tmp`` in the same folder, flushes and
-``fsync`` s it, reads it back and verifies it, then moves the existing file to
-``prev.pt`` and renames the new one into place (``os.replace`` is atomic on
-POSIX), and ``fsync`` s the folder. At every moment at least one complete, valid
-checkpoint exists: a crash while writing leaves the old ``last.pt`` (or, between
-the two renames, ``prev.pt``) intact.
+:func:`save_checkpoint` writes a temporary ``.<name>.*.tmp`` in the same folder
+(through :func:`org_pyg._io.atomic_open`), flushes and ``fsync`` s it, reads it
+back and verifies it, then moves the existing file to ``prev.pt`` and renames the
+new one into place (``os.replace`` is atomic on POSIX), and ``fsync`` s the folder.
+At every moment at least one complete, valid checkpoint exists: a crash while
+writing leaves the old ``last.pt`` (or, between the two renames, ``prev.pt``)
+intact, plus at most a stray temporary file.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from typing import Any, Dict, Optional, Union
 import torch
 
 from .._errors import InputError
+from .._io import atomic_open
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "find_checkpoint",
            "LAST", "PREV"]
@@ -43,19 +45,6 @@ PathLike = Union[str, os.PathLike]
 
 class CheckpointError(InputError, RuntimeError):
     """A checkpoint file is missing, truncated, corrupted or not one of ours."""
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # e.g. platforms without directory handles
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _serialise(state: Dict[str, Any]) -> bytes:
@@ -131,23 +120,20 @@ def save_checkpoint(state: Dict[str, Any], path: PathLike, keep_previous: bool =
     payload = _serialise(state)
     header = json.dumps({"version": VERSION, "size": len(payload),
                          "sha256": hashlib.sha256(payload).hexdigest()})
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_open(path, "wb") as f:  # removes the temporary file if anything raises
         f.write(MAGIC + header.encode() + b"\n")
         f.write(payload)
         f.flush()
-        os.fsync(f.fileno())
-    try:
-        _verified_payload(tmp)  # verify before anything is replaced
-    except CheckpointError as e:
-        tmp.unlink(missing_ok=True)
-        raise CheckpointError(f"writing {path} failed verification; the previous checkpoint "
-                              f"is kept ({e})") from e
-    if keep_previous and path.exists():
-        prev = path.with_name(PREV if path.name == LAST else f"{path.stem}.prev{path.suffix}")
-        os.replace(path, prev)
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+        os.fsync(f.fileno())  # on disk before it is verified and the old file is moved
+        try:
+            _verified_payload(Path(f.name))  # verify before anything is replaced
+        except CheckpointError as e:
+            raise CheckpointError(f"writing {path} failed verification; the previous "
+                                  f"checkpoint is kept ({e})") from e
+        if keep_previous and path.exists():
+            prev = path.with_name(PREV if path.name == LAST
+                                  else f"{path.stem}.prev{path.suffix}")
+            os.replace(path, prev)  # a rotation of the old file, not a write
     return path
 
 

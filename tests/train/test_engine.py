@@ -136,7 +136,7 @@ def test_failed_write_keeps_previous(tmp_path, monkeypatch):
         save_checkpoint({"epoch": 2}, path)
     monkeypatch.setattr(ck, "_verified_payload", real)
     assert load_checkpoint(path) == {"epoch": 1}
-    assert not path.with_name("last.pt.tmp").exists()
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     save_checkpoint({"epoch": 2}, path)
     assert load_checkpoint(path) == {"epoch": 2}
     assert load_checkpoint(tmp_path / "prev.pt") == {"epoch": 1}

@@ -26,7 +26,6 @@ side to 256 and write ``stereo/centre_processed/<ts>.png``.
 from __future__ import annotations
 
 import csv
-import os
 import warnings
 from pathlib import Path
 from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
@@ -34,6 +33,7 @@ from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
 import cv2
 import numpy as np
 
+from ..._io import atomic_write
 from ...geometry import (quaternion_slerp, quaternion_to_rotation_matrix,
                               rotation_matrix_to_quaternion)
 from ..stats import PoseStats
@@ -420,14 +420,10 @@ class RobotCar(RelocDataset):
 
 # --------------------------------------------------------------------------- prepare
 def _write_png_atomic(path: Path, rgb: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    try:
-        if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-            raise OSError(f"could not write {tmp}")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"could not write {path}: PNG encoding failed")
+    atomic_write(path, png.tobytes())
 
 
 def prepare_robotcar(root: PathLike, traversals: Union[None, str, Sequence[str]] = None,
