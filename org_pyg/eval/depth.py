@@ -29,7 +29,8 @@ subsampled image's diagonal, so values match the full-resolution metric up to
 sampling); the default 1 uses every pixel. Frames whose depth file is missing, or
 has no valid pixel, are left out of the DCRE summary and counted in
 ``frames_without_depth``; a split with no depth at all gets
-``metrics.json["dcre"] = {"skipped": reason}`` and the pose errors as usual.
+``metrics.json["dcre"] = {"skipped": reason}`` and the pose errors as usual. A depth
+file that exists but cannot be read is an error naming it, not a missing frame.
 """
 from __future__ import annotations
 
@@ -132,9 +133,16 @@ def depth_intrinsics(dataset, name: str, given: Optional[Sequence[float]] = None
 
 
 def _read_depth(path: str):
+    """The depth image at ``path`` (which exists); ValueError naming it when it
+    cannot be decoded or is not single-channel."""
     d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if d is None or d.ndim != 2:
-        return None
+    if d is None:
+        raise ValueError(f"{path}: unreadable depth image (not a PNG, truncated or "
+                         f"corrupt); replace the file, or delete it to evaluate the frame "
+                         f"without depth")
+    if d.ndim != 2:
+        raise ValueError(f"{path}: not a depth image: {d.shape[2]} channels, expected one "
+                         f"(uint16 depth in millimetres)")
     return d
 
 
@@ -145,9 +153,13 @@ def frame_dcre(dataset, pred: Predictions, name: str, stride: int = 1,
 
     Returns:
         ``{"values": [N] float (NaN: no depth file / no valid pixel),
-        "intrinsics": description, "missing": [paths without a readable depth
-        file], "no_valid": [indices with no valid depth pixel], "seconds"}``, or
+        "intrinsics": description, "missing": [paths with no depth file],
+        "no_valid": [indices with no valid depth pixel], "seconds"}``, or
         ``{"skipped": reason}`` when no frame has depth.
+
+    Raises:
+        ValueError: naming the file, for a depth file that exists but cannot be
+            read (corrupt, truncated, not an image) or is not single-channel.
     """
     paths = getattr(dataset, "depth_paths", None)
     n = len(pred)
