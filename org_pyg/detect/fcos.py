@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import pickle
 from typing import Iterable, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -103,14 +104,32 @@ def read_class_names(path: PathLike) -> List[str]:
     return names
 
 
+#: How an org-pyg training checkpoint begins (``org_pyg.train.checkpoint.MAGIC``; not
+#: imported, as ``detect`` sits below ``train``).
+_TRAINING_CHECKPOINT = b"org_pyg-checkpoint "
+
+
 def _state_dict(path: pathlib.Path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no weights file (expected a local FCOS state dict; "
                                 f"nothing is downloaded)")
+    with open(path, "rb") as f:
+        head = f.read(len(_TRAINING_CHECKPOINT))
+    if head == _TRAINING_CHECKPOINT:
+        raise ValueError(f"{path}: a training checkpoint written by org-pyg train, "
+                         f"not an FCOS state dict; --weights / weights= takes "
+                         f"fcos_resnet50_fpn weights saved with torch.save(model.state_dict())")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise ValueError(f"{path}: the weights file holds objects other than tensors, which "
+                         f"are not loaded; save the FCOS model's state_dict() with "
+                         f"torch.save") from exc
     except Exception as exc:
-        raise ValueError(f"{path}: cannot read weights ({exc})") from exc
+        detail = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+        detail = f": {type(exc).__name__}: {detail}" if detail else f": {type(exc).__name__}"
+        raise ValueError(f"{path}: not a torch file (expected an FCOS state dict saved with "
+                         f"torch.save{detail})") from exc
     for key in ("model", "state_dict"):
         if isinstance(obj, dict) and key in obj and isinstance(obj[key], dict):
             obj = obj[key]
