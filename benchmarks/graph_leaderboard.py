@@ -232,7 +232,8 @@ def load_data(preset: str, scene_seed: int, root: Optional[str], graphs: Optiona
     for split in ("train", "test"):
         source = SyntheticScene(root, preset, scene_seed, split)
         data[split] = DetectionPoseDataset(graphs / split, source, transform=drop)
-        # the same graphs with boxes in pixels of the detection image (the authors' input)
+        # the same graphs with boxes in pixels of the detection image (clipped; the authors
+        # feed [cy, cx, h, w] in pixels of a frame stretched to 341 px wide, unclipped)
         data[f"{split}-pixels"] = DetectionPoseDataset(
             graphs / split, source, transform=Compose([drop, PixelBoxes()]))
     # training graphs with a fifth of the detections dropped and the boxes jittered,
@@ -266,7 +267,8 @@ def study_variants() -> List[Variant]:
         Variant("one-hot class", "class as one-hot", org=onehot),
         Variant("class embedding", "class as a learned 64-d embedding",
                 org={"class_encoding": "embedding", "num_classes": NUM_CLASSES}),
-        Variant("pixel boxes", "boxes in pixels (the authors' input)", pixels=True),
+        Variant("pixel boxes", "boxes in detection-image pixels (near the authors' input)",
+                pixels=True),
         Variant("no BatchNorm", "no norm in the relation layers, fuse and head",
                 org={"norm": None}, head_norm=None),
         Variant("LayerNorm", "LayerNorm instead of BatchNorm everywhere",
