@@ -51,8 +51,7 @@ if str(ROOT / "benchmarks") not in sys.path:
 from common import header, mean_std, write_section  # noqa: E402  (benchmarks/common.py)
 
 NAME = "synthetic_accuracy"
-EMBEDDING = ("model.kwargs.org_kwargs.class_encoding=embedding",
-             "model.kwargs.org_kwargs.num_classes=auto")
+EMBEDDING = ("model.org.class_encoding=embedding", "model.org.num_classes=auto")
 #: Table rows, in order: name → (model, epochs, extra overrides). Epochs and the
 #: batch size (frames; tuples for the MapNets) give the four image models equal
 #: frames seen and optimiser steps; ``orgonly-8ep`` is ORGOnly at the image models'

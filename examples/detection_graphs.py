@@ -150,8 +150,8 @@ def main(argv=None):
 
     torch.manual_seed(args.seed)
     # ORG at half the paper's ORG widths (fuse / graph / head 256) to train in seconds on CPU
-    models = {"ORGOnly": ORGOnly(org_channels=(32, 32, 64, 128), fuse_channels=256,
-                                 graph_channels=256, hidden_channels=256, dropout=0.1),
+    models = {"ORGOnly": ORGOnly(org={"channels": [32, 32, 64, 128], "fuse_channels": 256,
+                                      "out_channels": 256}, hidden_channels=256, dropout=0.1),
               "EdgeCNN (kNN)": KNNEdgeCNN(len(CLASS_NAMES))}
     rows = []
     train_y = data["train"].y

@@ -13,26 +13,29 @@ aggregation and dynamic graphs (the paper's ORGPoseNet / ORGMapNet):
 
 * ``base``: no overrides (the reference row; always run);
 * ``layers0``: the image-only network (``model.name=posenet`` / ``mapnet`` with the
-  ``model.kwargs`` that network accepts), the paper's "0 (MapNet)" row; for an
-  ``orgonly`` base ``model.kwargs.org_layers=0``;
-* ``layers1`` ... ``layers4``: ``model.kwargs.org_layers=n`` (every ``n`` in 1–4 but ``L``);
-* ``k3``: ``model.kwargs.k=3`` (``k5`` if the base already has ``k = 3``);
-* ``aggr_sum``: ``model.kwargs.aggr=sum`` (``aggr_max`` if the base sums);
-* ``static``: ``model.kwargs.dynamic=false`` (``dynamic`` if the base is static);
+  ``model.kwargs`` that network accepts, and ``model.org={}`` if the base changes
+  the ORG settings), the paper's "0 (MapNet)" row; for an ``orgonly`` base
+  ``model.org.layers=0``;
+* ``layers1`` ... ``layers4``: ``model.org.layers=n`` (every ``n`` in 1–4 but ``L``);
+* ``k3``: ``model.org.k=3`` (``k5`` if the base already has ``k = 3``);
+* ``aggr_sum``: ``model.org.aggr=sum`` (``aggr_max`` if the base sums);
+* ``static``: ``model.org.dynamic=false`` (``dynamic`` if the base is static);
 * ``keep0.2``, ``keep0.6``, ``keep0.8``: ``eval.keep_ratio=r``, detections dropped at
   test time only;
-* ``class_embedding``: ``model.kwargs.org_kwargs.class_encoding=embedding`` and
-  ``model.kwargs.org_kwargs.num_classes=auto`` (counted from the dataset by
+* ``class_embedding``: ``model.org.class_encoding=embedding`` and
+  ``model.org.num_classes=auto`` (counted from the dataset by
   :func:`org_pyg.train.builders.count_classes`), a learned class embedding instead
   of the class id as a number (``class_scalar`` if the base already embeds or
   one-hot encodes the classes);
 * ``pixel_boxes``: ``dataset.box_units=pixels``, boxes in pixels of the detection
-  image (as the authors' code feeds them) instead of normalised, for every split
-  (``normalized_boxes`` if the base uses pixels).
+  image (``cx, cy, w, h`` times its width / height, clipped to it; close to, not
+  the same as, the authors' unclipped ``[cy, cx, h, w]`` in pixels of a frame
+  stretched to 341 px wide, RIO10 455 px tall) instead of normalised, for every
+  split (``normalized_boxes`` if the base uses pixels).
 
-The base row stands for ``L`` layers and for keep ratio 1.0 (as in the paper). When
-the base sets a value in ``model.kwargs.org_kwargs``, which overrides the named
-argument, the cell overrides it there instead.
+The base row stands for ``L`` layers and for keep ratio 1.0 (as in the paper). The
+ORG settings all live in the base's ``model.org`` block
+(:class:`~org_pyg.nn.ORGConfig`), the one place a cell overrides them.
 
 Every cell is a plain configuration: its ``cell.json`` and its run's
 ``config.yaml`` hold everything the run was trained with, so ``org-pyg eval
@@ -94,8 +97,8 @@ BASE_CELL = "base"
 #: The former ``ablate.`` switches and the config fields that replaced them.
 REPLACED_KEYS: Dict[str, str] = {
     "ablate.boxes": "dataset.box_units",
-    "ablate.class_encoding": "model.kwargs.org_kwargs.class_encoding",
-    "ablate.num_classes": "model.kwargs.org_kwargs.num_classes",
+    "ablate.class_encoding": "model.org.class_encoding",
+    "ablate.num_classes": "model.org.num_classes",
 }
 #: Keep ratios of the paper's "Objects Detected" rows.
 KEEP_RATIOS = (0.2, 0.6, 0.8, 1.0)
@@ -106,8 +109,8 @@ COSMETIC_KEYS = ("output", "device", "progress", "num_workers", "log_every",
                  "checkpoint_every", "eval.plot", "eval.batch_size", "eval.dcre",
                  "eval.dcre_stride", "eval.dcre_intrinsics")
 GRAPH_MODELS = ("orgposenet", "orgmapnet", "orgonly")
-#: Where the graph models' ObjectRelationGraph arguments live in a config.
-ORG_KWARGS = "model.kwargs.org_kwargs"
+#: Where the graph models' ObjectRelationGraph settings live in a config.
+ORG_KEY = "model.org"
 _IMAGE_ONLY = {"orgposenet": ("posenet", "PoseNet"), "orgmapnet": ("mapnet", "MapNet")}
 
 
@@ -167,31 +170,12 @@ def _defaults(cls) -> Dict[str, Any]:
 
 
 def _org_setting(cfg, name: str) -> Tuple[Any, str]:
-    """The effective ORG argument ``name`` of the base model and the dotted key a
-    cell overrides it with (``org_kwargs`` wins over the named argument)."""
-    from org_pyg.pose.models import ORGPoseNet
-
-    kwargs = cfg.model.kwargs
-    org_kwargs = kwargs.get("org_kwargs") or {}
-    if not isinstance(org_kwargs, dict):
-        raise AblationError(f"model.kwargs.org_kwargs: expected a mapping, got {org_kwargs!r}")
-    if name in org_kwargs:
-        return org_kwargs[name], f"model.kwargs.org_kwargs.{name}"
-    return kwargs.get(name, _defaults(ORGPoseNet)[name]), f"model.kwargs.{name}"
+    """The base model's ORG setting ``name`` and the dotted key a cell overrides it with."""
+    return getattr(cfg.model.org, name), f"{ORG_KEY}.{name}"
 
 
 def _base_layers(cfg) -> int:
-    from org_pyg.pose.models import ORGPoseNet
-
-    kwargs = cfg.model.kwargs
-    if "channels" in (kwargs.get("org_kwargs") or {}):
-        raise AblationError("model.kwargs.org_kwargs.channels fixes the relation layers, so "
-                            "org_layers cannot vary them; give the widths as "
-                            "model.kwargs.org_channels instead")
-    layers = kwargs.get("org_layers")
-    if layers is not None:
-        return int(layers)
-    return len(kwargs.get("org_channels", _defaults(ORGPoseNet)["org_channels"]))
+    return len(cfg.model.org.relation_channels())
 
 
 def _image_only_overrides(cfg) -> Tuple[List[str], str]:
@@ -201,11 +185,13 @@ def _image_only_overrides(cfg) -> Tuple[List[str], str]:
 
     name = cfg.model.name.lower()
     if name not in _IMAGE_ONLY:  # orgonly has no image network: no relation layers
-        return ["model.kwargs.org_layers=0"], "0"
+        return [f"{ORG_KEY}.layers=0"], "0"
     target, title = _IMAGE_ONLY[name]
     accepted = set(_defaults(PoseNet))
     kwargs = {k: v for k, v in cfg.model.kwargs.items() if k in accepted}
-    return [f"model.name={target}", f"model.kwargs={_yaml_flow(kwargs)}"], f"0 ({title})"
+    reset = [] if cfg.model.org.is_default() else [f"{ORG_KEY}={{}}"]
+    return [f"model.name={target}", f"model.kwargs={_yaml_flow(kwargs)}", *reset], \
+        f"0 ({title})"
 
 
 def default_grid(cfg) -> List[Cell]:
@@ -232,7 +218,7 @@ def default_grid(cfg) -> List[Cell]:
         if n == 0:
             overrides, label = _image_only_overrides(cfg)
         else:
-            overrides, label = [f"model.kwargs.org_layers={n}"], str(n)
+            overrides, label = [f"{ORG_KEY}.layers={n}"], str(n)
         layer_rows.append((n, Cell(f"layers{n}", "GNN layers", label, overrides)))
     layer_rows.sort(key=lambda r: r[0])
     ordered = [c for _, c in layer_rows if c is not base]
@@ -255,17 +241,16 @@ def default_grid(cfg) -> List[Cell]:
             continue
         ordered.append(Cell(f"keep{r:g}", "Objects detected", f"keep ratio = {r:g}",
                             [f"eval.keep_ratio={r:g}"]))
-    org_kwargs = cfg.model.kwargs.get("org_kwargs") or {}
-    encoding = org_kwargs.get("class_encoding", "scalar")
+    encoding = cfg.model.org.class_encoding
     if encoding == "scalar":
-        enc_sets = [f"{ORG_KWARGS}.class_encoding=embedding"]
-        if org_kwargs.get("num_classes") is None:
-            enc_sets.append(f"{ORG_KWARGS}.num_classes=auto")
+        enc_sets = [f"{ORG_KEY}.class_encoding=embedding"]
+        if cfg.model.org.num_classes is None:
+            enc_sets.append(f"{ORG_KEY}.num_classes=auto")
         ordered.append(Cell("class_embedding", "Class encoding", "scalar → embedding",
                             enc_sets))
     else:
         ordered.append(Cell("class_scalar", "Class encoding", f"{encoding} → scalar",
-                            [f"{ORG_KWARGS}.class_encoding=scalar"]))
+                            [f"{ORG_KEY}.class_encoding=scalar"]))
     if cfg.dataset.box_units == "normalized":
         ordered.append(Cell("pixel_boxes", "Box normalisation", "normalised → raw pixels",
                             ["dataset.box_units=pixels"]))
@@ -395,10 +380,9 @@ def cell_config(base_config: Optional[PathLike], base_overrides: Sequence[str], 
         cfg = load_config(base_config, list(base_overrides) + list(cell.overrides))
     except (ConfigError, AblationError) as e:
         raise type(e)(f"cell {cell.name!r}: {e}") from None
-    org_kwargs = cfg.model.kwargs.get("org_kwargs") or {}
-    if org_kwargs.get("class_encoding", "scalar") != "scalar" and \
+    if cfg.model.org.class_encoding != "scalar" and \
             cfg.model.name.lower() not in GRAPH_MODELS:
-        raise AblationError(f"cell {cell.name!r}: {ORG_KWARGS}.class_encoding needs a graph "
+        raise AblationError(f"cell {cell.name!r}: {ORG_KEY}.class_encoding needs a graph "
                             f"model, got model.name={cfg.model.name!r}")
     return cfg
 
@@ -431,12 +415,12 @@ def _summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
 
 def _num_classes(cfg) -> Optional[int]:
     """The class count of a non-scalar class encoding (``auto`` resolved), else ``None``."""
-    from org_pyg.train.builders import model_kwargs
+    from org_pyg.train.builders import org_config
 
-    org = model_kwargs(cfg).get("org_kwargs") or {}
-    if org.get("class_encoding", "scalar") == "scalar":
+    org = org_config(cfg)
+    if org.class_encoding == "scalar":
         return None
-    return org.get("num_classes")
+    return org.num_classes
 
 
 def _train_cell(cfg, cell_dir: Path, quiet: bool) -> Dict[str, Any]:

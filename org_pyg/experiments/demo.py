@@ -60,8 +60,8 @@ RECIPE = {
 #: The graph branch of ORGPoseNet and ORGOnly: one-hot classes and box
 #: augmentation, the changes the ORGOnly study found to matter.
 GRAPH_RECIPE = {
-    "model.kwargs.org_kwargs={class_encoding: onehot, num_classes: auto}":
-        "classes one-hot (paper: the class id as a number)",
+    "model.org.class_encoding=onehot": "classes one-hot (paper: the class id as a number)",
+    "model.org.num_classes=auto": None,
     "augment.box_jitter=0.02": "training boxes jittered by 0.02 and 20 % of the detections "
                                "dropped at random (paper: none)",
     "augment.keep_ratio=0.8": None,

@@ -47,10 +47,10 @@ def load_trained_model(cfg, checkpoint: PathLike, device: torch.device):
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as e:
-        kwargs = model_kwargs(cfg)
-        resolved = "" if kwargs == cfg.model.kwargs else f" (resolved to {kwargs})"
+        org = model_kwargs(cfg).get("org")  # num_classes: auto resolved
+        settings = "" if org is None else f" and model.org {org}"
         raise ValueError(f"checkpoint {checkpoint} does not fit model {cfg.model.name!r} "
-                           f"with kwargs {cfg.model.kwargs}{resolved}: {e}") from e
+                           f"with kwargs {cfg.model.kwargs}{settings}: {e}") from e
     return model.to(device).eval(), state
 
 

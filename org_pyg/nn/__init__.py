@@ -3,6 +3,7 @@ as a backend for PyG's own code), the ORG relation layer, a drop-in DynamicEdgeC
 the detection encoder and the ORG module."""
 from .. import _pyg  # noqa: F401  (torch_geometric first, quietly)
 from .blocks import LinearBlock
+from .config import ORGConfig
 from .conv import DynamicEdgeConv, ObjectRelationConv
 from .encoder import DetectionEncoder
 from .knn import NeighborTable, knn, knn_graph, knn_table
@@ -13,6 +14,6 @@ from .radius import radius, radius_graph
 
 __all__ = [
     "knn", "knn_graph", "knn_table", "NeighborTable", "ObjectRelationConv",
-    "DynamicEdgeConv", "DetectionEncoder", "ObjectRelationGraph", "LinearBlock",
+    "DynamicEdgeConv", "DetectionEncoder", "ObjectRelationGraph", "ORGConfig", "LinearBlock",
     "radius", "radius_graph", "use_as_pyg_backend", "restore_pyg_backend", "PyGBackend",
 ]

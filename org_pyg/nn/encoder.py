@@ -8,7 +8,7 @@ from torch import Tensor
 
 from .blocks import ActSpec, NormSpec, LinearBlock
 
-CLASS_ENCODINGS = ("scalar", "embedding", "onehot")
+from .._org_config import CLASS_ENCODINGS
 
 
 class DetectionEncoder(torch.nn.Module):

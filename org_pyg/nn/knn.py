@@ -39,8 +39,9 @@ import torch
 from torch import Tensor
 
 from .. import _optional
+from .._org_config import KNN_BACKENDS
 
-BACKENDS = ("auto", "torch", "scipy", "torch_cluster", "pyg_lib")
+BACKENDS = KNN_BACKENDS
 
 # On CPU, a k-d tree per graph (scipy's cKDTree) beats the batched matmul for points
 # with few features once the largest graph is large enough: (max features, min nodes)

@@ -41,7 +41,9 @@ class ObjectRelationGraph(torch.nn.Module):
         fuse_channels (int): width :math:`d_a` of the fused node feature. (default: ``1024``)
         out_channels (int): width :math:`d_g` of the graph feature. (default: ``1024``)
         k (int): neighbours per node. (default: ``5``)
-        aggr (str): neighbour aggregation ``"max"``, ``"sum"`` or ``"mean"``.
+        aggr (str, optional): neighbour aggregation of the built-in relation layer,
+            ``"max"``, ``"sum"`` or ``"mean"``. (default: ``"max"``) A custom ``conv``
+            aggregates by itself, so giving ``aggr`` beside it is a :class:`ValueError`.
         dynamic (bool): rebuild the kNN graph at every layer. (default: ``True``)
         encoder (Module, optional): input encoder with an ``out_channels``
             attribute; default a :class:`DetectionEncoder` with scalar class ids.
@@ -65,7 +67,7 @@ class ObjectRelationGraph(torch.nn.Module):
 
     def __init__(self, in_channels: int = 5, channels: Sequence[int] = (64, 64, 128, 256),
                  fuse_channels: int = 1024, out_channels: int = 1024, k: int = 5,
-                 aggr: str = "max", dynamic: bool = True,
+                 aggr: Optional[str] = None, dynamic: bool = True,
                  encoder: Union[torch.nn.Module, None, bool] = None,
                  encoder_channels: int = 64, class_encoding: str = "scalar",
                  num_classes: Optional[int] = None, conv: Optional[ConvFactory] = None,
@@ -73,6 +75,12 @@ class ObjectRelationGraph(torch.nn.Module):
                  act_kwargs: Optional[dict] = None, loop: bool = True,
                  knn_backend: str = "auto"):
         super().__init__()
+        if conv is not None and aggr is not None:
+            raise ValueError(f"aggr={aggr!r} applies to the built-in ObjectRelationConv only; "
+                             f"a custom conv aggregates by itself (drop aggr, or build the "
+                             f"aggregation into conv)")
+        if conv is None and aggr is None:
+            aggr = "max"  # a custom conv keeps aggr None: it aggregates by itself
         self.in_channels = in_channels
         self.channels = tuple(int(c) for c in channels)
         self.fuse_channels = fuse_channels
@@ -105,6 +113,37 @@ class ObjectRelationGraph(torch.nn.Module):
         self.fuse = LinearBlock(concat, fuse_channels, norm=norm, act=act, act_kwargs=act_kwargs)
         self.head = LinearBlock(2 * fuse_channels, out_channels, norm=norm, act=act,
                                 act_kwargs=act_kwargs)
+
+    @classmethod
+    def from_config(cls, config, **modules) -> "ObjectRelationGraph":
+        r"""Builds the module from an :class:`~org_pyg.nn.ORGConfig` (or a mapping of
+        its fields, or ``None`` for the defaults), validated first.
+
+        Args:
+            config (ORGConfig or dict, optional): the settings.
+            **modules: the arguments a config cannot hold: ``encoder``, ``conv``,
+                ``norm``, ``act``, ``act_kwargs``. With ``conv``, ``config.aggr``
+                must keep its default (``"max"``): a custom layer aggregates by itself.
+
+        Raises:
+            ValueError: naming the config field (``org.k: expected an int >= 1, got 0``).
+        """
+        from .config import ORGConfig
+
+        cfg = ORGConfig.coerce(config)
+        allowed = {"encoder", "conv", "norm", "act", "act_kwargs"}
+        extra = sorted(set(modules) - allowed)
+        if extra:
+            raise TypeError(f"from_config: unexpected arguments {extra}; settings go in the "
+                            f"ORGConfig, and only {sorted(allowed)} beside it")
+        kwargs = cfg.kwargs()
+        if modules.get("conv") is not None:
+            if cfg.aggr != "max":
+                raise ValueError(f"org.aggr: {cfg.aggr!r} applies to the built-in "
+                                 f"ObjectRelationConv only; a custom conv aggregates by "
+                                 f"itself")
+            kwargs.pop("aggr")
+        return cls(**kwargs, **modules)
 
     def reset_parameters(self) -> None:
         for module in [self.encoder, *self.convs, self.fuse, self.head]:

@@ -25,7 +25,8 @@ from torch import Tensor
 from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Batch, Data
 
-from org_pyg.nn import LinearBlock, ObjectRelationGraph
+from org_pyg.nn import LinearBlock, ObjectRelationGraph, ORGConfig
+from org_pyg.nn.config import DEFAULT_ORG_CHANNELS
 from org_pyg.nn.blocks import ActSpec, NormSpec, make_act, make_norm
 
 __all__ = [
@@ -33,7 +34,7 @@ __all__ = [
     "PoseNet", "ORGPoseNet", "ORGOnly", "MapNet", "ORGMapNet", "MODELS", "register_model",
     "build_model", "list_models", "unregister_model", "frame_network",
     "DEFAULT_ORG_CHANNELS", "graph_branch_of", "load_graph_branch_state",
-    "start_from_graph_model",
+    "start_from_graph_model", "MOVED_ORG_ARGUMENTS",
 ]
 
 BACKBONES = {
@@ -42,8 +43,14 @@ BACKBONES = {
     "resnet50": (torchvision.models.resnet50, 2048),
 }
 
-#: Widths of the paper's four ORG layers.
-DEFAULT_ORG_CHANNELS = (64, 64, 128, 256)
+#: The former ORG keyword arguments of the graph models and the
+#: :class:`~org_pyg.nn.ORGConfig` field each became (``org=ORGConfig(...)``);
+#: ``org_kwargs`` entries keep their names.
+MOVED_ORG_ARGUMENTS: Dict[str, str] = {
+    "org_layers": "layers", "org_channels": "channels", "in_channels": "in_channels",
+    "fuse_channels": "fuse_channels", "k": "k", "aggr": "aggr", "dynamic": "dynamic",
+    "graph_channels": "out_channels",
+}
 
 GraphsLike = Union[Batch, Data, Sequence[Data]]
 
@@ -389,31 +396,27 @@ def start_from_graph_model(model: torch.nn.Module, state: Dict[str, Tensor],
     own_head.load_state_dict({k: grown if k == "fc.lin.weight" else head[k] for k in own})
 
 
-def _org_channels(org_layers: Optional[int], org_channels: Sequence[int]) -> tuple:
-    channels = tuple(int(c) for c in org_channels)
-    if org_layers is None:
-        return channels
-    if org_layers < 0:
-        raise ValueError(f"org_layers must be >= 0, got {org_layers}")
-    if org_layers <= len(channels):
-        return channels[:org_layers]
-    if not channels:
-        raise ValueError("org_layers > 0 needs a non-empty org_channels")
-    return channels + (channels[-1],) * (org_layers - len(channels))
+OrgLike = Union[ORGConfig, Dict[str, object], None]
 
 
 def _build_graph_branch(graph_branch: Optional[torch.nn.Module], graph_channels: Optional[int],
-                        org_layers, org_channels, org_kwargs) -> tuple:
+                        org: OrgLike, norm: NormSpec, act: ActSpec) -> tuple:
+    """The graph branch of ORGPoseNet / ORGOnly and its width: ``graph_branch`` as
+    given, else an :class:`~org_pyg.nn.ObjectRelationGraph` built from ``org`` with
+    the network's norm and activation."""
     if graph_branch is not None:
+        if org is not None and not ORGConfig.coerce(org).is_default():
+            raise ValueError("org configures the built-in ORG branch, which graph_branch "
+                             "replaces; give one of them")
         width = getattr(graph_branch, "out_channels", None) or graph_channels
         if width is None:
             raise ValueError("graph_channels is required when graph_branch has no "
                              "'out_channels' attribute")
         return graph_branch, int(width)
-    kwargs = dict(org_kwargs)
-    kwargs["channels"] = _org_channels(org_layers, org_channels)
-    kwargs["out_channels"] = 1024 if graph_channels is None else graph_channels
-    branch = ObjectRelationGraph(**kwargs)
+    if graph_channels is not None:
+        raise ValueError("graph_channels is the width of a custom graph_branch; the ORG "
+                         "branch's width is org.out_channels")
+    branch = ObjectRelationGraph.from_config(org, norm=norm, act=act)
     return branch, branch.out_channels
 
 
@@ -473,7 +476,7 @@ class ORGPoseNet(PoseRegressor):
     :math:`\mathbf{x}_c, \mathbf{x}_g \in \mathbb{R}^{1024}`, four ORG layers of
     widths 64, 64, 128, 256 with :math:`k = 5`, max aggregation and dynamic graphs,
     and a head 2048 → 512 → 2 × 3. Every width and the ORG settings are arguments,
-    so the paper's ablations are configurations. Note that ``org_layers=0`` keeps the
+    so the paper's ablations are configurations. Note that ``org.layers=0`` keeps the
     graph branch (per-object encoding, fusion and pooling, no relation layers); the
     paper's "0 layers" row is the plain image network (:class:`PoseNet`).
 
@@ -486,19 +489,16 @@ class ORGPoseNet(PoseRegressor):
             a :class:`~torch_geometric.data.Batch` of :math:`B` graphs to
             :math:`(B, F_g)` (all-zero rows for graphs without nodes are the
             convention), with an ``out_channels`` attribute or ``graph_channels``.
-        graph_channels (int, optional): width of :math:`\mathbf{x}_g`. (default: ``1024``)
-        org_layers (int, optional): number of ORG relation layers; truncates
-            ``org_channels`` or repeats its last width. (default: all of ``org_channels``)
-        org_channels (sequence of int): relation layer widths.
-            (default: ``(64, 64, 128, 256)``)
-        in_channels (int): node feature width. (default: ``5``: ``cx, cy, w, h, class``)
-        fuse_channels (int): ORG fused node width. (default: ``1024``)
-        k (int): ORG neighbours. (default: ``5``)
-        aggr (str): ORG aggregation. (default: ``"max"``)
-        dynamic (bool): rebuild the kNN graph at every ORG layer. (default: ``True``)
-        org_kwargs (dict, optional): further :class:`~org_pyg.nn.ObjectRelationGraph`
-            arguments (``encoder``, ``encoder_channels``, ``conv``, ``loop``, ...);
-            they override the named ones.
+            (A custom ``encoder`` or ``conv`` goes in this way:
+            ``graph_branch=ObjectRelationGraph.from_config(cfg, conv=...)``.)
+        graph_channels (int, optional): width :math:`F_g` of a ``graph_branch``
+            without an ``out_channels`` attribute.
+        org (ORGConfig or dict, optional): the ORG branch's settings, an
+            :class:`~org_pyg.nn.ORGConfig` or a mapping of its fields (``layers``,
+            ``channels``, ``in_channels``, ``fuse_channels``, ``out_channels`` (the
+            width of :math:`\mathbf{x}_g`), ``k``, ``aggr``, ``dynamic``,
+            ``class_encoding``, ...); validated when the model is built.
+            (default: the paper's, ``ORGConfig()``)
         hidden_channels (int): head hidden width. (default: ``512``)
         dropout (float): head dropout. (default: ``0.5``)
         norm, act: norm and activation of the new blocks. (default: batch norm, LeakyReLU(0.2))
@@ -519,10 +519,7 @@ class ORGPoseNet(PoseRegressor):
     def __init__(self, backbone: str = "resnet34", backbone_weights=None,
                  conv_channels: int = 512, image_channels: int = 1024,
                  graph_branch: Optional[torch.nn.Module] = None,
-                 graph_channels: Optional[int] = None, org_layers: Optional[int] = None,
-                 org_channels: Sequence[int] = DEFAULT_ORG_CHANNELS, in_channels: int = 5,
-                 fuse_channels: int = 1024, k: int = 5, aggr: str = "max",
-                 dynamic: bool = True, org_kwargs: Optional[dict] = None,
+                 graph_channels: Optional[int] = None, org: OrgLike = None,
                  hidden_channels: int = 512, dropout: float = 0.5,
                  norm: NormSpec = "batch_norm", act: ActSpec = "leaky_relu",
                  image_dropout: float = 0.0):
@@ -533,9 +530,7 @@ class ORGPoseNet(PoseRegressor):
         self.image_branch = ImageBranch(backbone, backbone_weights, conv_channels,
                                         image_channels, norm=norm, act=act)
         self.graph_branch, self.graph_channels = _build_graph_branch(
-            graph_branch, graph_channels, org_layers, org_channels,
-            {**dict(in_channels=in_channels, fuse_channels=fuse_channels, k=k, aggr=aggr,
-                    dynamic=dynamic, norm=norm, act=act), **(org_kwargs or {})})
+            graph_branch, graph_channels, org, norm, act)
         self.head = PoseHead(self.graph_channels + image_channels, hidden_channels,
                              dropout, norm=norm, act=act)
 
@@ -558,9 +553,8 @@ class ORGOnly(PoseRegressor):
     head predicts from an all-zero feature.
 
     Args:
-        graph_branch, graph_channels, org_layers, org_channels, in_channels,
-        fuse_channels, k, aggr, dynamic, org_kwargs, hidden_channels, dropout, norm,
-        act: as in :class:`ORGPoseNet`.
+        graph_branch, graph_channels, org, hidden_channels, dropout, norm, act: as in
+            :class:`ORGPoseNet`.
 
     Shapes:
         - **input:** ``graphs`` a ``Batch`` (or list) of :math:`B` graphs; or
@@ -573,17 +567,12 @@ class ORGOnly(PoseRegressor):
     takes_graphs = True
 
     def __init__(self, graph_branch: Optional[torch.nn.Module] = None,
-                 graph_channels: Optional[int] = None, org_layers: Optional[int] = None,
-                 org_channels: Sequence[int] = DEFAULT_ORG_CHANNELS, in_channels: int = 5,
-                 fuse_channels: int = 1024, k: int = 5, aggr: str = "max",
-                 dynamic: bool = True, org_kwargs: Optional[dict] = None,
+                 graph_channels: Optional[int] = None, org: OrgLike = None,
                  hidden_channels: int = 512, dropout: float = 0.5,
                  norm: NormSpec = "batch_norm", act: ActSpec = "leaky_relu"):
         super().__init__()
         self.graph_branch, self.graph_channels = _build_graph_branch(
-            graph_branch, graph_channels, org_layers, org_channels,
-            {**dict(in_channels=in_channels, fuse_channels=fuse_channels, k=k, aggr=aggr,
-                    dynamic=dynamic, norm=norm, act=act), **(org_kwargs or {})})
+            graph_branch, graph_channels, org, norm, act)
         self.head = PoseHead(self.graph_channels, hidden_channels, dropout, norm=norm, act=act)
 
     def forward(self, images_or_graphs, graphs: Optional[GraphsLike] = None) -> Tensor:
@@ -727,7 +716,7 @@ def build_model(name: str, **cfg) -> torch.nn.Module:
             those of the inner per-frame network.
 
     Example:
-        >>> model = build_model("orgposenet", backbone="resnet18", org_layers=2, k=3)
+        >>> model = build_model("orgposenet", backbone="resnet18", org={"layers": 2, "k": 3})
     """
     key = str(name).lower()
     if key not in MODELS:
@@ -737,7 +726,12 @@ def build_model(name: str, **cfg) -> torch.nn.Module:
     except TypeError as exc:
         if "unexpected keyword argument" not in str(exc):
             raise
-        raise ValueError(f"bad configuration for model {name!r}: {exc}") from exc
+        moved = [a for a in MOVED_ORG_ARGUMENTS if f"argument '{a}'" in str(exc)]
+        hint = (f" (the ORG settings moved to org=ORGConfig(...): {moved[0]} is "
+                f"org.{MOVED_ORG_ARGUMENTS[moved[0]]})" if moved else
+                " (org_kwargs entries moved to org=ORGConfig(...))"
+                if "argument 'org_kwargs'" in str(exc) else "")
+        raise ValueError(f"bad configuration for model {name!r}: {exc}{hint}") from exc
 
 
 def list_models() -> List[str]:

@@ -8,7 +8,7 @@ reason, from the configuration alone:
 
 * ``dataset.box_units: pixels`` appends :class:`~org_pyg.data.transforms.PixelBoxes`
   to the graph transforms of every split (train, validation, test);
-* ``model.kwargs.org_kwargs.num_classes: auto`` (with ``class_encoding: embedding``
+* ``model.org.num_classes: auto`` (with ``class_encoding: embedding``
   or ``onehot``) becomes :func:`count_classes` of the dataset when the model is
   built, a number that does not depend on the split being read, so ``org-pyg eval``
   rebuilds the same encoder the run was trained with.
@@ -238,7 +238,7 @@ _CLASS_COUNT_CACHE: Dict[tuple, Tuple[int, str]] = {}
 
 def count_classes(cfg: TrainConfig) -> Tuple[int, str]:
     """The number of detection classes of the configured dataset, for
-    ``model.kwargs.org_kwargs.num_classes: auto``, and where it came from.
+    ``model.org.num_classes: auto``, and where it came from.
 
     * synthetic: the class vocabulary of the build (``class_names`` of
       ``synthetic.json``), the same for every split and seed;
@@ -289,17 +289,44 @@ def count_classes(cfg: TrainConfig) -> Tuple[int, str]:
     return result
 
 
-def model_kwargs(cfg: TrainConfig) -> dict:
-    """``cfg.model.kwargs`` with ``org_kwargs.num_classes: auto`` replaced by
-    :func:`count_classes` (the configuration itself is left unchanged)."""
+def org_config(cfg: TrainConfig):
+    """``cfg.model.org`` (an :class:`~org_pyg.nn.ORGConfig`, copied) with
+    ``num_classes: auto`` replaced by :func:`count_classes` (the configuration
+    itself is left unchanged)."""
+    import dataclasses
+
     from .config import AUTO
 
+    org = dataclasses.replace(cfg.model.org)
+    if org.num_classes == AUTO:
+        org.num_classes = count_classes(cfg)[0]
+    return org
+
+
+def _takes_org(factory) -> bool:
+    """Whether a model factory takes ``org=`` (by name, or through ``**kwargs`` as
+    ORGMapNet passes them to ORGPoseNet)."""
+    import inspect
+
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "org" or p.kind is p.VAR_KEYWORD for p in params)
+
+
+def model_kwargs(cfg: TrainConfig) -> dict:
+    """The keyword arguments the model is built with: ``cfg.model.kwargs`` and, for
+    a graph model that takes it, ``org=`` :func:`org_config` (``auto`` resolved)."""
+    from org_pyg.pose.models import MODELS
+
     kwargs = dict(cfg.model.kwargs)
-    org = kwargs.get("org_kwargs")
-    if isinstance(org, dict) and org.get("num_classes") == AUTO:
-        org = dict(org)
-        org["num_classes"] = count_classes(cfg)[0]
-        kwargs["org_kwargs"] = org
+    factory = MODELS.get(cfg.model.name.lower())
+    if _kind(cfg).takes_graphs and factory is not None and _takes_org(factory):
+        kwargs["org"] = org_config(cfg)
+    elif not cfg.model.org.is_default():
+        raise ConfigError(f"model.org: model {cfg.model.name!r} takes no 'org' argument, "
+                          f"so its ORG settings cannot be applied; remove model.org")
     return kwargs
 
 
@@ -313,7 +340,8 @@ def build_model_from_config(cfg: TrainConfig) -> torch.nn.Module:
     try:
         return build_model(cfg.model.name, **kwargs)
     except (TypeError, ValueError) as e:
-        raise ConfigError(f"model.kwargs: {e}") from e
+        raise ConfigError(f"model.{e}" if str(e).startswith("org.") else
+                          f"model.kwargs: {e}") from e
 
 
 def build_criterion(cfg: TrainConfig) -> torch.nn.Module:

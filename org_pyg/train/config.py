@@ -8,10 +8,18 @@ that names the key, its section and the file, and every value is checked against
 the field's type.
 
 Command-line overrides use dotted paths, ``--set optim.lr=1e-4`` or
-``--set model.kwargs.backbone=resnet18``. The value is typed from the field:
+``--set model.kwargs.backbone=resnet18`` or ``--set model.org.k=3``. The value is
+typed from the field:
 ``int``, ``float``, ``bool`` (``true/false/yes/no/1/0``), ``str`` (taken
 verbatim), ``Optional[...]`` (``null`` / ``none`` for ``None``), lists (YAML flow
-syntax, ``[300, 400]``) and free-form dicts (the value parsed as YAML).
+syntax, ``[300, 400]``) and free-form dicts (the value parsed as YAML). A section
+may be set whole from a YAML mapping, ``--set model.org={k: 3}`` (the fields not
+given take their defaults; ``{}`` resets the section).
+
+The graph models' ORG settings are the ``model.org`` block, an
+:class:`~org_pyg.nn.ORGConfig`; the former spellings under ``model.kwargs``
+(``k``, ``org_layers``, ``org_kwargs.*`` ...) are refused with the name of the new key
+(:data:`MOVED_MODEL_KEYS`).
 
 Example:
     >>> cfg = load_config("7scenes/orgposenet", ["epochs=10"])
@@ -29,6 +37,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import yaml
 
 from .._configs import find_config
+from .._org_config import AUTO_CLASSES, ORGConfig
 from ..data.datasets import NAMES
 from .._errors import InputError
 
@@ -36,16 +45,23 @@ __all__ = [
     "ConfigError", "ModelConfig", "DatasetConfig", "TupleConfig", "OptimConfig",
     "LossConfig", "AugmentConfig", "EvalConfig", "TrainConfig", "load_config",
     "config_from_dict", "config_to_dict", "apply_overrides", "dump_config",
-    "DATASET_NAMES", "BOX_UNITS", "AMP_MODES", "AUTO",
+    "DATASET_NAMES", "BOX_UNITS", "AMP_MODES", "AUTO", "MOVED_MODEL_KEYS",
 ]
 
 #: Dataset names a configuration may use.
 DATASET_NAMES = NAMES
 #: Values of ``dataset.box_units``.
 BOX_UNITS = ("normalized", "pixels")
-#: ``model.kwargs.org_kwargs.num_classes`` counted from the dataset (see
+#: ``model.org.num_classes`` counted from the dataset (see
 #: :func:`org_pyg.train.builders.count_classes`).
-AUTO = "auto"
+AUTO = AUTO_CLASSES
+#: The former ORG keys under ``model.kwargs`` and the ``model.org`` keys that replaced
+#: them (``model.kwargs.org_kwargs.<field>`` became ``model.org.<field>``).
+MOVED_MODEL_KEYS: Dict[str, str] = {
+    "org_layers": "layers", "org_channels": "channels", "in_channels": "in_channels",
+    "fuse_channels": "fuse_channels", "graph_channels": "out_channels", "k": "k",
+    "aggr": "aggr", "dynamic": "dynamic",
+}
 #: Values of ``amp`` (mixed precision).
 AMP_MODES = ("off", "bf16", "fp16")
 
@@ -81,7 +97,12 @@ class ModelConfig:
     name: str = _f("orgposenet", "posenet | mapnet | orgposenet | orgmapnet | orgonly")
     kwargs: Dict[str, Any] = _f({}, "constructor arguments of the model (mapnet / orgmapnet: "
                                     "those of the per-frame network), e.g. backbone: resnet34, "
-                                    "backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4")
+                                    "backbone_weights: path/to/resnet34.pth, dropout: 0.5; "
+                                    "the ORG settings go in model.org")
+    org: ORGConfig = field(default_factory=ORGConfig,
+                           metadata={"help": "graph models (orgposenet, orgmapnet, orgonly): "
+                                             "the object relation graph (ORGConfig); the "
+                                             "image-only models take none"})
     graph_weights: Optional[str] = _f(None, "graph models: a run folder or checkpoint of a "
                                             "trained ORGOnly / ORGPoseNet this model starts "
                                             "from (graph branch, and the pose head where it "
@@ -460,31 +481,63 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
     for ok, key, expected, got in checks:
         if not ok:
             raise ConfigError(f"{pre}{key}: expected {expected}, got {got!r}")
-    _validate_class_encoding(cfg, pre)
+    _validate_org(cfg, pre)
 
 
-def _validate_class_encoding(cfg: TrainConfig, pre: str) -> None:
-    """Checks ``model.kwargs.org_kwargs.class_encoding`` / ``num_classes`` (the class
-    encoding of the graph models' :class:`~org_pyg.nn.DetectionEncoder`)."""
-    from org_pyg.nn.encoder import CLASS_ENCODINGS
+def moved_model_key(path: Sequence[str]) -> Optional[str]:
+    """The message for a former ORG key (``["model", "kwargs", "k"]`` →
+    ``"model.kwargs.k: moved to model.org.k"``), or ``None``."""
+    path = list(path)
+    if path[:2] != ["model", "kwargs"] or len(path) < 3:
+        return None
+    old = ".".join(path)
+    if path[2] in MOVED_MODEL_KEYS:
+        return f"{old}: moved to model.org.{MOVED_MODEL_KEYS[path[2]]}"
+    if path[2] == "org_kwargs":
+        fields = [f.name for f in dataclasses.fields(ORGConfig)]
+        if len(path) > 3 and path[3] in fields:
+            return f"{old}: moved to model.org.{path[3]}"
+        return (f"{old}: moved to model.org (the ORGConfig fields {fields}; a custom "
+                f"encoder or conv is a graph_branch module, see docs/composing.md)")
+    return None
 
-    org = cfg.model.kwargs.get("org_kwargs")
-    if org is None:
-        return
-    if not isinstance(org, dict):
-        raise ConfigError(f"{pre}model.kwargs.org_kwargs: expected a mapping, got {org!r}")
-    enc = org.get("class_encoding", "scalar")
-    if enc not in CLASS_ENCODINGS:
-        raise ConfigError(f"{pre}model.kwargs.org_kwargs.class_encoding: expected one of "
-                          f"{list(CLASS_ENCODINGS)}, got {enc!r}")
-    n = org.get("num_classes")
-    if n is not None and n != AUTO and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-        raise ConfigError(f"{pre}model.kwargs.org_kwargs.num_classes: expected an int >= 1, "
-                          f"'{AUTO}' (counted from the dataset) or null, got {n!r}")
-    if enc != "scalar" and n is None:
-        raise ConfigError(f"{pre}model.kwargs.org_kwargs.num_classes: class_encoding={enc!r} "
-                          f"needs the number of classes (an int, or '{AUTO}' to count them "
-                          f"from the dataset)")
+
+def _moved_in(kwargs: Mapping[str, Any]) -> Optional[str]:
+    for key, value in kwargs.items():
+        if key == "org_kwargs" and isinstance(value, Mapping) and value:
+            return moved_model_key(["model", "kwargs", "org_kwargs", str(next(iter(value)))])
+        msg = moved_model_key(["model", "kwargs", str(key)])
+        if msg:
+            return msg
+    return None
+
+
+def _is_builtin_model(name: str) -> bool:
+    from org_pyg.pose.models import MODELS
+
+    return getattr(MODELS.get(name.lower()), "__module__", "") == "org_pyg.pose.models"
+
+
+def _validate_org(cfg: TrainConfig, pre: str) -> None:
+    """Refuses the former ORG keys under ``model.kwargs`` of the built-in models,
+    checks ``model.org`` and refuses a changed one on a model that takes no graphs."""
+    from org_pyg.pose.models import model_kind
+
+    name = cfg.model.name.lower()
+    moved = _moved_in(cfg.model.kwargs) if _is_builtin_model(name) else None
+    if moved:
+        raise ConfigError(f"{pre}{moved}")
+    org = cfg.model.org
+    if not isinstance(org, ORGConfig):
+        raise ConfigError(f"{pre}model.org: expected a mapping (ORGConfig), got {org!r}")
+    try:
+        org.validate("model.org")
+    except ValueError as e:
+        raise ConfigError(f"{pre}{e}") from None
+    if not model_kind(name).takes_graphs and not org.is_default():
+        changed = sorted(org.changed())
+        raise ConfigError(f"{pre}model.org: model {cfg.model.name!r} takes no graphs, so no "
+                          f"ORG settings; remove model.org (it sets {changed})")
 
 
 # --------------------------------------------------------------------------- overrides
@@ -509,8 +562,13 @@ def _set_path(obj, path: List[str], raw: str, full: str) -> None:
     where = f"--set {full}"
     if dataclasses.is_dataclass(tp):
         if len(path) == 1:
+            value = yaml.safe_load(raw) if raw.strip() else None
+            if isinstance(value, dict):  # the whole section: the keys given, defaults else
+                setattr(obj, name, _build(tp, value, where))
+                return
             raise ConfigError(f"{where}: {name!r} is a section; set one of its keys, e.g. "
-                              f"{full.split('=')[0]}.{dataclasses.fields(tp)[0].name}=...")
+                              f"{full.split('=')[0]}.{dataclasses.fields(tp)[0].name}=..., "
+                              f"or all of it as a mapping, {{...}}")
         _set_path(getattr(obj, name), path[1:], raw, full)
         return
     origin = typing.get_origin(tp)
@@ -533,9 +591,15 @@ def apply_overrides(cfg: TrainConfig, overrides: Sequence[str], source: str = ""
     Raises:
         ConfigError: for a malformed override, an unknown key or a badly typed value.
     """
+    moved = []
     for text in overrides or ():
         path, raw = _parse_override(text)
+        msg = moved_model_key(path)
+        if msg:
+            moved.append(f"--set {text}: {msg}")
         _set_path(cfg, path, raw, text)
+    if moved and _is_builtin_model(cfg.model.name):  # a registered model may take a 'k'
+        raise ConfigError(moved[0])
     validate(cfg, source or "--set")
     return cfg
 

@@ -42,13 +42,13 @@ def test_default_grid_of_the_paper_config():
     assert c["layers0"].overrides == ["model.name=posenet",
                                       "model.kwargs={backbone: resnet34, backbone_weights: null}"]
     assert c["layers0"].label == "0 (PoseNet)"
-    assert c["layers2"].overrides == ["model.kwargs.org_layers=2"]
-    assert c["k3"].overrides == ["model.kwargs.k=3"] and c["k3"].label == "k = 5 → 3"
-    assert c["aggr_sum"].overrides == ["model.kwargs.aggr=sum"]
-    assert c["static"].overrides == ["model.kwargs.dynamic=false"]
+    assert c["layers2"].overrides == ["model.org.layers=2"]
+    assert c["k3"].overrides == ["model.org.k=3"] and c["k3"].label == "k = 5 → 3"
+    assert c["aggr_sum"].overrides == ["model.org.aggr=sum"]
+    assert c["static"].overrides == ["model.org.dynamic=false"]
     assert c["keep0.6"].overrides == ["eval.keep_ratio=0.6"]
-    assert c["class_embedding"].overrides == ["model.kwargs.org_kwargs.class_encoding=embedding",
-                                              "model.kwargs.org_kwargs.num_classes=auto"]
+    assert c["class_embedding"].overrides == ["model.org.class_encoding=embedding",
+                                              "model.org.num_classes=auto"]
     assert c["pixel_boxes"].overrides == ["dataset.box_units=pixels"]
     test_only = [x.name for x in cells if x.test_only]
     assert test_only == ["keep0.2", "keep0.6", "keep0.8"]
@@ -60,39 +60,42 @@ def test_default_grid_of_the_paper_config():
     assert cfg.model.name == "posenet" and cfg.model.kwargs == {"backbone": "resnet34",
                                                                 "backbone_weights": None}
     cfg = ablate.cell_config(BASE, [], c["pixel_boxes"])
-    assert cfg.dataset.box_units == "pixels" and "org_kwargs" not in cfg.model.kwargs
+    assert cfg.dataset.box_units == "pixels" and cfg.model.org.class_encoding == "scalar"
+    cfg = ablate.cell_config(BASE, [], c["k3"])
+    assert cfg.model.org.k == 3 and cfg.model.org.layers == 4
     cfg = ablate.cell_config(BASE, [], c["class_embedding"])
-    assert cfg.model.kwargs["org_kwargs"] == {"class_encoding": "embedding",
-                                              "num_classes": "auto"}
+    assert (cfg.model.org.class_encoding, cfg.model.org.num_classes) == ("embedding", "auto")
     assert cfg.dataset.box_units == "normalized"
 
 
 def test_grid_follows_the_base_settings():
     cfg = load_config("synthetic/orgmapnet",
-                      ["model.kwargs.k=3", "model.kwargs.org_layers=2",
-                       "model.kwargs.org_kwargs={aggr: sum}", "eval.keep_ratio=0.6"])
+                      ["model.org.k=3", "model.org.layers=2", "model.org.aggr=sum",
+                       "model.org.fuse_channels=64", "eval.keep_ratio=0.6"])
     c = by_name(ablate.default_grid(cfg))
+    # the image-only network takes no ORG settings: the cell resets them
     assert c["layers0"].overrides[0] == "model.name=mapnet"
+    assert c["layers0"].overrides[-1] == "model.org={}"
+    assert ablate.cell_config("synthetic/orgmapnet", [], c["layers0"]).model.org.is_default()
     assert "layers2" not in c and c["base"].label == "2 (base)" and "layers4" in c
-    assert c["k5"].overrides == ["model.kwargs.k=5"]
-    # org_kwargs wins over the named argument, so the cell overrides it there
-    assert c["aggr_max"].overrides == ["model.kwargs.org_kwargs.aggr=max"]
+    assert c["k5"].overrides == ["model.org.k=5"]
+    assert c["aggr_max"].overrides == ["model.org.aggr=max"]
     assert "keep0.6" not in c and c["keep1"].overrides == ["eval.keep_ratio=1"]
     # a base that already embeds classes / feeds pixels gets the opposite cells
-    emb = load_config(BASE, ["model.kwargs.org_kwargs={class_encoding: onehot, num_classes: 9}",
+    emb = load_config(BASE, ["model.org={class_encoding: onehot, num_classes: 9}",
                              "dataset.box_units=pixels"])
     c = by_name(ablate.default_grid(emb))
-    assert c["class_scalar"].overrides == ["model.kwargs.org_kwargs.class_encoding=scalar"]
+    assert c["class_scalar"].overrides == ["model.org.class_encoding=scalar"]
     assert c["class_scalar"].label == "onehot → scalar"
     assert c["normalized_boxes"].overrides == ["dataset.box_units=normalized"]
     assert "class_embedding" not in c and "pixel_boxes" not in c
     # a base with an explicit class count keeps it for the embedding cell
-    c = by_name(ablate.default_grid(load_config(BASE, ["model.kwargs.org_kwargs.num_classes=12"])))
-    assert c["class_embedding"].overrides == ["model.kwargs.org_kwargs.class_encoding=embedding"]
+    c = by_name(ablate.default_grid(load_config(BASE, ["model.org.num_classes=12"])))
+    assert c["class_embedding"].overrides == ["model.org.class_encoding=embedding"]
 
     only = load_config("synthetic/orgonly")
     assert by_name(ablate.default_grid(only))["layers0"].overrides == \
-        ["model.kwargs.org_layers=0"]
+        ["model.org.layers=0"]
     with pytest.raises(ablate.AblationError, match="model.name"):
         ablate.default_grid(load_config("synthetic/posenet"))
 
@@ -130,8 +133,8 @@ TINY = ["dataset.scene=tiny", "dataset.image_size=32", "dataset.pixel_stats=imag
         "epochs=1", "batch_size=4", "val_every=0", "progress=false", "eval.plot=false",
         "eval.batch_size=12", "device=cpu", "model.kwargs.backbone=resnet18",
         "model.kwargs.conv_channels=16", "model.kwargs.image_channels=16",
-        "model.kwargs.org_channels=[8,8,8,8]", "model.kwargs.fuse_channels=16",
-        "model.kwargs.graph_channels=16", "model.kwargs.hidden_channels=16"]
+        "model.org.channels=[8,8,8,8]", "model.org.fuse_channels=16",
+        "model.org.out_channels=16", "model.kwargs.hidden_channels=16"]
 
 
 def table(path):
@@ -167,7 +170,7 @@ def test_ablate_two_cells_table_and_resume(tmp_path, capsys):
     assert "| Group | Configuration | Cell | median t (m) | median r (°) | mean t (m) | " \
            "mean r (°) |" in header
     assert "`keep0.6` (test-time only" in header and "`eval.keep_ratio=0.6`" in header
-    assert "`k3` (not run): `model.kwargs.k=3`" in header
+    assert "`k3` (not run): `model.org.k=3`" in header
     keys = ["median_translation", "median_rotation", "mean_translation", "mean_rotation"]
     results = {}
     for name in ("base", "keep0.6"):

@@ -136,8 +136,8 @@ def test_param_groups():
     torch.optim.Adam(groups)
 
     # the tuple wrapper and a DataParallel wrapper find the inner backbone
-    mapnet = ORGMapNet(backbone="resnet18", conv_channels=8, image_channels=8, org_channels=(8,),
-                       fuse_channels=8, graph_channels=8, hidden_channels=8)
+    mapnet = ORGMapNet(backbone="resnet18", conv_channels=8, image_channels=8, hidden_channels=8,
+                       org=dict(channels=[8], fuse_channels=8, out_channels=8))
     for wrapped in (mapnet, torch.nn.DataParallel(mapnet)):
         by_name = {g["name"]: g for g in param_groups(wrapped)}
         assert {id(p) for p in by_name["backbone"]["params"]} == \
@@ -145,7 +145,7 @@ def test_param_groups():
         assert "loss" not in by_name
 
     # frozen weights and a model without a backbone
-    groups = param_groups(ORGOnly(org_layers=1, fuse_channels=16, graph_channels=16,
+    groups = param_groups(ORGOnly(org=dict(layers=1, fuse_channels=16, out_channels=16),
                                   hidden_channels=8),
                           PoseNetCriterion(learn_beta=False), backbone_lr=0.0, lr=0.1)
     assert [g["name"] for g in groups] == ["head", "loss"]

@@ -6,18 +6,25 @@ import torchvision
 from torch_geometric.data import Batch, Data
 from torch_geometric.nn import global_mean_pool
 
-from org_pyg.nn import ObjectRelationGraph
+from org_pyg.nn import ObjectRelationGraph, ORGConfig
 from org_pyg.pose import (MapNet, ORGMapNet, ORGOnly, ORGPoseNet, PoseNet, PoseNetCriterion,
                           build_model)
 from org_pyg.pose.models import MODELS, ResNetTrunk, register_model
 
-SMALL = dict(backbone="resnet18", conv_channels=32, image_channels=32, org_channels=(16, 16),
-             fuse_channels=32, graph_channels=32, hidden_channels=32)
+#: The ORG branch of the small test models.
+SMALL_ORG = dict(channels=[16, 16], fuse_channels=32, out_channels=32)
+SMALL = dict(backbone="resnet18", conv_channels=32, image_channels=32, hidden_channels=32,
+             org=SMALL_ORG)
 
 
-def small_org(**kwargs):
+def small_org(org=None, **kwargs):
+    """A small ORGPoseNet; ``org`` entries update :data:`SMALL_ORG`."""
     cfg = dict(SMALL)
     cfg.update(kwargs)
+    if "graph_branch" in kwargs:
+        cfg.pop("org")
+    else:
+        cfg["org"] = {**SMALL_ORG, **(org or {})}
     return ORGPoseNet(**cfg)
 
 
@@ -149,24 +156,31 @@ def test_state_dict_round_trip():
 
 
 def test_org_layers_and_ablation_arguments():
-    m0 = small_org(org_layers=0).eval()
+    m0 = small_org({"layers": 0}).eval()
     assert len(m0.graph_branch.convs) == 0
     out = m0(images(2), graphs([3, 0]))
     assert out.shape == (2, 6) and torch.isfinite(out).all()
 
-    assert ORGPoseNet(backbone="resnet18", org_layers=2).graph_branch.channels == (64, 64)
-    assert ORGPoseNet(backbone="resnet18", org_layers=6).graph_branch.channels == \
+    assert ORGPoseNet(backbone="resnet18", org={"layers": 2}).graph_branch.channels == (64, 64)
+    assert ORGPoseNet(backbone="resnet18", org=ORGConfig(layers=6)).graph_branch.channels == \
         (64, 64, 128, 256, 256, 256)
-    m = small_org(org_channels=(8, 8, 8), k=3, aggr="sum", dynamic=False)
+    m = small_org({"channels": (8, 8, 8), "k": 3, "aggr": "sum", "dynamic": False})
     org = m.graph_branch
     assert org.channels == (8, 8, 8) and org.k == 3 and org.aggr == "sum" and not org.dynamic
     assert all(conv.k == 3 for conv in org.convs)
     assert m(images(2), graphs([4, 2])).shape == (2, 6)
-    m = small_org(org_kwargs={"encoder_channels": 8, "k": 2, "loop": False})
+    m = small_org({"encoder_channels": 8, "k": 2, "loop": False})
     assert m.graph_branch.encoder.out_channels == 8 and m.graph_branch.k == 2
     assert not m.graph_branch.loop
-    with pytest.raises(ValueError, match="org_layers"):
-        small_org(org_layers=-1)
+    with pytest.raises(ValueError, match=r"org\.layers: expected an int >= 0"):
+        small_org({"layers": -1})
+    with pytest.raises(ValueError, match="unknown field 'org_layers'"):
+        small_org({"org_layers": 2})
+    # the former keyword arguments are refused, naming the new field
+    with pytest.raises(ValueError, match=r"unexpected keyword argument 'k'.*k is org\.k"):
+        build_model("orgposenet", backbone="resnet18", k=3)
+    with pytest.raises(ValueError, match=r"org_layers is org\.layers"):
+        build_model("orgonly", org_layers=2)
 
 
 class MeanGraph(torch.nn.Module):
@@ -188,11 +202,15 @@ def test_custom_graph_branch():
     assert model(images(2), graphs([3, 2])).shape == (2, 6)
     org = ObjectRelationGraph(channels=(8,), fuse_channels=8, out_channels=8)
     assert small_org(graph_branch=org).head.fc.in_channels == 8 + 32
+    with pytest.raises(ValueError, match="graph_branch replaces"):
+        ORGPoseNet(backbone="resnet18", graph_branch=org, org={"k": 3})
+    with pytest.raises(ValueError, match="org.out_channels"):
+        ORGOnly(graph_channels=16)
 
 
 def test_orgonly():
     torch.manual_seed(0)
-    model = ORGOnly(org_channels=(16,), fuse_channels=16, graph_channels=16,
+    model = ORGOnly(org=dict(channels=[16], fuse_channels=16, out_channels=16),
                     hidden_channels=16).eval()
     g = graphs([4, 0, 2])
     out = model(g)
@@ -270,9 +288,10 @@ def test_build_model_registry():
     assert isinstance(m, MapNet) and isinstance(m.model, PoseNet)
     m = build_model("ORGMapNet", **SMALL)
     assert isinstance(m, ORGMapNet) and isinstance(m.model, ORGPoseNet)
-    m = build_model("orgposenet", **dict(SMALL, org_layers=1, k=3))
+    m = build_model("orgposenet", **dict(SMALL, org=dict(SMALL_ORG, layers=1, k=3)))
     assert m.graph_branch.channels == (16,) and m.graph_branch.k == 3
-    assert isinstance(build_model("orgonly", fuse_channels=8, graph_channels=8), ORGOnly)
+    assert isinstance(build_model("orgonly", org=ORGConfig(fuse_channels=8, out_channels=8)),
+                      ORGOnly)
     with pytest.raises(ValueError, match="unknown model 'posenet2'"):
         build_model("posenet2")
     with pytest.raises(ValueError, match="bad configuration for model 'posenet'"):
@@ -280,7 +299,7 @@ def test_build_model_registry():
 
     @register_model("tiny-test-model")
     def tiny(**cfg):
-        return ORGOnly(fuse_channels=8, graph_channels=8, **cfg)
+        return ORGOnly(org={"fuse_channels": 8, "out_channels": 8}, **cfg)
 
     try:
         assert isinstance(build_model("tiny-test-model", hidden_channels=4), ORGOnly)
@@ -342,8 +361,8 @@ def test_runs_on_device(device):
 @pytest.mark.slow
 def test_overfit_eight_samples():
     torch.manual_seed(0)
-    model = small_org(dropout=0.0, conv_channels=16, image_channels=16, graph_channels=16,
-                      fuse_channels=16, org_channels=(16, 16), hidden_channels=32)
+    model = small_org(dict(out_channels=16, fuse_channels=16, channels=(16, 16)), dropout=0.0,
+                      conv_channels=16, image_channels=16, hidden_channels=32)
     imgs = images(8, size=32, seed=1)
     g = graphs([4, 3, 0, 5, 2, 6, 1, 3], seed=2)
     target = torch.randn(8, 6, generator=torch.Generator().manual_seed(3))
@@ -384,8 +403,7 @@ def test_image_dropout_zeroes_the_image_feature_in_training_only():
 def test_graph_branch_state_moves_from_orgonly_to_orgposenet():
     from org_pyg.pose.models import graph_branch_of, load_graph_branch_state
 
-    graph_cfg = {k: v for k, v in SMALL.items()
-                 if k in ("org_channels", "fuse_channels", "graph_channels", "hidden_channels")}
+    graph_cfg = {k: v for k, v in SMALL.items() if k in ("org", "hidden_channels")}
     torch.manual_seed(0)
     donor = ORGOnly(**graph_cfg)
     torch.manual_seed(1)
@@ -397,7 +415,7 @@ def test_graph_branch_state_moves_from_orgonly_to_orgposenet():
     mapnet = ORGMapNet(**SMALL)
     load_graph_branch_state(graph_branch_of(mapnet), model.state_dict(), "model")
     assert torch.equal(graph_branch_of(mapnet).fuse.lin.weight, donor.graph_branch.fuse.lin.weight)
-    other = ORGOnly(**dict(graph_cfg, fuse_channels=64))
+    other = ORGOnly(**dict(graph_cfg, org=dict(SMALL_ORG, fuse_channels=64)))
     with pytest.raises(ValueError, match="shapes differ"):
         load_graph_branch_state(graph_branch_of(model), other.state_dict(), "other.pt")
     with pytest.raises(ValueError, match="no graph branch"):
@@ -407,8 +425,7 @@ def test_graph_branch_state_moves_from_orgonly_to_orgposenet():
 def test_orgposenet_started_from_orgonly_predicts_what_it_predicts():
     from org_pyg.pose.models import start_from_graph_model
 
-    graph_cfg = {k: v for k, v in SMALL.items()
-                 if k in ("org_channels", "fuse_channels", "graph_channels", "hidden_channels")}
+    graph_cfg = {k: v for k, v in SMALL.items() if k in ("org", "hidden_channels")}
     torch.manual_seed(0)
     donor = ORGOnly(**graph_cfg).eval()
     g = graphs([4, 0, 3])

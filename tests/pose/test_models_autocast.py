@@ -16,8 +16,8 @@ CASES = [
     pytest.param("cuda", torch.float16, id="cuda-fp16", marks=[pytest.mark.cuda, _NO_CUDA]),
     pytest.param("cuda", torch.bfloat16, id="cuda-bf16", marks=[pytest.mark.cuda, _NO_CUDA]),
 ]
-GRAPH = dict(org_channels=(16, 16), fuse_channels=32, graph_channels=32, hidden_channels=32,
-             k=3, dropout=0.0)
+GRAPH = dict(org=dict(channels=[16, 16], fuse_channels=32, out_channels=32, k=3),
+             hidden_channels=32, dropout=0.0)
 IMAGE = dict(backbone="resnet18", conv_channels=32, image_channels=32)
 B, S, SIZE = 4, 2, 64
 

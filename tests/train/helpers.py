@@ -35,9 +35,9 @@ def tiny_config(root: Path, out: Path, model: str = "orgposenet",
     :func:`make_scene`."""
     kwargs = {"posenet": ["model.kwargs.backbone=resnet18", "model.kwargs.feat_channels=32"],
               "mapnet": ["model.kwargs.backbone=resnet18", "model.kwargs.feat_channels=32"],
-              "orgonly": ["model.kwargs.org_channels=[8,8]", "model.kwargs.fuse_channels=16",
-                          "model.kwargs.graph_channels=16", "model.kwargs.hidden_channels=16",
-                          "model.kwargs.k=2"]}
+              "orgonly": ["model.org.channels=[8,8]", "model.org.fuse_channels=16",
+                          "model.org.out_channels=16", "model.kwargs.hidden_channels=16",
+                          "model.org.k=2"]}
     org = ["model.kwargs.backbone=resnet18", "model.kwargs.conv_channels=16",
            "model.kwargs.image_channels=16"] + kwargs["orgonly"]
     kwargs["orgposenet"] = kwargs["orgmapnet"] = org

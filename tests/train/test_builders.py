@@ -1,10 +1,12 @@
 """Builders: `dataset.box_units` reaches every split's graphs, and
-`model.kwargs.org_kwargs.num_classes: auto` is counted from the dataset."""
+`model.org.num_classes: auto` is counted from the dataset, and the `model.org` block
+reaches the built model."""
 import pytest
 import torch
 
 from org_pyg.train.builders import (build_dataset, build_model_from_config,
-                                    build_train_dataset, count_classes, model_kwargs)
+                                    build_train_dataset, count_classes, model_kwargs,
+                                    org_config)
 from org_pyg.train.config import ConfigError, load_config
 from tests.train.helpers import make_scene, tiny_config
 
@@ -38,26 +40,41 @@ def test_num_classes_auto_is_counted_from_the_detection_files(scene, tmp_path):
               for _, _, g in build_dataset(cfg, split))
     assert n == top + 1
     emb = tiny_config(scene, tmp_path / "run", overrides=[
-        "model.kwargs.org_kwargs={class_encoding: embedding, num_classes: auto}"])
-    assert emb.model.kwargs["org_kwargs"]["num_classes"] == "auto"  # config unchanged
-    assert model_kwargs(emb)["org_kwargs"]["num_classes"] == n
+        "model.org.class_encoding=embedding", "model.org.num_classes=auto"])
+    assert org_config(emb).num_classes == n and model_kwargs(emb)["org"].num_classes == n
+    assert emb.model.org.num_classes == "auto"  # config unchanged
     enc = build_model_from_config(emb).graph_branch.encoder
     assert enc.class_encoding == "embedding" and enc.embedding.num_embeddings == n
     onehot = tiny_config(scene, tmp_path / "run", "orgmapnet", overrides=[
-        "model.kwargs.org_kwargs.class_encoding=onehot", "model.kwargs.org_kwargs.num_classes=7"])
+        "model.org.class_encoding=onehot", "model.org.num_classes=7"])
     assert build_model_from_config(onehot).model.graph_branch.encoder.num_classes == 7
     assert build_model_from_config(cfg).graph_branch.encoder.class_encoding == "scalar"
 
 
 @pytest.mark.parametrize("override, match", [
-    ("model.kwargs.org_kwargs.class_encoding=embedding", "num_classes: class_encoding="),
-    ("model.kwargs.org_kwargs.class_encoding=words", "org_kwargs.class_encoding: expected one"),
-    ("model.kwargs.org_kwargs={class_encoding: onehot, num_classes: 0}",
-     "org_kwargs.num_classes: expected an int >= 1, 'auto'"),
+    ("model.org.class_encoding=embedding", "model.org.num_classes: class_encoding="),
+    ("model.org.class_encoding=words", "model.org.class_encoding: expected one"),
+    ("model.org={class_encoding: onehot, num_classes: 0}",
+     "model.org.num_classes: expected an int >= 1, 'auto'"),
 ])
 def test_class_encoding_settings_are_checked(override, match):
     with pytest.raises(ConfigError, match=match):
         load_config(None, [override])
+
+
+def test_set_model_org_reaches_the_built_layers(scene, tmp_path):
+    for name in ("orgposenet", "orgonly", "orgmapnet"):
+        cfg = tiny_config(scene, tmp_path / "run", name,
+                          overrides=["model.org.k=3", "model.org.layers=3",
+                                     "model.org.aggr=sum"])
+        assert cfg.model.org.k == 3 and isinstance(cfg.model.org.k, int)
+        model = build_model_from_config(cfg)
+        branch = getattr(model, "model", model).graph_branch
+        assert branch.k == 3 and branch.channels == (8, 8, 8)  # [8, 8] and its last repeated
+        assert [(c.k, c.aggr) for c in branch.convs] == [(3, "sum")] * 3
+        assert branch.fuse.lin.out_features == 16 and branch.out_channels == 16
+    plain = build_model_from_config(tiny_config(scene, tmp_path / "run", "orgonly"))
+    assert plain.graph_branch.k == 2 and len(plain.graph_branch.convs) == 2
 
 
 def test_dataset_kwargs_may_differ_per_split(tmp_path):

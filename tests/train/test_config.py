@@ -1,5 +1,7 @@
 """Configuration files: defaults, strict keys, typed overrides (the shipped configs:
 tests/test_configs.py)."""
+import re
+
 import pytest
 import yaml
 
@@ -66,12 +68,15 @@ def test_yaml_values_are_typed(tmp_path):
 def test_set_overrides_are_typed():
     cfg = load_config(None, ["epochs=7", "optim.lr=5e-4", "progress=no", "dataset.scene=01",
                              "dataset.max_objects=12", "optim.milestones=[3, 5]",
-                             "model.kwargs.backbone=resnet18", "model.kwargs.k=3",
-                             "model.kwargs.org_channels=[8, 8]", "optim.grad_clip=null"])
+                             "model.kwargs.backbone=resnet18", "model.org.k=3",
+                             "model.org.channels=[8, 8]", "model.org.num_classes=7",
+                             "model.org.dynamic=no", "optim.grad_clip=null"])
     assert cfg.epochs == 7 and cfg.optim.lr == 5e-4 and cfg.progress is False
     assert cfg.dataset.scene == "01"  # strings stay verbatim
     assert cfg.dataset.max_objects == 12 and cfg.optim.milestones == [3, 5]
-    assert cfg.model.kwargs == {"backbone": "resnet18", "k": 3, "org_channels": [8, 8]}
+    assert cfg.model.kwargs == {"backbone": "resnet18"}
+    assert cfg.model.org.k == 3 and cfg.model.org.channels == [8, 8]
+    assert cfg.model.org.num_classes == 7 and cfg.model.org.dynamic is False
     assert cfg.optim.grad_clip is None
     cfg = apply_overrides(cfg, ["dataset.max_objects=none"])
     assert cfg.dataset.max_objects is None
@@ -99,6 +104,73 @@ def test_dump_round_trips():
     assert "# posenet | mapnet" in text  # comments are written
     again = config_from_dict(yaml.safe_load(text))
     assert again == cfg
+
+
+@pytest.mark.parametrize("key, value, new", [
+    ("k", "3", "model.org.k"), ("org_layers", "2", "model.org.layers"),
+    ("org_channels", "[8, 8]", "model.org.channels"), ("aggr", "sum", "model.org.aggr"),
+    ("dynamic", "false", "model.org.dynamic"), ("in_channels", "5", "model.org.in_channels"),
+    ("fuse_channels", "8", "model.org.fuse_channels"),
+    ("graph_channels", "8", "model.org.out_channels"),
+    ("org_kwargs.class_encoding", "onehot", "model.org.class_encoding"),
+    ("org_kwargs.loop", "false", "model.org.loop"),
+])
+def test_old_org_spellings_name_the_new_key(tmp_path, key, value, new):
+    old = f"model.kwargs.{key}"
+    msg = f"{old}: moved to {new}"
+    with pytest.raises(ConfigError, match="^" + re.escape(f"--set {old}={value}: {msg}")):
+        load_config("synthetic/orgposenet", [f"{old}={value}"])
+    p = tmp_path / "old.yaml"
+    inner = f"{{{key.split('.')[1]}: {value}}}" if "." in key else value
+    p.write_text(f"model:\n  name: orgonly\n  kwargs:\n    {key.split('.')[0]}: {inner}\n")
+    with pytest.raises(ConfigError, match="^" + re.escape(f"{p}: {msg}")):
+        load_config(p)
+
+
+def test_a_bad_org_value_names_the_file_and_key(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("model:\n  name: orgonly\n  org:\n    layers: 2\n    k: 0\n")
+    with pytest.raises(ConfigError, match=f"^{p}: model\\.org\\.k: expected an int >= 1, "
+                                          f"got 0$"):
+        load_config(p)
+    p.write_text("model:\n  org:\n    kk: 3\n")
+    with pytest.raises(ConfigError, match=r"unknown key 'model\.org\.kk'.*ORGConfig"):
+        load_config(p)
+    p.write_text("model:\n  org:\n    k: three\n")
+    with pytest.raises(ConfigError, match=r"model\.org\.k: expected an int, got 'three'"):
+        load_config(p)
+    with pytest.raises(ConfigError, match=r"model\.org\.aggr: expected one of"):
+        load_config(None, ["model.org.aggr=min"])
+    # the image-only models take no ORG settings, unless they are the defaults
+    p.write_text("model:\n  name: posenet\n  org: {k: 3}\n")
+    with pytest.raises(ConfigError, match=f"^{p}: model\\.org: model 'posenet' takes no "
+                                          f"graphs"):
+        load_config(p)
+    assert load_config(None, ["model.name=mapnet", "model.org.layers=4"]).model.org.layers == 4
+
+
+def test_model_org_is_set_whole_or_by_key():
+    cfg = load_config("synthetic/orgposenet")
+    assert (cfg.model.org.layers, cfg.model.org.k) == (4, 5) and "k" not in cfg.model.kwargs
+    cfg = apply_overrides(cfg, ["model.org={k: 3, class_encoding: onehot, num_classes: auto}"])
+    assert (cfg.model.org.layers, cfg.model.org.k, cfg.model.org.num_classes) == (None, 3, "auto")
+    cfg = apply_overrides(cfg, ["model.org={}"])
+    assert cfg.model.org.is_default() and cfg.model.org.k == 5
+    with pytest.raises(ConfigError, match="is a section"):
+        apply_overrides(cfg, ["model.org=3"])
+
+
+def test_an_org_run_config_round_trips(tmp_path):
+    """A checkpoint stores config_to_dict; its config.yaml is dump_config."""
+    from org_pyg.train.config import config_to_dict
+
+    cfg = load_config("synthetic/orgonly", ["model.org.k=3", "model.org.channels=[8, 16]",
+                                            "model.org.class_encoding=embedding",
+                                            "model.org.num_classes=auto"])
+    assert config_from_dict(yaml.safe_load(dump_config(cfg))) == cfg
+    data = config_to_dict(cfg)
+    assert data["model"]["org"]["k"] == 3 and data["model"]["org"]["num_classes"] == "auto"
+    assert config_from_dict(yaml.safe_load(yaml.safe_dump(data))) == cfg
 
 
 def test_missing_file():

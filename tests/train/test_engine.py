@@ -237,7 +237,7 @@ def test_graph_weights_start_the_graph_branch_from_a_trained_run(scene, tmp_path
                                                 ["val_every=0"])).model).state_dict()
     assert not all(torch.equal(v, branch[k]) for k, v in fresh.items())
     bad = tiny_config(scene, tmp_path / "bad", "orgposenet",
-                      ["val_every=0", "model.kwargs.fuse_channels=24",
+                      ["val_every=0", "model.org.fuse_channels=24",
                        f"model.graph_weights={tmp_path / 'orgonly'}"])
     with pytest.raises(ConfigError, match="model.graph_weights: .*shapes differ"):
         Trainer(bad)

@@ -9,7 +9,7 @@
 # Eval:  org-pyg eval --config 7scenes/mapnet --checkpoint runs/7scenes/mapnet
 model:  # the network
   name: mapnet  # posenet | mapnet | orgposenet | orgmapnet | orgonly
-  kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4
+  kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, dropout: 0.5; the ORG settings go in model.org
     backbone: resnet34
     backbone_weights: null
 dataset:  # the frames

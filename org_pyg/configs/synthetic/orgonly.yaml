@@ -7,10 +7,12 @@
 # Eval:  org-pyg eval --config synthetic/orgonly --checkpoint runs/synthetic/orgonly
 model:  # the network
   name: orgonly  # posenet | mapnet | orgposenet | orgmapnet | orgonly
-  kwargs:  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, k: 5, org_layers: 4
-    org_layers: 4
-    k: 5
-    # org_kwargs: {class_encoding: embedding, num_classes: auto}  # default class_encoding: scalar (the class id as one number, the paper); embedding / onehot need num_classes (auto: counted from the dataset)
+  kwargs: {}  # constructor arguments of the model (mapnet / orgmapnet: those of the per-frame network), e.g. backbone: resnet34, backbone_weights: path/to/resnet34.pth, dropout: 0.5; the ORG settings go in model.org
+  org:  # graph models (orgposenet, orgmapnet, orgonly): the object relation graph (ORGConfig); the image-only models take none
+    layers: 4  # number of relation layers: truncates channels or repeats its last width; null = one per width; 0 = no relation layers (encoder, fusion, pooling only)
+    k: 5  # neighbours per node (paper: 5)
+    # class_encoding: embedding  # scalar (the class id as one number, the paper) | embedding | onehot; the last two need num_classes
+    # num_classes: auto  # classes for embedding / onehot: a number, or auto (counted from the dataset); null for scalar
 dataset:  # the frames
   name: synthetic  # 7scenes | rio10 | robotcar | synthetic
   root: ''  # dataset root folder (synthetic: the folder the scene is rendered into; '' = the cache)
