@@ -5,7 +5,7 @@ At the paper's setting (ResNet-34, 256×341 input, ORG widths 64-64-128-256, k =
 batch size (1 and 32):
 
 * PoseNet and ORGPoseNet forward in eval mode under ``torch.no_grad`` (what
-  :func:`org_pyg.eval.evaluate.predict` runs), frames per second;
+  :func:`org_pyg.eval.prediction.predict` runs), frames per second;
 * ORGPoseNet's image branch and graph (ORG) branch alone, and the graph branch's
   share of the whole model's time;
 * the variants ``torch.inference_mode``, channels-last memory format and
@@ -236,7 +236,7 @@ def run(args) -> Result:
                 res.notes.append(note)
     if not args.compile:
         res.notes.append("torch.compile not measured (--no-compile or --quick)")
-    res.notes.append("library default: `org_pyg.eval.evaluate.predict` runs the model in "
+    res.notes.append("library default: `org_pyg.eval.prediction.predict` runs the model in "
                      "eval mode under `torch.no_grad`, contiguous (NCHW) images, no "
                      "`torch.compile`")
     if not args.no_detector:

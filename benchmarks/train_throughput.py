@@ -3,7 +3,7 @@ process and in two ``torchrun`` processes (gloo) at the same global batch.
 
 Every measurement is a fresh child process (or a ``torchrun`` group of them)
 running :class:`org_pyg.train.Trainer` on the demo's configuration
-(:func:`org_pyg.demo.demo_config`: synthetic scene, 64 px short side, ResNet-18 with
+(:func:`org_pyg.experiments.demo.demo_config`: synthetic scene, 64 px short side, ResNet-18 with
 random weights, global batch 16, the paper's losses and optimiser). The time of a
 step is taken between consecutive calls of the trainer's ``on_step`` hook, so it is
 the engine's whole optimiser step: loading and collating the batch, forward, loss,
@@ -71,7 +71,7 @@ def worker(args) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from org_pyg.demo import demo_config
+    from org_pyg.experiments.demo import demo_config
     from org_pyg.train import ddp
     from org_pyg.train.engine import Trainer, TrainingInterrupted
 
@@ -150,7 +150,7 @@ def configurations(args):
 
 
 def run(args) -> List[Run]:
-    from org_pyg.demo import demo_config
+    from org_pyg.experiments.demo import demo_config
     from org_pyg.train.builders import ensure_synthetic
 
     with tempfile.TemporaryDirectory(prefix="train_throughput-") as tmp:

@@ -28,7 +28,7 @@ from org_pyg.data.datasets.synthetic import CLASS_NAMES, SyntheticScene, build_s
 from org_pyg.data.graph_dataset import DetectionPoseDataset
 from org_pyg.nn import knn_graph
 from org_pyg.pose import ORGOnly, PoseNetCriterion
-from org_pyg.pose.geometry import quaternion_angular_error, translation_error
+from org_pyg.geometry import quaternion_angular_error, translation_error
 
 
 class KNNEdgeCNN(torch.nn.Module):

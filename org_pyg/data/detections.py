@@ -26,6 +26,8 @@ from __future__ import annotations
 import os
 import pathlib
 import warnings
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from typing import Optional, Sequence, Tuple, Union
 
@@ -35,6 +37,7 @@ from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Data
 
 from .._io import atomic_open
+from .records import BOX_COLUMNS, CLASS_COLUMN
 
 PathLike = Union[str, os.PathLike]
 
@@ -223,12 +226,12 @@ class Detections:
         n = x.shape[0]
         score = getattr(data, "score", None)
         scores = np.ones(n, np.float32) if score is None else score.detach().cpu().numpy()
-        ids = np.round(x[:, 4]).astype(np.int64)
+        ids = np.round(x[:, CLASS_COLUMN]).astype(np.int64)
         names = getattr(data, "class_names", None)
         if names is None:
             names = [str(i) for i in ids.tolist()]
         size = getattr(data, "image_size", None)
-        return cls(x[:, :4], ids, scores, list(names),
+        return cls(x[:, BOX_COLUMNS], ids, scores, list(names),
                    AUTHORS_FRAME if size is None else tuple(size))
 
 
@@ -287,12 +290,21 @@ def load_npz(path: PathLike, image_size: Optional[Sequence[int]] = None) -> Dete
     if not path.is_file():
         raise FileNotFoundError(f"{where}: no detection file (expected an .npz with keys "
                                 f"{', '.join(_REQUIRED_KEYS)})")
+    with open(path, "rb") as f:
+        head = f.read(6)
+    if head.startswith(b"\x93NUMPY"):
+        raise ValueError(f"{where}: not an npz archive (a single array was stored, "
+                         f"as np.save writes)")
+    if not head.startswith(b"PK"):
+        what = "the file is empty" if not head else "no zip header; a text or other file?"
+        raise ValueError(f"{where}: not an npz archive ({what})")
     try:
         npz = np.load(path, allow_pickle=False)
     except Exception as exc:
-        raise ValueError(f"{where}: not a readable .npz detection file ({exc})") from exc
+        raise ValueError(f"{where}: not an npz archive (a truncated or corrupt zip: "
+                         f"{exc})") from exc
     if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise ValueError(f"{where}: not an .npz archive (a single array was stored)")
+        raise ValueError(f"{where}: not an npz archive (a single array was stored)")
     with npz:
         keys = list(npz.files)
         unknown = sorted(set(keys) - set(NPZ_KEYS))
@@ -306,8 +318,14 @@ def load_npz(path: PathLike, image_size: Optional[Sequence[int]] = None) -> Dete
         try:
             arrays = {k: npz[k] for k in keys}
         except ValueError as exc:  # object arrays need pickle
+            if "pickle" not in str(exc):
+                raise ValueError(f"{where}: not an npz archive (a corrupt member: "
+                                 f"{exc})") from exc
             raise ValueError(f"{where}: a field is a pickled object array, which is not "
                              f"read; store class names as a str array ({exc})") from exc
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
+            raise ValueError(f"{where}: not an npz archive (a truncated or corrupt zip: "
+                             f"{exc})") from exc
 
     frame = _image_size(arrays["image_size"], where) if "image_size" in arrays else AUTHORS_FRAME
     bbox = arrays["bbox"]

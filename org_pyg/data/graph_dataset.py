@@ -40,7 +40,7 @@ from .stats import PoseStats
 PathLike = Union[str, os.PathLike]
 
 #: Version of the processed format (part of the fingerprint).
-GRAPH_FORMAT_VERSION = 1
+GRAPH_FORMAT_VERSION = 2
 
 
 def source_classes() -> Dict[str, type]:
@@ -100,8 +100,8 @@ class DetectionPoseDataset(InMemoryDataset):
     * ``x``: float32 ``[n, 5]`` = ``cx, cy, w, h, class_id`` (boxes normalised by
       the image size; see :meth:`~org_pyg.data.Detections.to_data`);
     * ``score``: float32 ``[n]``; ``class_names``: ``n`` str;
-    * ``image_size``: long ``[1, 2]`` = ``(width, height)`` of the image the boxes
-      describe;
+    * ``image_size``: ``(width, height)`` tuple of the image the boxes describe
+      (as every detection graph of the package; a batch holds one per graph);
     * ``y``: float32 ``[1, 6]`` = the source's target ``((t - mean) / std, qlog q)``
       (camera-to-world, metres before normalisation; MapNet log quaternion of
       ``[w, x, y, z]``), the same as the source's item pose;
@@ -204,8 +204,7 @@ class DetectionPoseDataset(InMemoryDataset):
             det = load_npz(path)
         else:  # honours detections="required" (raises) / "optional" / "none"
             det = source.detections_of(index, AUTHORS_FRAME)
-        data = det.to_data()
-        data.image_size = torch.tensor([det.image_size], dtype=torch.long)
+        data = det.to_data()  # image_size: the (width, height) tuple of every graph
         data.y = torch.from_numpy(np.asarray(source.targets[index], np.float32).copy())[None]
         data.sequence = source.sequences[index]
         data.frame = index
@@ -247,9 +246,7 @@ class DetectionPoseDataset(InMemoryDataset):
         in metres (de-normalised by :attr:`pose_stats`) and unit quaternions
         ``[B, 4]`` ``[w, x, y, z]`` (camera-to-world)."""
         y = torch.as_tensor(y, dtype=torch.float64)
-        mean = torch.as_tensor(self.pose_stats.mean, dtype=y.dtype, device=y.device)
-        std = torch.as_tensor(self.pose_stats.std, dtype=y.dtype, device=y.device)
-        return y[..., :3] * std + mean, qexp(y[..., 3:])
+        return self.pose_stats.denormalize(y[..., :3]), qexp(y[..., 3:])
 
     def __repr__(self) -> str:
         src = self.record.get("source", {})

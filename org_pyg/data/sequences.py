@@ -16,14 +16,15 @@ sequences. A sequence is the set of frames sharing a sequence id, in dataset ord
 """
 from __future__ import annotations
 
-from typing import Hashable, List, Optional, Sequence, Tuple, Union
+from typing import Hashable, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
-from torch import Tensor
 from torch.utils.data import Dataset
 from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
-from torch_geometric.data import Batch, Data
+from torch_geometric.data import Batch
+
+from .records import Frame, FrameBatch
 
 SkipSpec = Union[int, Tuple[int, int]]
 
@@ -110,12 +111,13 @@ def tuple_indices(sequence_ids: Sequence[Hashable], steps: int = 3, skip: SkipSp
 class TupleDataset(Dataset):
     r"""Wraps a frame dataset into MapNet tuples.
 
-    Item ``i`` is the tuple centred on frame ``i`` of ``dataset``: ``(images
-    [S, 3, H, W], list of S graphs, poses [S, 6])``, stacked from the base items
-    ``(image [3, H, W], pose [6], graph)``. Batch with :func:`collate_tuples`.
+    Item ``i`` is the tuple centred on frame ``i`` of ``dataset``: a
+    :class:`~org_pyg.data.records.Frame` ``(images [S, 3, H, W], list of S graphs,
+    poses [S, 6])``, stacked from the base items ``(image [3, H, W], graph, pose
+    [6])``. Batch with :func:`collate_tuples`.
 
     Args:
-        dataset: frame dataset with items ``(image, pose, graph)`` and a
+        dataset: frame dataset with :class:`~org_pyg.data.records.Frame` items and a
             ``sequences`` attribute (sequence name of each frame), unless
             ``sequences`` is given.
         steps, skip, variable_skip: as in :func:`tuple_indices`.
@@ -183,10 +185,8 @@ class TupleDataset(Dataset):
         if not 0 <= index < len(self):
             raise IndexError(f"tuple index {index} out of range for {len(self)} frames")
         items = [self.dataset[int(j)] for j in self.indices(index)]
-        images = torch.stack([it[0] for it in items])
-        poses = torch.stack([torch.as_tensor(it[1]) for it in items])
-        graphs = [it[2] for it in items]
-        return images, graphs, poses
+        return Frame(torch.stack([it.image for it in items]), [it.graph for it in items],
+                     torch.stack([torch.as_tensor(it.pose) for it in items]))
 
     def __repr__(self) -> str:
         skip = self.skip_range[0] if not self.variable else self.skip_range
@@ -194,11 +194,12 @@ class TupleDataset(Dataset):
                 f"skip={skip}, sequences={len(self._members)})")
 
 
-def collate_tuples(batch: Sequence[Tuple[Tensor, List[Data], Tensor]]):
+def collate_tuples(batch: Sequence[Frame]) -> FrameBatch:
     r"""Batches :class:`TupleDataset` items.
 
     Returns:
-        ``(images [B, S, 3, H, W], graphs, poses [B, S, 6])`` where ``graphs`` is a
+        a :class:`~org_pyg.data.records.FrameBatch` ``(images [B, S, 3, H, W],
+        graphs, poses [B, S, 6])`` where ``graphs`` is a
         :class:`~torch_geometric.data.Batch` of the ``B·S`` graphs in row-major
         ``(b, s)`` order: graph ``b·S + s`` belongs to frame ``s`` of tuple ``b``.
     """
@@ -208,7 +209,6 @@ def collate_tuples(batch: Sequence[Tuple[Tensor, List[Data], Tensor]]):
     if len(shapes) != 1:
         raise ValueError(f"collate_tuples: tuples have different image shapes {sorted(shapes)}; "
                          f"resize the images to one size")
-    images = torch.stack([b[0] for b in batch])
-    poses = torch.stack([b[2] for b in batch])
-    graphs = Batch.from_data_list([g for b in batch for g in b[1]])
-    return images, graphs, poses
+    return FrameBatch(torch.stack([b.image for b in batch]),
+                      Batch.from_data_list([g for b in batch for g in b.graph]),
+                      torch.stack([b.pose for b in batch]))

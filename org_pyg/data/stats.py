@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
+import torch
 
 from .._io import atomic_write
 
@@ -69,8 +70,12 @@ class PoseStats:
         """``[..., 3]`` metres → ``(t - mean) / std``."""
         return (np.asarray(t, dtype=np.float64) - self.mean) / self.std
 
-    def denormalize(self, t: np.ndarray) -> np.ndarray:
-        """``[..., 3]`` normalised → metres, ``t * std + mean``."""
+    def denormalize(self, t):
+        """``[..., 3]`` normalised → metres, ``t * std + mean``: the one place poses
+        are de-normalised. A tensor stays a tensor (of its dtype and device), anything
+        else becomes a float64 array."""
+        if isinstance(t, torch.Tensor):
+            return t * t.new_tensor(self.std) + t.new_tensor(self.mean)
         return np.asarray(t, dtype=np.float64) * self.std + self.mean
 
 

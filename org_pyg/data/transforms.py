@@ -27,6 +27,8 @@ from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 from torch_geometric.utils import subgraph
 
+from .records import BOX_COLUMNS, CLASS_COLUMN, class_ids
+
 #: Attributes that describe the whole graph, never selected per node.
 GRAPH_KEYS = frozenset({"image_size", "num_nodes", "edge_index", "edge_attr", "y", "pose"})
 
@@ -131,7 +133,7 @@ class FilterClasses(BaseTransform):
                 raise ValueError("FilterClasses by name needs data.class_names")
             hit |= torch.tensor([c in names for c in class_names], dtype=torch.bool).reshape(n)
         if ids and n:
-            cls = data.x[:, 4].round().long().cpu()
+            cls = class_ids(data.x).cpu()
             hit |= torch.isin(cls, torch.tensor(sorted(ids), dtype=torch.long))
         return hit
 
@@ -253,7 +255,7 @@ class BoxJitter(BaseTransform):
             return data
         x = data.x
         noise = torch.randn((n, 4), generator=self.generator).to(x.device, x.dtype) * self.sigma
-        box = x[:, :4]
+        box = x[:, BOX_COLUMNS]
         if self.relative:
             noise = noise * box[:, [2, 3, 2, 3]]
         box = box + noise
@@ -262,7 +264,7 @@ class BoxJitter(BaseTransform):
         hi = (box[:, :2] + half).clamp(0, 1)
         hi = torch.maximum(hi, lo)
         box = torch.cat([(lo + hi) / 2, hi - lo], dim=1)
-        data.x = torch.cat([box, x[:, 4:]], dim=1)
+        data.x = torch.cat([box, x[:, CLASS_COLUMN:]], dim=1)
         return data
 
     def __repr__(self) -> str:
@@ -272,12 +274,16 @@ class BoxJitter(BaseTransform):
 
 class PixelBoxes(BaseTransform):
     r"""Scales the normalised box columns of ``x`` (``cx, cy, w, h``, the first four)
-    by the graph's ``image_size = (width, height)`` (or the ``[1, 2]`` row a
-    :class:`~org_pyg.data.graph_dataset.DetectionPoseDataset` graph holds):
-    :math:`(c_x W, c_y H, w W, h H)`,
-    boxes in pixels of the detection image, as the authors' code feeds them to the
-    network. The class column and every other attribute are unchanged; the input
-    graph is not modified.
+    by the graph's ``image_size = (width, height)``: :math:`(c_x W, c_y H, w W, h H)`,
+    boxes in pixels of the detection image, clipped to it as the detections are
+    (:func:`~org_pyg.data.load_npz` clips on reading). The class column and every
+    other attribute are unchanged; the input graph is not modified.
+
+    This is not exactly what the authors' code feeds the network: theirs is
+    ``[cy, cx, h, w, class]`` (centre and size swapped to y first), in pixels of a
+    frame stretched to 341 px wide on 7-Scenes and RobotCar (RIO10: 455 px tall),
+    and unclipped. Here the order stays ``cx, cy, w, h`` and the frame is the
+    detection image's own size.
 
     Apply it after every transform that works in normalised units
     (:class:`BoxJitter` clips to ``[0, 1]``). Training selects it with
@@ -296,8 +302,6 @@ class PixelBoxes(BaseTransform):
         if size is None:
             raise ValueError("PixelBoxes: the graph has no 'image_size' (width, height) to "
                              "scale its boxes by")
-        if isinstance(size, torch.Tensor) and size.shape == (1, 2):
-            size = size[0]  # a DetectionPoseDataset graph stores it as a [1, 2] row
         try:
             w, h = (float(v) for v in size)
         except (TypeError, ValueError):
@@ -307,5 +311,6 @@ class PixelBoxes(BaseTransform):
             raise ValueError(f"PixelBoxes: 'image_size' must be positive (width, height), "
                              f"got {size!r}")
         out = copy.copy(data)  # shallow: the other attributes are shared, not converted
-        out.x = torch.cat([x[:, :4] * x.new_tensor([w, h, w, h]), x[:, 4:]], dim=1)
+        out.x = torch.cat([x[:, BOX_COLUMNS] * x.new_tensor([w, h, w, h]), x[:, CLASS_COLUMN:]],
+                          dim=1)
         return out

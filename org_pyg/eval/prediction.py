@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from .._io import atomic_write
 from ..data.datasets import collate
 from ..geometry import matrix_to_tq, qexp
 from ..pose.models import frame_network
@@ -109,8 +110,8 @@ def predict(model: torch.nn.Module, dataset, device: torch.device,
     start = time.perf_counter()
     warm = False
     try:
-        for images, graphs, _ in it:
-            images = images.to(device, non_blocking=True)
+        for batch in it:
+            images, graphs, _ = batch.to(device, non_blocking=True)
             if not warm:  # first call: allocations, kernel selection; not timed
                 with cast():
                     net(images, graphs)
@@ -184,7 +185,7 @@ def write_report(pred: Predictions, report: Dict[str, Any], out_dir: PathLike,
     metrics = {k: v for k, v in report.items() if k != "errors"}
     metrics.update(extra or {})
     paths = {"metrics": out / "metrics.json", "errors": out / "errors.json"}
-    paths["metrics"].write_text(json.dumps(to_json(metrics), indent=2) + "\n")
+    atomic_write(paths["metrics"], json.dumps(to_json(metrics), indent=2) + "\n")
     e = report["errors"]
     per_frame_dcre = e.get("dcre")
     frames = [{"index": i, "sequence": pred.sequences[i],
@@ -193,7 +194,7 @@ def write_report(pred: Predictions, report: Dict[str, Any], out_dir: PathLike,
                "dcre": None if per_frame_dcre is None else per_frame_dcre[i],
                "t_pred": pred.t[i], "q_pred": pred.q[i], "t_gt": pred.gt_t[i],
                "q_gt": pred.gt_q[i]} for i in range(len(pred))]
-    paths["errors"].write_text(json.dumps(to_json({"frames": frames}), indent=1) + "\n")
+    atomic_write(paths["errors"], json.dumps(to_json({"frames": frames}), indent=1) + "\n")
     if plot and len(pred):
         from .plots import plot_trajectory  # matplotlib, only when plotting
 

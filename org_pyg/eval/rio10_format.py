@@ -22,6 +22,7 @@ from typing import List, Sequence, Tuple, Union
 
 import numpy as np
 
+from .._io import atomic_write
 from ..geometry import matrix_to_tq, normalize_quaternion, tq_to_matrix
 
 __all__ = ["FRAME_NAME", "frame_name", "parse_frame_name", "read_poses", "write_poses"]
@@ -183,6 +184,5 @@ def write_poses(path: PathLike, names: Sequence[str], poses, skip_missing: bool 
     path.parent.mkdir(parents=True, exist_ok=True)
     lines = [" ".join([names[i], *(_format(x) for x in q[i]), *(_format(x) for x in t[i])])
              for i in np.flatnonzero(ok)]
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write("".join(line + "\n" for line in lines))
+    atomic_write(path, "".join(line + "\n" for line in lines))
     return len(lines)

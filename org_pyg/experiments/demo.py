@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
+from .._io import atomic_write, atomic_write_json
+
 HELP = ("build the small synthetic scene, train PoseNet / ORGPoseNet / ORGOnly briefly on "
         "the CPU, evaluate them on the in-distribution and appearance-shifted test splits "
         "and print a table")
@@ -316,10 +318,11 @@ def run(args: argparse.Namespace) -> int:
     text = (header + "\n\n" + table + "\n\nTargets:\n\n" + "\n".join(f"- {t}" for t in targets)
             + "\n\nReduced from the paper:\n\n" + "\n".join(f"- {n}" for n in notes)
             + f"\n\nTotal wall time: {total:.0f} s\n")
-    (out / "table.md").write_text(text)
-    (out / "table.json").write_text(json.dumps(
-        {"seed": args.seed, "preset": args.preset, "rows": rows, "targets": targets,
-         "reductions": notes, "wall_seconds": total}, indent=2, default=float) + "\n")
+    atomic_write(out / "table.md", text)
+    atomic_write_json(out / "table.json",
+                      {"seed": args.seed, "preset": args.preset, "rows": rows,
+                       "targets": targets, "reductions": notes, "wall_seconds": total},
+                      indent=2, default=float)
     _plot_cdfs(errors, out)
     if "orgonly" in models or "orgposenet" in models:
         _plot_graph(demo_config("orgonly", epochs=1, **common), out)
@@ -468,20 +471,21 @@ def _plot_graph(cfg, out: Path) -> None:
     sees them)."""
     import cv2
 
+    from org_pyg.data.records import BOX_COLUMNS
     from org_pyg.eval.plots import plot_object_graph
     from org_pyg.nn import knn_graph
     from org_pyg.train.builders import build_dataset
 
     ds = build_dataset(cfg, "in_distribution")
-    pick = max(range(min(10, len(ds))), key=lambda i: ds[i][2].num_nodes)
-    _, _, graph = ds[pick]
+    pick = max(range(min(10, len(ds))), key=lambda i: ds[i].graph.num_nodes)
+    graph = ds[pick].graph
     if graph.num_nodes < 2:
         return
     edges = knn_graph(graph.x, k=min(5, graph.num_nodes - 1))
     image = ds.read_image(pick)
     scale = max(1, round(640 / image.shape[1]))  # readable labels on a small frame
     image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
-    plot_object_graph(image, graph.x[:, :4], edges, path=out / "object_graph.png",
+    plot_object_graph(image, graph.x[:, BOX_COLUMNS], edges, path=out / "object_graph.png",
                       labels=list(graph.class_names),
                       title=f"{Path(ds.image_paths[pick]).parent.name} frame {pick}: "
                             f"the kNN edges of the largest box")

@@ -193,7 +193,7 @@ def _image_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
 
 
 def build_dataset(cfg: TrainConfig, split: str, train: bool = False):
-    """The frame dataset of ``split`` (items ``(image, pose, graph)``), with the
+    """The frame dataset of ``split`` (:class:`~org_pyg.data.records.Frame` items), with the
     graph transforms of the configuration, augmentation when ``train``, and every
     ``train_every`` / ``test_every``-th frame."""
     d = cfg.dataset

@@ -132,8 +132,11 @@ class DatasetConfig:
                                           "(largest boxes first); null = all")
     box_units: str = _f("normalized", "units of the boxes fed to the graph models: normalized "
                                       "(cx, cy, w, h divided by the image width / height) | "
-                                      "pixels (scaled by the graph's image_size, as the "
-                                      "authors' code feeds them); applied to every split")
+                                      "pixels (cx, cy, w, h times the detection image's width "
+                                      "/ height, clipped to it as the detections are; the "
+                                      "authors' code instead feeds [cy, cx, h, w] in pixels "
+                                      "of a frame stretched to 341 px wide (RIO10: 455 px "
+                                      "tall), unclipped); applied to every split")
     pose_stats: str = _f("auto", "auto (pose_stats.txt beside the scene, else the dataset's "
                                  "default) | computed (mean / std of the training split) | "
                                  "none (mean 0, std 1) | a path")

@@ -46,6 +46,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, DistributedSampler
 
+from .._io import atomic_write
 from ..eval.prediction import errors_report, predict
 from ..pose.models import model_kind
 from . import ddp
@@ -55,7 +56,7 @@ from .checkpoint import LAST, CheckpointError, find_checkpoint, load_checkpoint,
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
 
 __all__ = ["Trainer", "train", "rng_state", "set_rng_state", "seed_everything",
-           "TrainingInterrupted", "AMP_DTYPES", "autocast"]
+           "TrainingInterrupted", "TrainingAborted", "AMP_DTYPES", "autocast"]
 
 #: ``amp`` config value → autocast dtype (``None``: float32, no autocast).
 AMP_DTYPES = {"off": None, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -77,6 +78,15 @@ class TrainingInterrupted(KeyboardInterrupt):
 
     def __init__(self, checkpoint: Optional[Path]):
         super().__init__(f"training interrupted; checkpoint: {checkpoint}")
+        self.checkpoint = checkpoint
+
+
+class TrainingAborted(KeyboardInterrupt):
+    """Training aborted by a second Ctrl-C: nothing is saved, so the last checkpoint
+    written (see :attr:`checkpoint`, ``None`` before the first) is what remains."""
+
+    def __init__(self, checkpoint: Optional[Path]):
+        super().__init__(f"training aborted; last checkpoint: {checkpoint}")
         self.checkpoint = checkpoint
 
 
@@ -152,10 +162,13 @@ def _json_default(x):
 
 # --------------------------------------------------------------------------- SIGINT
 class _StopFlag:
-    """First SIGINT sets a flag checked after each step; the second one raises."""
+    """First SIGINT sets a flag checked after each step; the second one raises
+    :class:`KeyboardInterrupt` wherever the step is and marks the run aborted, so
+    nothing half-updated is saved."""
 
     def __init__(self):
         self.requested = False
+        self.aborted = False
         self._old = None
 
     def __enter__(self):
@@ -167,6 +180,7 @@ class _StopFlag:
 
     def _handle(self, signum, frame):
         if self.requested:
+            self.aborted = True
             raise KeyboardInterrupt
         self.requested = True
         print("\ninterrupt: stopping after this step and saving a checkpoint "
@@ -353,9 +367,7 @@ class Trainer:
 
     # ---------------------------------------------------------------- steps
     def _loss(self, batch):
-        images, graphs, poses = batch
-        images = images.to(self.device, non_blocking=True)
-        poses = poses.to(self.device, non_blocking=True)
+        images, graphs, poses = batch.to(self.device, non_blocking=True)
         with autocast(self.device, self.cfg.amp):
             pred = self.train_model(images, graphs)
             return self.criterion(pred, poses)
@@ -441,6 +453,10 @@ class Trainer:
         return result
 
     # ---------------------------------------------------------------- loop
+    def _last_checkpoint(self) -> Optional[Path]:
+        path = self.ckpt_dir / LAST
+        return path if path.exists() else None
+
     def fit(self) -> Dict[str, Any]:
         """Trains until ``cfg.epochs`` epochs are complete.
 
@@ -450,11 +466,12 @@ class Trainer:
 
         Raises:
             TrainingInterrupted: on Ctrl-C, after the checkpoint is saved.
+            TrainingAborted: on a second Ctrl-C, saving nothing.
         """
         cfg = self.cfg
         if self.dist.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            (self.run_dir / "config.yaml").write_text(dump_config(cfg))
+            atomic_write(self.run_dir / "config.yaml", dump_config(cfg))
             self.log.write("start", self.global_step, epoch=self.epoch,
                            world_size=self.dist.world_size, device=str(self.device),
                            steps_per_epoch=self.steps_per_epoch,
@@ -467,6 +484,9 @@ class Trainer:
                     try:
                         last = self._train_epoch(stop)
                     except KeyboardInterrupt:
+                        if stop.aborted:  # mid-step: the state may be half-updated
+                            self.log.write("aborted", self.global_step, epoch=self.epoch)
+                            raise TrainingAborted(self._last_checkpoint()) from None
                         ckpt = self.save("interrupted")
                         self.log.write("interrupted", self.global_step, epoch=self.epoch,
                                        step_in_epoch=self.step_in_epoch)
@@ -491,7 +511,7 @@ class Trainer:
                                     f"{self.last_val['median_rotation']:.2f}°")
                         print(msg, file=sys.stderr)
             if ckpt is None and self.dist.is_main:
-                ckpt = self.ckpt_dir / LAST if (self.ckpt_dir / LAST).exists() else None
+                ckpt = self._last_checkpoint()
             self.log.write("end", self.global_step, epoch=self.epoch)
             return {"epochs": self.epoch, "steps": self.global_step, "train": last,
                     "val": self.last_val, "checkpoint": ckpt}

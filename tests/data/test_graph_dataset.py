@@ -31,7 +31,7 @@ def test_items_match_the_source(scene, tmp_path):
     ds = DetectionPoseDataset(tmp_path / "g", src)
     assert len(ds) == len(src)
     for i in range(len(src)):
-        _, pose, graph = src[i]
+        _, graph, pose = src[i]
         item = ds[i]
         torch.testing.assert_close(item.x, graph.x)
         torch.testing.assert_close(item.score, graph.score)
@@ -39,7 +39,7 @@ def test_items_match_the_source(scene, tmp_path):
         torch.testing.assert_close(item.y, pose[None])
         assert item.sequence == src.sequences[i]
         assert int(item.frame) == i and int(item.frame_id) == src.frame_ids[i]
-        assert item.image_size.tolist() == [[80, 60]]
+        assert item.image_size == (80, 60)
     # de-normalised targets are the poses on disk
     t, q = ds.to_poses(ds.y)
     t_ref, q_ref = matrix_to_tq(src.poses)

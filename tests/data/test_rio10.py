@@ -70,7 +70,7 @@ def test_pose_targets_use_training_stats(rio):
     np.testing.assert_allclose(val.targets[:, :3], (p6[:, :3] - expected.mean) / expected.std,
                                atol=1e-5)
     np.testing.assert_allclose(val.targets[:, 3:], p6[:, 3:], atol=1e-6)
-    img, pose, graph = val[0]
+    img, graph, pose = val[0]
     assert img.shape == (3, 455, 256)  # 18x32 portrait → width 256, height int(256*32/18)
 
 
@@ -143,7 +143,7 @@ def test_instance_detections_mode(rio):
     ds = _ds(root, "train", detections="instances")
     # vocabulary: labels of the scene minus wall / ceiling / floor, sorted
     assert ds.class_names == ["chair", "kitchen cabinet", "table"]
-    g = ds[0][2]  # frame 0 (even): chair + kitchen cabinet
+    g = ds[0].graph  # frame 0 (even): chair + kitchen cabinet
     assert g.class_names == ["chair", "kitchen cabinet"]
     np.testing.assert_array_equal(g.x[:, 4].numpy(), [0, 1])
     w, h = 18, 32
@@ -151,12 +151,12 @@ def test_instance_detections_mode(rio):
                                [[3 / w, 4 / h, 4 / w, 4 / h],
                                 [13.5 / w, 25 / h, 7 / w, 10 / h]], atol=1e-6)
     assert tuple(g.image_size) == (18, 32)
-    assert ds[1][2].class_names == ["chair"]  # frame 1 (odd): no cabinet
+    assert ds[1].graph.class_names == ["chair"]  # frame 1 (odd): no cabinet
     # export writes the sibling-folder .npz files the other modes read
     assert ds.export_instance_detections() == 4
     assert ds.export_instance_detections() == 0  # resumable: existing files kept
     req = _ds(root, "train", detections="required")
-    g2 = req[0][2]
+    g2 = req[0].graph
     np.testing.assert_allclose(g2.x.numpy(), g.x.numpy(), atol=1e-5)
     assert req.detection_paths[0].endswith("seq01/seq01_01.npz/frame-000000.color.npz")
     # a missing mask names the file

@@ -175,7 +175,7 @@ def test_demosaic_gbrg_recovers_colours():
 def test_raw_images_are_demosaiced_on_reading(car):
     root, info = car
     ds = _ds(root, image_size=None, images="auto")  # no centre_processed/: raw
-    img, pose, graph = ds[7]
+    img, graph, pose = ds[7]
     assert img.shape == (3, 12, 16)
     np.testing.assert_allclose(img[:, 6, 8].numpy(), np.array(info[TRAIN[1]]["colours"][1]) / 255,
                                atol=1e-6)
@@ -184,7 +184,7 @@ def test_raw_images_are_demosaiced_on_reading(car):
         root / TRAIN[1] / "stereo" / "centre_processed" / f"{ds.timestamps[7]}.png"))
     save_npz(ds.detection_paths[7], Detections([[0.5, 0.5, 0.1, 0.1]] * 2, [0, 3], [0.9, 0.8],
                                                ["building", "bench"], (16, 12)))
-    assert ds[7][2].x.shape == (2, 5)
+    assert ds[7].graph.x.shape == (2, 5)
     images, batch, poses = collate([ds[i] for i in (6, 7)])
     assert images.shape == (2, 3, 12, 16) and batch.x.shape == (2, 5) and poses.shape == (2, 6)
     with pytest.raises(FileNotFoundError, match=r"processed image of frame 0 not found: "

@@ -4,6 +4,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from org_pyg.data import Detections
+from org_pyg.data.records import Frame
 from org_pyg.data.sequences import TupleDataset, collate_tuples, sequence_positions, tuple_indices
 
 SEQS = ["seq-01"] * 25 + ["seq-02"] * 5 + ["seq-03"]
@@ -79,7 +80,7 @@ class Frames(torch.utils.data.Dataset):
         pose = torch.arange(6.0) + 100 * i
         n = i % 3
         det = Detections(np.full((n, 4), 0.5), [i] * n, [1.0] * n, [f"c{i}"] * n, (6, 4))
-        return image, pose, det.to_data()
+        return Frame(image, det.to_data(), pose)
 
 
 def test_tuple_dataset_items():

@@ -54,7 +54,7 @@ def test_item_image_pose_and_graph(scene):
     root, info = scene
     ds = _ds(root, "train")
     for i, (seq, fid, _, T, colour) in enumerate(info["frames"]["train"]):
-        img, pose, graph = ds[i]
+        img, graph, pose = ds[i]
         # 32x24 → short side 256: 341x256 (int(256 * 32 / 24))
         assert img.shape == (3, 256, 341) and img.dtype == torch.float32
         np.testing.assert_allclose(img.mean(dim=(1, 2)).numpy(), np.array(colour) / 255,
@@ -103,7 +103,7 @@ def test_pose_stats_file_is_read(scene):
                                                                   [2.0, 4.0, 0.5]))
     ds = _ds(root, "test")
     T = info["frames"]["test"][0][3]
-    np.testing.assert_allclose(ds[0][1][:3].numpy(), (T[:3, 3] - [1, 2, 3]) / [2, 4, 0.5],
+    np.testing.assert_allclose(ds[0].pose[:3].numpy(), (T[:3, 3] - [1, 2, 3]) / [2, 4, 0.5],
                                atol=1e-5)
     # explicit arguments win over the file
     ds = _ds(root, "test", pose_stats=None)
@@ -128,24 +128,24 @@ def test_detections_attached_optional_required_none(scene):
     ds = _ds(root)
     det = _write_dets(ds.image_paths[1], 4)
     assert ds.detection_paths[1].endswith("chess/seq-01.npz/frame-000001.color.npz")
-    g = ds[1][2]
+    g = ds[1].graph
     assert g.x.shape == (4, 5)
     np.testing.assert_allclose(g.x[:, :4].numpy(), det.boxes, atol=1e-4)
     np.testing.assert_array_equal(g.x[:, 4].numpy(), det.class_ids)
     assert g.class_names == det.class_names
     assert tuple(g.image_size) == (32, 24)  # the stored image's size
-    assert ds[0][2].x.shape == (0, 5)  # optional: empty graph
+    assert ds[0].graph.x.shape == (0, 5)  # optional: empty graph
     # required: a clear error naming the missing file
     req = _ds(root, detections="required")
-    assert req[1][2].x.shape == (4, 5)
+    assert req[1].graph.x.shape == (4, 5)
     with pytest.raises(FileNotFoundError, match=re.escape(req.detection_paths[0])):
         req[0]
     # none: never read
-    assert _ds(root, detections="none")[1][2].x.shape == (0, 5)
+    assert _ds(root, detections="none")[1].graph.x.shape == (0, 5)
     with pytest.raises(ValueError, match="detections mode 'sometimes'"):
         _ds(root, detections="sometimes")
     # graph transform applied
-    assert _ds(root, transform=MaxObjects(2))[1][2].x.shape == (2, 5)
+    assert _ds(root, transform=MaxObjects(2))[1].graph.x.shape == (2, 5)
 
 
 def test_collate_and_dataloader(scene):
@@ -159,7 +159,7 @@ def test_collate_and_dataloader(scene):
     assert batch.x.shape == (8, 5)
     assert batch.batch.tolist() == [0, 0, 0, 2, 2, 2, 2, 2]
     assert poses.shape == (4, 6)
-    torch.testing.assert_close(poses[1], ds[1][1])
+    torch.testing.assert_close(poses[1], ds[1].pose)
     loader = DataLoader(ds, batch_size=3, collate_fn=collate)
     sizes = [b[0].shape[0] for b in loader]
     assert sizes == [3, 3]
@@ -220,11 +220,11 @@ def test_load_images_false_reads_only_the_header(scene, monkeypatch):
     full = _ds(root, "train", detections="required")
     for i in range(len(full)):
         _write_dets(full.image_paths[i], 3)
-    img, pose, graph = full[0]
+    img, graph, pose = full[0]
     monkeypatch.setattr("org_pyg.data.datasets.common.read_rgb",
                         lambda *a, **k: pytest.fail("decoded an image"))
     light = _ds(root, "train", detections="required", load_images=False)
-    no_img, light_pose, light_graph = light[0]
+    no_img, light_graph, light_pose = light[0]
     assert no_img.shape == (3, 0, 0) and img.shape == (3, 256, 341)
     assert torch.equal(light_pose, pose) and torch.equal(light_graph.x, graph.x)
     assert light.stored_image_size(0) == (32, 24)

@@ -144,7 +144,7 @@ def test_tiny_is_fast_and_seven_scenes_reads_it(builds):
     assert len(test) == cfg.test_sequences * cfg.frames
     assert sorted(set(train.sequences)) == meta["sequences"]["train"] == ["seq-01", "seq-02"]
     assert sorted(set(test.sequences)) == meta["sequences"]["test"] == ["seq-03"]
-    img, pose, graph = train[5]
+    img, graph, pose = train[5]
     assert tuple(img.shape) == (3, cfg.height, cfg.width)
     assert graph.x.shape[1] == 5 and graph.num_nodes > 0
     assert set(graph.class_names) <= set(CLASS_NAMES)
@@ -325,11 +325,11 @@ def test_test_split_looks_different_same_layout(builds):
 
 def test_filter_classes_drops_dynamic_objects(builds):
     ds = SyntheticScene(builds["noisy"], "tiny", 0, "test", image_size=None)
-    names = [n for i in range(len(ds)) for n in ds[i][2].class_names]
+    names = [n for i in range(len(ds)) for n in ds[i].graph.class_names]
     assert "person" in names
     flt = SyntheticScene(builds["noisy"], "tiny", 0, "test", image_size=None,
                          transform=FilterClasses(drop=["person", "car"]))
-    kept = [flt[i][2] for i in range(len(flt))]
+    kept = [flt[i].graph for i in range(len(flt))]
     assert all(not ({"person", "car"} & set(g.class_names)) for g in kept)
     assert sum(g.num_nodes for g in kept) == sum(n not in ("person", "car") for n in names)
     assert all(g.x[:, 4].max() < 10 for g in kept if g.num_nodes)
@@ -459,7 +459,7 @@ def test_in_distribution_and_shifted_splits(builds):
     assert not np.array_equal(stored, world.render(ind_seq, 3, syn.TEST_APPEARANCE).colour)
     dyn = meta["dynamic_objects"]
     assert len(dyn[ind_seq]) == sum(cfg.train_dynamic) < sum(cfg.test_dynamic)
-    img, pose, graph = ind[0]
+    img, graph, pose = ind[0]
     assert graph.num_nodes > 0
 
 

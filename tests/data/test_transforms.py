@@ -167,8 +167,9 @@ def test_pixel_boxes_scales_by_the_image_size():
     assert torch.allclose(out.x[:, :4], d.x[:, :4] * torch.tensor([640.0, 480, 640, 480]))
     assert torch.equal(out.x[:, 4], d.x[:, 4]) and out.class_names == d.class_names
     assert out.image_size == (640, 480)
-    row = PixelBoxes()(Data(x=x, image_size=torch.tensor([[80, 60]]), num_nodes=1))
-    assert torch.allclose(row.x, out.x.new_tensor([[40.0, 15.0, 8.0, 12.0, 3.0]]))  # stored row
+    # one type: image_size is a (width, height) tuple; a [1, 2] row is not accepted
+    with pytest.raises(ValueError, match="image_size"):
+        PixelBoxes()(Data(x=x, image_size=torch.tensor([[80, 60]]), num_nodes=1))
     empty = Data(x=torch.zeros(0, 5), image_size=(80, 60), num_nodes=0)
     assert PixelBoxes()(empty).x.shape == (0, 5)
     with pytest.raises(ValueError, match="image_size"):

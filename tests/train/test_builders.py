@@ -23,8 +23,8 @@ def test_pixel_boxes_reach_train_and_test_graphs(scene, tmp_path):
     pix = tiny_config(scene, tmp_path / "run", overrides=["dataset.box_units=pixels"])
     size = torch.tensor([48.0, 32.0, 48.0, 32.0])
     for split, train in (("test", False), ("train", True)):
-        plain = (build_train_dataset(cfg) if train else build_dataset(cfg, split))[0][2].x
-        scaled = (build_train_dataset(pix) if train else build_dataset(pix, split))[0][2].x
+        plain = (build_train_dataset(cfg) if train else build_dataset(cfg, split))[0].graph.x
+        scaled = (build_train_dataset(pix) if train else build_dataset(pix, split))[0].graph.x
         assert plain.shape[0] >= 2
         assert torch.allclose(scaled[:, :4], plain[:, :4] * size)
         assert torch.equal(scaled[:, 4], plain[:, 4])
@@ -37,7 +37,7 @@ def test_num_classes_auto_is_counted_from_the_detection_files(scene, tmp_path):
     n, source = count_classes(cfg)
     assert 1 <= n <= 5 and "largest class id" in source  # make_scene draws class ids 0..4
     top = max(int(g.x[:, 4].max()) for split in ("train", "test")
-              for _, _, g in build_dataset(cfg, split))
+              for _, g, _ in build_dataset(cfg, split))
     assert n == top + 1
     emb = tiny_config(scene, tmp_path / "run", overrides=[
         "model.org.class_encoding=embedding", "model.org.num_classes=auto"])
@@ -106,7 +106,7 @@ def test_orgonly_datasets_skip_the_images(scene, tmp_path):
     for split in ("train", "test"):
         light, full = build_dataset(org, split)[0], build_dataset(img, split)[0]
         assert light[0].shape == (3, 0, 0) and full[0].dim() == 3 and full[0].numel() > 0
-        assert torch.equal(light[2].x, full[2].x) and torch.equal(light[1], full[1])
+        assert torch.equal(light.graph.x, full.graph.x) and torch.equal(light.pose, full.pose)
 
 
 def test_photometric_augmentation_reaches_training_images_only(scene, tmp_path):
@@ -155,7 +155,7 @@ def test_detection_files_are_read_once_per_dataset(scene, tmp_path, monkeypatch)
     reads = []
     real = common.load_npz
     monkeypatch.setattr(common, "load_npz", lambda *a, **k: reads.append(a[0]) or real(*a, **k))
-    first = [ds[i][2].x for i in range(len(ds))]
-    again = [ds[i][2].x for i in range(len(ds))]
+    first = [ds[i].graph.x for i in range(len(ds))]
+    again = [ds[i].graph.x for i in range(len(ds))]
     assert len(reads) == len(ds)  # the second epoch reads no file
     assert all(torch.equal(a, b) for a, b in zip(first, again))

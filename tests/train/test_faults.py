@@ -24,7 +24,7 @@ import torch
 
 from org_pyg.train.checkpoint import CheckpointError, load_checkpoint
 from org_pyg.train.config import dump_config
-from org_pyg.train.engine import Trainer, train
+from org_pyg.train.engine import Trainer, TrainingAborted, train
 from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
 
 ENV = dict(os.environ, OMP_NUM_THREADS="1")
@@ -262,10 +262,6 @@ def find_resumable(ckpts: Path, resume) -> Path:
     return Path(resume[1]) if len(resume) > 1 else ckpts / "last.pt"
 
 
-@pytest.mark.xfail(strict=True, reason="engine: a second Ctrl-C raises KeyboardInterrupt "
-                   "wherever the step is, and fit() catches it and saves anyway, so a stop "
-                   "between the optimiser update and the step counter writes a last.pt whose "
-                   "weights are one step ahead of its position")
 def test_second_ctrl_c_aborts_and_keeps_the_last_checkpoint(scene, tmp_path):
     """docs/training.md: a second Ctrl-C aborts at once and the last checkpoint
     stays valid. Here both arrive after step 6's optimiser update, before the step
@@ -283,9 +279,12 @@ def test_second_ctrl_c_aborts_and_keeps_the_last_checkpoint(scene, tmp_path):
                 time.sleep(0.05)
 
     trainer.scaler.update = update
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(TrainingAborted) as info:
         trainer.fit()
+    assert info.value.checkpoint == tmp_path / "checkpoints" / "last.pt"
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["global_step"] == 4
+    events = [json.loads(line)["event"] for line in (tmp_path / "metrics.jsonl").open()]
+    assert events[-1] == "aborted" and "interrupted" not in events
 
 
 # --------------------------------------------------------------------------- torchrun

@@ -26,7 +26,7 @@ dataset:  # the frames
   test_split: shifted  # split `org-pyg eval` uses unless --split is given (synthetic: in_distribution | shifted)
   image_size: 256  # short side of the network input in pixels (paper: 256)
   detections: optional  # optional (empty graph when a file is missing) | required | none (image-only) | instances (RIO10 masks)
-  box_units: normalized  # units of the boxes fed to the graph models: normalized (cx, cy, w, h divided by the image width / height) | pixels (scaled by the graph's image_size, as the authors' code feeds them); applied to every split
+  box_units: normalized  # units of the boxes fed to the graph models: normalized (cx, cy, w, h divided by the image width / height) | pixels (cx, cy, w, h times the detection image's width / height, clipped to it as the detections are; the authors' code instead feeds [cy, cx, h, w] in pixels of a frame stretched to 341 px wide (RIO10: 455 px tall), unclipped); applied to every split
   drop_classes: [person, car]  # detection classes removed before the graph is built (e.g. dynamic objects: [person, car])
   pose_stats: auto  # auto (pose_stats.txt beside the scene, else the dataset's default) | computed (mean / std of the training split) | none (mean 0, std 1) | a path
   pixel_stats: auto  # auto (stats.txt beside the scene, else ImageNet's) | imagenet | none | a path

@@ -7,7 +7,7 @@ to, and optionally a detection file in the sibling-folder layout of
 frames are (:meth:`RelocDataset._index`); reading, resizing, normalising, targets,
 detection graphs and statistics live here.
 
-An item is ``(image, pose, graph)``:
+An item is a :class:`~org_pyg.data.records.Frame` ``(image, graph, pose)``:
 
 * ``image``: float32 ``[3, H, W]``, RGB, the short side resized to ``image_size``
   (long side ``int(image_size * long / short)``, as torchvision's ``Resize``),
@@ -37,6 +37,7 @@ from ... import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Batch, Data
 
 from ...geometry import matrix_to_pose6
+from ..records import Frame, FrameBatch
 from ..detections import Detections, detection_path, load_npz
 from ..stats import (PIXEL_STATS_FILE, POSE_STATS_FILE, PixelStats, PoseStats,
                      compute_pixel_stats, compute_pose_stats, read_pixel_stats,
@@ -58,7 +59,14 @@ def read_pose_file(path: PathLike) -> np.ndarray:
     """Read a 4×4 pose text file (16 numbers, whitespace or comma separated).
 
     Non-finite entries (``inf``, ``INF``, ``nan``) are returned as they are; the
-    caller decides what to do with them.
+    caller decides what to do with them. A finite matrix must be rigid: rotation
+    orthonormal (``R Rᵀ = I``, ``det R = +1``) and last row ``[0 0 0 1]``, each
+    within :data:`RIGID_TOLERANCE` (1e-3).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: naming the file, for a token that is not a number, not 16
+            numbers, or a finite matrix that is not rigid.
 
     Returns:
         float64 ``[4, 4]``.
@@ -76,7 +84,36 @@ def read_pose_file(path: PathLike) -> np.ndarray:
                          f"numbers)") from None
     if len(values) != 16:
         raise ValueError(f"{path}: expected 16 numbers (a 4x4 matrix), got {len(values)}")
-    return np.asarray(values, dtype=np.float64).reshape(4, 4)
+    pose = np.asarray(values, dtype=np.float64).reshape(4, 4)
+    if np.all(np.isfinite(pose)):
+        _check_rigid(pose, path)
+    return pose
+
+
+#: How far a pose file's rotation may be from orthonormal (``|R Rᵀ - I|``, ``det R``)
+#: and its last row from ``[0 0 0 1]``, entry by entry.
+RIGID_TOLERANCE = 1e-3
+
+
+def _check_rigid(pose: np.ndarray, path: PathLike) -> None:
+    """Raise ValueError naming ``path`` unless the finite 4×4 ``pose`` is a rigid
+    transform within :data:`RIGID_TOLERANCE`."""
+    tol = RIGID_TOLERANCE
+    last = pose[3]
+    if np.max(np.abs(last - np.array([0.0, 0.0, 0.0, 1.0]))) > tol:
+        shown = " ".join(f"{v:.6g}" for v in last)
+        raise ValueError(f"{path}: not a rigid pose: the last row is [{shown}], not "
+                         f"[0 0 0 1] (expected a 4x4 camera-to-world matrix [R t; 0 0 0 1])")
+    rot = pose[:3, :3]
+    err = float(np.max(np.abs(rot @ rot.T - np.eye(3))))
+    if err > tol:
+        raise ValueError(f"{path}: not a rigid pose: the rotation is not orthonormal "
+                         f"(max |R R^T - I| = {err:.3g} > {tol:g}; a scaled or sheared "
+                         f"matrix?)")
+    det = float(np.linalg.det(rot))
+    if abs(det - 1.0) > tol:
+        raise ValueError(f"{path}: not a rigid pose: det R = {det:.6g}, not +1 (a "
+                         f"reflection)")
 
 
 def _is_float(v: str) -> bool:
@@ -364,14 +401,14 @@ class RelocDataset(Dataset):
         """The detection graph of frame ``index`` (before ``transform``)."""
         return self.detections_of(index, image_size).to_data()
 
-    def __getitem__(self, index: int) -> Tuple[Tensor, Tensor, Data]:
+    def __getitem__(self, index: int) -> Frame:
         if index < 0:
             index += len(self)
         if not 0 <= index < len(self):
             raise IndexError(f"{self.name}: frame {index} out of range for {len(self)} frames")
         if not self.load_images:
-            return (torch.zeros(3, 0, 0), torch.from_numpy(self.targets[index].copy()),
-                    self._graph(index, self.stored_image_size(index)))
+            return Frame(torch.zeros(3, 0, 0), self._graph(index, self.stored_image_size(index)),
+                         torch.from_numpy(self.targets[index].copy()))
         rgb, size = self.load_rgb(index)
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
         if self.image_transform is not None:
@@ -380,7 +417,7 @@ class RelocDataset(Dataset):
             mean = torch.as_tensor(self.pixel_stats.mean, dtype=img.dtype).view(3, 1, 1)
             std = torch.as_tensor(self.pixel_stats.std, dtype=img.dtype).view(3, 1, 1)
             img = (img - mean) / std
-        return img, torch.from_numpy(self.targets[index].copy()), self._graph(index, size)
+        return Frame(img, self._graph(index, size), torch.from_numpy(self.targets[index].copy()))
 
     def _graph(self, index: int, size: Tuple[int, int]) -> Data:
         graph = self.load_graph(index, size)
@@ -455,24 +492,26 @@ class RelocDataset(Dataset):
 
 
 # --------------------------------------------------------------------------- collate
-def collate(items: Sequence[Tuple[Tensor, Tensor, Data]]) -> Tuple[Tensor, Batch, Tensor]:
+def collate(items: Sequence[Frame]) -> FrameBatch:
     """Batch dataset items for a :class:`~torch.utils.data.DataLoader`.
 
     Args:
-        items: ``B`` items ``(image [3, H, W], pose [6], graph)``; all images of one
-            size.
+        items: ``B`` :class:`~org_pyg.data.records.Frame` items ``(image [3, H, W],
+            graph, pose [6])``; all images of one size.
 
     Returns:
-        ``(images [B, 3, H, W], Batch of the B graphs, poses [B, 6])``.
+        a :class:`~org_pyg.data.records.FrameBatch` ``(images [B, 3, H, W], Batch of
+        the B graphs, poses [B, 6])``.
     """
     if len(items) == 0:
         raise ValueError("collate: no items")
-    images, poses, graphs = zip(*items)
+    images, graphs, poses = zip(*items)
     shapes = sorted({tuple(im.shape) for im in images})
     if len(shapes) > 1:
         raise ValueError(f"collate: images of different sizes {shapes} cannot be stacked; "
                          f"resize them to one size (image_size) or use batch size 1")
-    return torch.stack(images), Batch.from_data_list(list(graphs)), torch.stack(poses)
+    return FrameBatch(torch.stack(images), Batch.from_data_list(list(graphs)),
+                      torch.stack(poses))
 
 
 __all__ = ["RelocDataset", "FrameIndex", "StatsWarning", "collate", "read_pose_file",

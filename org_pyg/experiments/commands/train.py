@@ -21,7 +21,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from org_pyg.train import ddp
     from org_pyg.train.config import dump_config, load_config
-    from org_pyg.train.engine import TrainingInterrupted, train
+    from org_pyg.train.engine import TrainingAborted, TrainingInterrupted, train
 
     cfg = load_config(args.config, args.overrides)
     if args.print_config:
@@ -31,6 +31,12 @@ def run(args) -> int:
         result = train(cfg, resume=args.resume)
     except TrainingInterrupted as e:
         print(f"org-pyg train: interrupted; resume with --resume (checkpoint {e.checkpoint})",
+              file=sys.stderr)
+        return 130
+    except TrainingAborted as e:
+        where = (f"resume from the last checkpoint with --resume ({e.checkpoint})"
+                 if e.checkpoint else "no checkpoint was written yet")
+        print(f"org-pyg train: aborted by a second Ctrl-C, nothing saved; {where}",
               file=sys.stderr)
         return 130
     finally:
