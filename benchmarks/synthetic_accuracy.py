@@ -91,7 +91,7 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
 def _same_config(path: Path, config: dict) -> bool:
     """Whether ``path`` holds the result of ``config``, settings that do not change
     results (the run folder, logging, checkpoint frequency) aside."""
-    from org_pyg.eval.ablate import fingerprint
+    from org_pyg.experiments.ablate import fingerprint
 
     if not path.is_file():
         return False
@@ -105,7 +105,7 @@ def train_and_evaluate(row: str, model: str, seed: int, sets: Sequence[str], out
     training splits; returns (and writes to ``out/result.json``) its summary."""
     import torch
 
-    from org_pyg.eval.evaluate import evaluate
+    from org_pyg.experiments.evaluate import evaluate
     from org_pyg.train.checkpoint import LAST
     from org_pyg.train.config import config_to_dict, load_config
     from org_pyg.train.engine import train
@@ -225,7 +225,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         args.preset, args.seeds, args.epochs, args.image_size = "tiny", "0", 1, 32
         args.cells = args.cells or "k3,keep0.6"
     import org_pyg  # noqa: F401
-    from org_pyg.eval.ablate import run_ablation
+    from org_pyg.experiments.ablate import run_ablation
     from org_pyg.train.builders import ensure_synthetic
     from org_pyg.train.config import load_config
 
