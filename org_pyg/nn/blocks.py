@@ -51,6 +51,50 @@ def make_act(act: ActSpec, act_kwargs: Optional[dict] = None) -> torch.nn.Module
     return act(**(act_kwargs or {}))
 
 
+_LOW = (torch.float16, torch.bfloat16)
+
+
+def param_dtype(module: torch.nn.Module) -> Optional[torch.dtype]:
+    """The dtype of the module's first floating-point parameter (``None``: none)."""
+    return next((p.dtype for p in module.parameters() if p.is_floating_point()), None)
+
+
+def float_input(x: Tensor, dtype: Optional[torch.dtype], owner: str,
+                name: str = "x") -> Tensor:
+    r"""Node features ``x`` in the parameters' ``dtype`` (``None``: the default dtype),
+    the rule of every layer of :mod:`org_pyg.nn`:
+
+    * integer or bool ``x`` is converted to ``dtype``;
+    * a floating ``x`` of the same dtype, or a float16 / bfloat16 one inside an
+      autocast region (a previous layer's output), is used as it is;
+    * a narrower floating ``x`` is widened to ``dtype`` (lossless, e.g. float16 into
+      float32 parameters outside autocast);
+    * a wider one (float64 into float32 parameters) is a :class:`ValueError` that
+      names both dtypes: convert the input with ``.float()``, or the module with
+      ``.double()``, rather than lose precision silently.
+    """
+    if not isinstance(x, Tensor):
+        raise ValueError(f"{owner}: {name} must be a torch.Tensor, got {type(x).__name__}")
+    if dtype is None:
+        dtype = torch.get_default_dtype()
+    if x.dtype == dtype:
+        return x
+    if x.is_complex():
+        raise ValueError(f"{owner}: {name} must be real, got {x.dtype}")
+    if not x.is_floating_point():
+        return x.to(dtype)
+    if x.dtype in _LOW and torch.is_autocast_enabled(x.device.type):
+        return x
+    wider = torch.finfo(x.dtype).bits > torch.finfo(dtype).bits
+    if wider or (x.dtype in _LOW and dtype in _LOW):  # or float16 against bfloat16
+        cast = {torch.float32: ".float()", torch.float64: ".double()",
+                torch.float16: ".half()", torch.bfloat16: ".bfloat16()"}
+        raise ValueError(f"{owner}: {name} is {str(x.dtype)[6:]} but the parameters are "
+                         f"{str(dtype)[6:]}; pass {name}{cast.get(dtype, f'.to({dtype})')}, "
+                         f"or convert the module with {cast.get(x.dtype, f'.to({x.dtype})')}")
+    return x.to(dtype)
+
+
 def init_linear(lin: torch.nn.Linear) -> None:
     """Kaiming-normal weights and zero bias, the initialisation of the paper's code."""
     torch.nn.init.kaiming_normal_(lin.weight)

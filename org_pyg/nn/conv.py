@@ -8,7 +8,8 @@ from torch import Tensor
 from torch_geometric.nn.conv import MessagePassing
 from torch_geometric.nn.inits import reset
 
-from .blocks import ActSpec, NormSpec, init_linear, make_act, make_norm
+from .blocks import (ActSpec, NormSpec, float_input, init_linear, make_act, make_norm,
+                     param_dtype)
 from .fast_max import batch_norm_of, is_monotone, max_of_monotone
 from .knn import NeighborTable, knn, knn_table
 
@@ -60,6 +61,9 @@ class ObjectRelationConv(MessagePassing):
           (sorted, optional), ``edge_index`` :math:`(2, E)` or a
           :class:`NeighborTable` (optional)
         - **output:** node features :math:`(N, F_{out})`
+
+    Integer ``x`` is converted to the parameters' dtype; a float64 ``x`` with float32
+    parameters is a :class:`ValueError` (see :func:`~org_pyg.nn.blocks.float_input`).
     """
 
     def __init__(self, in_channels: int, out_channels: int, k: int = 5,
@@ -97,6 +101,7 @@ class ObjectRelationConv(MessagePassing):
 
     def forward(self, x: Tensor, batch: Optional[Tensor] = None,
                 edge_index: Union[Tensor, NeighborTable, None] = None) -> Tensor:
+        x = float_input(x, self.lin.weight.dtype, type(self).__name__)
         if x.dim() != 2 or x.size(1) != self.in_channels:
             raise ValueError(f"x must have shape [num_nodes, {self.in_channels}], "
                              f"got {tuple(x.shape)}")
@@ -197,6 +202,10 @@ class DynamicEdgeConv(MessagePassing):
           :math:`((|\mathcal{V}_s|, F_{in}), (|\mathcal{V}_t|, F_{in}))`,
           batch vector :math:`(|\mathcal{V}|)` or a pair (optional)
         - **output:** :math:`(|\mathcal{V}|, F_{out})` or :math:`(|\mathcal{V}_t|, F_{out})`
+
+    Integer ``x`` is converted to the dtype of ``nn``'s parameters (the default dtype
+    when it has none); a float64 ``x`` with float32 parameters is a
+    :class:`ValueError` (see :func:`~org_pyg.nn.blocks.float_input`).
     """
 
     def __init__(self, nn: Callable, k: int, aggr: str = "max", num_workers: int = 1,
@@ -215,8 +224,12 @@ class DynamicEdgeConv(MessagePassing):
     def forward(self, x: Union[Tensor, PairTensor],
                 batch: Union[Tensor, None, Tuple[Optional[Tensor], Optional[Tensor]]] = None
                 ) -> Tensor:
+        dtype, owner = param_dtype(self.nn), type(self).__name__
         if isinstance(x, Tensor):
+            x = float_input(x, dtype, owner)
             x = (x, x)
+        else:
+            x = (float_input(x[0], dtype, owner, "x[0]"), float_input(x[1], dtype, owner, "x[1]"))
         if x[0].dim() != 2:
             raise ValueError("Static graphs not supported in DynamicEdgeConv")
         b = (batch, batch) if not isinstance(batch, tuple) else batch

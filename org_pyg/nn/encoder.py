@@ -6,7 +6,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from .blocks import ActSpec, NormSpec, LinearBlock
+from .blocks import ActSpec, NormSpec, LinearBlock, float_input
 
 from .._org_config import CLASS_ENCODINGS
 
@@ -37,6 +37,11 @@ class DetectionEncoder(torch.nn.Module):
         - **input:** :math:`(N, F)`; for ``"embedding"`` / ``"onehot"`` the last
           column holds integral class ids in ``[0, num_classes)``
         - **output:** :math:`(N, F_{out})`
+
+    Integer ``x`` is converted to the parameters' dtype; a float64 ``x`` with float32
+    parameters is a :class:`ValueError` (see :func:`~org_pyg.nn.blocks.float_input`).
+    A class id outside ``[0, num_classes)`` (embedding / one-hot) is a
+    :class:`ValueError`, not an index error.
     """
 
     def __init__(self, in_channels: int = 5, out_channels: int = 64,
@@ -82,6 +87,7 @@ class DetectionEncoder(torch.nn.Module):
         return ids
 
     def forward(self, x: Tensor) -> Tensor:
+        x = float_input(x, self.block.lin.weight.dtype, type(self).__name__)
         if x.dim() != 2 or x.size(1) != self.in_channels:
             raise ValueError(f"x must have shape [num_nodes, {self.in_channels}], "
                              f"got {tuple(x.shape)}")

@@ -7,11 +7,11 @@ import torch
 from torch import Tensor
 from torch_geometric.data import Data
 
-from .blocks import ActSpec, NormSpec, LinearBlock
+from .blocks import ActSpec, NormSpec, LinearBlock, float_input, param_dtype
 from .conv import ObjectRelationConv
 from .encoder import DetectionEncoder
 from .knn import knn_table
-from .pool import global_max_pool, global_mean_pool
+from .pool import _max_pool, _mean_pool, check_graph_count
 
 ConvFactory = Callable[[int, int], torch.nn.Module]
 
@@ -58,11 +58,24 @@ class ObjectRelationGraph(torch.nn.Module):
         norm, act, act_kwargs: norm and activation of every block.
         loop (bool): count each node among its neighbours. (default: ``True``)
         knn_backend (str): see :func:`~org_pyg.nn.knn_graph`.
+        check_inputs (bool): check that ``x`` holds no NaN or infinite value at every
+            call, raising a :class:`ValueError` that names the node and its graph;
+            off by default (it costs a pass over ``x`` and a device sync). It is a
+            runtime check, not a setting of the architecture: it is not part of
+            :class:`~org_pyg.nn.ORGConfig`, and may be switched on an existing
+            module, ``org.check_inputs = True``. Without it a NaN node gives NaN in
+            its graph's output, and in training mode in the whole batch's and the
+            norms' running statistics (docs/layers.md, "NaN and infinite inputs").
 
     Shapes:
         - **input:** a :class:`~torch_geometric.data.Batch` (or ``Data``) with
           ``x`` :math:`(N, F_{in})`; or ``x``, ``batch`` :math:`(N)` and ``num_graphs``
         - **output:** :math:`(B, F_{out})`
+
+    Integer ``x`` is converted to the parameters' dtype; a float64 ``x`` with float32
+    parameters is a :class:`ValueError` that says to pass ``x.float()`` or convert the
+    module with ``.double()`` (:func:`~org_pyg.nn.blocks.float_input`). A
+    ``num_graphs`` smaller than ``batch`` needs is a :class:`ValueError`.
     """
 
     def __init__(self, in_channels: int = 5, channels: Sequence[int] = (64, 64, 128, 256),
@@ -73,8 +86,9 @@ class ObjectRelationGraph(torch.nn.Module):
                  num_classes: Optional[int] = None, conv: Optional[ConvFactory] = None,
                  norm: NormSpec = "batch_norm", act: ActSpec = "leaky_relu",
                  act_kwargs: Optional[dict] = None, loop: bool = True,
-                 knn_backend: str = "auto"):
+                 knn_backend: str = "auto", check_inputs: bool = False):
         super().__init__()
+        self.check_inputs = bool(check_inputs)
         if conv is not None and aggr is not None:
             raise ValueError(f"aggr={aggr!r} applies to the built-in ObjectRelationConv only; "
                              f"a custom conv aggregates by itself (drop aggr, or build the "
@@ -122,8 +136,9 @@ class ObjectRelationGraph(torch.nn.Module):
         Args:
             config (ORGConfig or dict, optional): the settings.
             **modules: the arguments a config cannot hold: ``encoder``, ``conv``,
-                ``norm``, ``act``, ``act_kwargs``. With ``conv``, ``config.aggr``
-                must keep its default (``"max"``): a custom layer aggregates by itself.
+                ``norm``, ``act``, ``act_kwargs``, and the runtime ``check_inputs``.
+                With ``conv``, ``config.aggr`` must keep its default (``"max"``): a
+                custom layer aggregates by itself.
 
         Raises:
             ValueError: naming the config field (``org.k: expected an int >= 1, got 0``).
@@ -131,7 +146,7 @@ class ObjectRelationGraph(torch.nn.Module):
         from .config import ORGConfig
 
         cfg = ORGConfig.coerce(config)
-        allowed = {"encoder", "conv", "norm", "act", "act_kwargs"}
+        allowed = {"encoder", "conv", "norm", "act", "act_kwargs", "check_inputs"}
         extra = sorted(set(modules) - allowed)
         if extra:
             raise TypeError(f"from_config: unexpected arguments {extra}; settings go in the "
@@ -185,6 +200,7 @@ class ObjectRelationGraph(torch.nn.Module):
             num_graphs = data.num_graphs if batch is not None else 1
         if x is None:
             raise ValueError("the graph batch has no node features 'x'")
+        x = float_input(x, param_dtype(self), type(self).__name__)
         if x.dim() != 2 or x.size(1) != self.in_channels:
             raise ValueError(f"x must have shape [num_nodes, {self.in_channels}], "
                              f"got {tuple(x.shape)}")
@@ -192,6 +208,11 @@ class ObjectRelationGraph(torch.nn.Module):
             batch = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
         if num_graphs is None:
             num_graphs = int(batch.max()) + 1 if batch.numel() else 1
+        else:
+            num_graphs = check_graph_count(batch, num_graphs, type(self).__name__,
+                                           "num_graphs", x.size(0))
+        if self.check_inputs:
+            self._check_finite(x, batch)
         if x.size(0) == 0:  # the dtype the head would give (autocast's, if on)
             dtype = (torch.get_autocast_dtype(x.device.type)
                      if torch.is_autocast_enabled(x.device.type) else x.dtype)
@@ -201,8 +222,8 @@ class ObjectRelationGraph(torch.nn.Module):
             # Pool in float32 (exact for the max): the mean sums up to thousands of
             # nodes, and the max pool's node bookkeeping needs exact indices.
             h = h.float()
-        pooled = torch.cat([global_max_pool(h, batch, num_graphs),
-                            global_mean_pool(h, batch, num_graphs)], dim=-1)
+        pooled = torch.cat([_max_pool(h, batch, num_graphs),
+                            _mean_pool(h, batch, num_graphs)], dim=-1)
         nonempty = torch.bincount(batch, minlength=num_graphs) > 0
         if bool(nonempty.all()):
             return self.head(pooled)
@@ -210,6 +231,22 @@ class ObjectRelationGraph(torch.nn.Module):
         out = rows.new_zeros(num_graphs, self.out_channels)
         out[nonempty] = rows
         return out
+
+    def _check_finite(self, x: Tensor, batch: Tensor) -> None:
+        """``check_inputs``: a ValueError naming the first node of ``x`` with a NaN or
+        infinite value, its graph and its position in the graph."""
+        bad = ~torch.isfinite(x)
+        if not bool(bad.any()):
+            return
+        rows = bad.any(dim=1).nonzero().flatten()
+        node = int(rows[0])
+        column = int(bad[node].nonzero()[0])
+        graph = int(batch[node])
+        local = int((batch[:node] == graph).sum())
+        more = f"; {rows.numel()} nodes in all" if rows.numel() > 1 else ""
+        raise ValueError(f"{type(self).__name__}: x holds {x[node, column].item()} at node "
+                         f"{node} (node {local} of graph {graph}), column {column}{more}; "
+                         f"node features must be finite")
 
     def __repr__(self) -> str:
         conv = self.convs[0].__class__.__name__ if len(self.convs) else None

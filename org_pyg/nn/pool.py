@@ -1,8 +1,42 @@
 r"""Global pooling over the nodes of each graph, for sorted or unsorted batches."""
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import Tensor
+
+
+def check_graph_count(batch: Tensor, size, owner: str, name: str = "size",
+                      num_nodes: Optional[int] = None) -> int:
+    """``size`` as the number of graphs of ``batch``: an int at least one more than
+    its largest graph index.
+
+    Raises:
+        ValueError: naming ``owner`` and the argument ``name`` (``size``,
+            ``num_graphs``) when ``size`` is smaller than the batch needs, or when
+            ``batch`` is not a 1-D integer tensor (of ``num_nodes`` entries) of
+            indices >= 0.
+    """
+    if isinstance(size, bool) or not isinstance(size, int) or size < 0:
+        if isinstance(size, Tensor) and size.numel() == 1 and not size.is_floating_point():
+            size = int(size)
+        else:
+            raise ValueError(f"{owner}: {name} must be an int >= 0, got {size!r}")
+    if not isinstance(batch, Tensor) or batch.dim() != 1 or batch.is_floating_point() \
+            or batch.dtype == torch.bool:
+        raise ValueError(f"{owner}: batch must be a 1-D integer tensor of graph indices")
+    if num_nodes is not None and batch.numel() != num_nodes:
+        raise ValueError(f"{owner}: batch has {batch.numel()} entries but x has "
+                         f"{num_nodes} nodes")
+    if batch.numel():
+        low, high = (int(v) for v in torch.aminmax(batch))
+        if low < 0:
+            raise ValueError(f"{owner}: batch holds the negative graph index {low}")
+        if high >= size:
+            raise ValueError(f"{owner}: {name}={size} but batch holds graph index {high} "
+                             f"(needs {name} >= {high + 1})")
+    return size
 
 
 def global_max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
@@ -16,7 +50,17 @@ def global_max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
     Shapes:
         - **input:** ``x`` :math:`(N, C)`, ``batch`` :math:`(N)`
         - **output:** :math:`(B, C)` with :math:`B` = ``size``
+
+    Raises:
+        ValueError: when ``size`` is smaller than the largest index of ``batch``
+            plus one (not an index error, nor a device-side assert on CUDA).
     """
+    size = check_graph_count(batch, size, "global_max_pool", num_nodes=x.size(0))
+    return _max_pool(x, batch, size)
+
+
+def _max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
+    """:func:`global_max_pool` without the checks."""
     channels = x.size(1)
     index = batch[:, None].expand(-1, channels)
     tracked = torch.is_grad_enabled() and x.requires_grad
@@ -42,6 +86,15 @@ def global_mean_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
     Shapes:
         - **input:** ``x`` :math:`(N, C)`, ``batch`` :math:`(N)`
         - **output:** :math:`(B, C)`
+
+    Raises:
+        ValueError: as :func:`global_max_pool`.
     """
+    size = check_graph_count(batch, size, "global_mean_pool", num_nodes=x.size(0))
+    return _mean_pool(x, batch, size)
+
+
+def _mean_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
+    """:func:`global_mean_pool` without the checks."""
     count = torch.bincount(batch, minlength=size).clamp(min=1).to(x.dtype)
     return x.new_zeros(size, x.size(1)).index_add(0, batch, x) / count[:, None]
