@@ -11,13 +11,20 @@ reason, from the configuration alone:
 * ``model.org.num_classes: auto`` (with ``class_encoding: embedding``
   or ``onehot``) becomes :func:`count_classes` of the dataset when the model is
   built, a number that does not depend on the split being read, so ``org-pyg eval``
-  rebuilds the same encoder the run was trained with.
+  rebuilds the same encoder the run was trained with (:func:`org_config` returns
+  the settings with the number filled in).
+
+Class ids are checked when a graph model's dataset is built
+(:func:`check_class_ids`): an id at or above the class vocabulary (an explicit
+``model.org.num_classes``, the resolved ``auto``, or a synthetic build's class names
+with the scalar encoding) is an error naming the detection file and the frame, and
+``auto`` counted from ids refuses an id of :data:`AUTO_MAX_CLASSES` or more.
 """
 from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 from torch.utils.data import Dataset
@@ -34,7 +41,7 @@ from .config import ConfigError, DatasetConfig, TrainConfig
 __all__ = [
     "FrameSubset", "build_dataset", "build_train_dataset", "build_model_from_config",
     "build_criterion", "build_optimizer", "StepSchedule", "resolve_pose_stats", "count_classes",
-    "model_kwargs",
+    "model_kwargs", "org_config", "check_class_ids", "class_vocabulary", "AUTO_MAX_CLASSES",
 ]
 
 
@@ -210,6 +217,8 @@ def build_dataset(cfg: TrainConfig, split: str, train: bool = False):
                  image_transform=_image_transform(cfg, train),
                  pose_stats=resolve_pose_stats(d), pixel_stats=pixel,
                  load_images=_kind(cfg).takes_images, **_dataset_kwargs(d, split))
+    if _kind(cfg).takes_graphs:
+        check_class_ids(cfg, split)
     every = d.train_every if train else d.test_every
     if every > 1:
         ds = FrameSubset(ds, range(0, len(ds), every))
@@ -247,7 +256,11 @@ def count_classes(cfg: TrainConfig) -> Tuple[int, str]:
     * otherwise: one more than the largest class id in the detection files of the
       train, validation and test splits together (at least 1), so every split of
       the dataset gives the same count. Frames without a detection file count for
-      nothing.
+      nothing. An id of :data:`AUTO_MAX_CLASSES` or more (or of the number of
+      distinct class names in the files, when larger) is refused.
+
+    Raises:
+        ConfigError: naming the file and frame of a refused id.
 
     Returns:
         ``(num_classes, source)``, ``source`` a short description for logs and
@@ -264,29 +277,151 @@ def count_classes(cfg: TrainConfig) -> Tuple[int, str]:
 
         result = (len(read_metadata(root)["class_names"]),
                   f"the class names of {root / scene / 'synthetic.json'}")
+    elif d.detections == "instances":
+        ds = _dataset_class(d.name)(root, scene, splits[0], image_size=None,
+                                    detections=d.detections, pose_stats=None,
+                                    pixel_stats=None, **_dataset_kwargs(d, splits[0]))
+        result = (len(ds.class_names), f"the RIO10 instance labels of {scene}")
     else:
-        cls = _dataset_class(d.name)
-        top = -1
-        result = None
-        for split in splits:
-            ds = cls(root, scene, split, image_size=None, detections=d.detections,
-                     pose_stats=None, pixel_stats=None, **_dataset_kwargs(d, split))
-            if d.detections == "instances":
-                result = (len(ds.class_names), f"the RIO10 instance labels of {scene}")
-                break
-            if d.detections == "none":
-                break
-            for i in range(len(ds)):
-                if not Path(ds.detection_paths[i]).is_file():
-                    continue
-                ids = ds.detections_of(i, (1, 1)).class_ids
-                if len(ids):
-                    top = max(top, int(ids.max()))
-        if result is None:
-            result = (max(top + 1, 1), f"the largest class id in the detection files of "
-                                       f"{d.name} {scene} ({', '.join(splits)}) plus one")
+        scans = [_scan_class_ids(cfg, split) for split in splits]
+        top, where = max(((s.top, s.where) for s in scans), key=lambda t: t[0])
+        names = frozenset().union(*(s.names for s in scans))
+        limit = max(AUTO_MAX_CLASSES, len(names))
+        if top >= limit:
+            raise ConfigError(
+                f"model.org.num_classes: 'auto' would size the class table from class id "
+                f"{top} in {where}, but it takes ids below {limit} only (AUTO_MAX_CLASSES = "
+                f"{AUTO_MAX_CLASSES}, or the number of distinct class names in the detection "
+                f"files if larger): fix the file, or give model.org.num_classes (> {top}) "
+                f"if the vocabulary is that large")
+        result = (max(top + 1, 1), f"the largest class id in the detection files of "
+                                   f"{d.name} {scene} ({', '.join(splits)}) plus one")
     _CLASS_COUNT_CACHE[key] = result
     return result
+
+
+#: ``model.org.num_classes: auto`` counted from the class ids of the detection files
+#: takes ids below this (or below the number of distinct class names in the files,
+#: when more): a larger id is reported with its file and frame instead of sizing the
+#: class table (one file with id 9999 would otherwise give 10000 rows). A vocabulary
+#: that large is given as a number.
+AUTO_MAX_CLASSES = 2048
+
+
+class _IdScan(NamedTuple):
+    """The class ids of one split's detection files: the largest (``-1``: none) and
+    the file and frame holding it, the same over the detections the configured
+    class filter keeps, and the distinct class names."""
+
+    top: int
+    where: str
+    top_kept: int
+    where_kept: str
+    names: frozenset
+
+
+_ID_SCAN_CACHE: Dict[tuple, _IdScan] = {}
+
+
+def _scan_class_ids(cfg: TrainConfig, split: str) -> _IdScan:
+    """Reads every detection file of ``split`` once per process (frames without one
+    count for nothing)."""
+    import numpy as np
+
+    d = cfg.dataset
+    root, scene = _root_scene(d)
+    keep = None if d.keep_classes is None else set(d.keep_classes)
+    drop = set(d.drop_classes or ())
+    key = (d.name, str(root), scene, split, d.detections, repr(sorted(d.kwargs.items())),
+           None if keep is None else tuple(sorted(keep)), tuple(sorted(drop)))
+    if key in _ID_SCAN_CACHE:
+        return _ID_SCAN_CACHE[key]
+    ds = _dataset_class(d.name)(root, scene, split, image_size=None, detections=d.detections,
+                                pose_stats=None, pixel_stats=None,
+                                **_dataset_kwargs(d, split))
+    top = top_kept = -1
+    at = at_kept = None
+    names = set()
+    for i in range(len(ds) if d.detections != "none" else 0):
+        if not Path(ds.detection_paths[i]).is_file():
+            continue
+        det = ds.detections_of(i, (1, 1))
+        if not len(det.class_ids):
+            continue
+        names.update(det.class_names)
+        ids = det.class_ids
+        if int(ids.max()) > top:
+            top, at = int(ids.max()), i
+        kept = np.array([(keep is None or n in keep) and n not in drop
+                         for n in det.class_names], dtype=bool)
+        if kept.any() and int(ids[kept].max()) > top_kept:
+            top_kept, at_kept = int(ids[kept].max()), i
+
+    def where(i):
+        if i is None:
+            return ""
+        return (f"{ds.detection_paths[i]} (frame {i} of {d.name} {scene} {split}, image "
+                f"{ds.image_paths[i]})")
+
+    scan = _IdScan(top, where(at), top_kept, where(at_kept), frozenset(names))
+    _ID_SCAN_CACHE[key] = scan
+    return scan
+
+
+def class_vocabulary(cfg: TrainConfig) -> Optional[Tuple[int, str]]:
+    """The number of classes the class ids of the configured dataset must stay
+    below, and where it comes from, or ``None`` when nothing bounds them:
+
+    * ``model.org.num_classes`` when it is a number, or ``auto`` resolved by
+      :func:`count_classes` (whatever the ``class_encoding``);
+    * else, with ``class_encoding: scalar``, the class names of a synthetic build;
+    * ``None`` for other datasets with the scalar encoding and no ``num_classes``,
+      and for ``detections: none``.
+    """
+    from .config import AUTO
+
+    d, n = cfg.dataset, cfg.model.org.num_classes
+    if d.detections == "none":
+        return None
+    if n == AUTO:
+        count, source = count_classes(cfg)
+        return count, f"model.org.num_classes: auto, {source}"
+    if n is not None:
+        return int(n), f"model.org.num_classes: {n}"
+    if d.name == "synthetic":
+        return count_classes(cfg)
+    return None
+
+
+def check_class_ids(cfg: TrainConfig, split: str) -> None:
+    """Refuses class ids at or above :func:`class_vocabulary` in the detection files
+    of ``split`` (the detections the configured class filter drops excepted): an
+    embedding or one-hot table would be indexed past its end, and a scalar id would
+    lie outside the range the model knows. With RIO10's ``detections: instances`` the
+    ids index the instance-label vocabulary, so its size is compared instead.
+
+    Raises:
+        ConfigError: naming the file, the frame and the id.
+    """
+    vocab = class_vocabulary(cfg)
+    if vocab is None:
+        return
+    n, source = vocab
+    d = cfg.dataset
+    if d.detections == "instances":
+        labels, _ = count_classes(cfg)
+        if labels > n:
+            raise ConfigError(f"model.org.num_classes: {n}, but the RIO10 instance labels "
+                              f"of {d.scene} name {labels} classes (ids up to {labels - 1}); "
+                              f"give at least {labels}, or 'auto'")
+        return
+    scan = _scan_class_ids(cfg, split)
+    if scan.top_kept >= n:
+        key = "model.org.num_classes" if source.startswith("model.org") else "dataset"
+        raise ConfigError(f"{key}: class id {scan.top_kept} in {scan.where_kept} is outside "
+                          f"[0, {n}), the class ids of the model ({source}); fix the file, "
+                          f"drop its class (dataset.drop_classes), or set "
+                          f"model.org.num_classes above {scan.top_kept}")
 
 
 def org_config(cfg: TrainConfig):
