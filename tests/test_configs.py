@@ -96,10 +96,14 @@ def test_an_existing_file_wins_over_a_name(elsewhere):
     assert load_config("configs/synthetic/orgonly.yaml").epochs == 4
 
 
-def test_errors_name_the_resolved_file(elsewhere):
-    with pytest.raises(ConfigError) as e:
+def test_errors_name_the_resolved_file_or_the_override(elsewhere):
+    with pytest.raises(ConfigError) as e:  # a bad override is the override's fault
         load_config("synthetic/orgonly", ["epochs=-1"])
-    assert str(e.value).startswith(f"{CONFIG_DIR / 'synthetic' / 'orgonly.yaml'}: epochs:")
+    assert str(e.value).startswith("--set epochs=-1: epochs:")
+    assert str(CONFIG_DIR) not in str(e.value)
+    with pytest.raises(ConfigError) as e:  # a bad key is reported against the file
+        load_config("synthetic/orgonly", ["model.org.kk=3"])
+    assert "model.org.kk" in str(e.value)
 
 
 @pytest.mark.parametrize("given,suggested", [

@@ -164,8 +164,8 @@ def test_save_checkpoint_keeps_previous_through_the_helper(tmp_path, monkeypatch
 
     real = _io.os.replace
 
-    def fail_publish(src, dst):  # the rotation to prev.pt goes through, the publish fails
-        if os.fspath(src).endswith(".tmp"):
+    def fail_publish(src, dst):  # prev.pt becomes a copy of last.pt; the publish fails
+        if os.fspath(dst).endswith("last.pt"):
             raise OSError("crash before publish")
         return real(src, dst)
 
@@ -173,5 +173,17 @@ def test_save_checkpoint_keeps_previous_through_the_helper(tmp_path, monkeypatch
     with pytest.raises(OSError, match="crash before publish"):
         save_checkpoint({"epoch": 3}, last)
     monkeypatch.undo()
-    assert load_checkpoint(last.with_name("prev.pt")) == {"epoch": 2}  # a valid one is left
+    assert load_checkpoint(last) == {"epoch": 2}  # last.pt was never missing
+    assert load_checkpoint(last.with_name("prev.pt")) == {"epoch": 2}
     assert leftovers(last.parent) == []
+
+    def fail_rotation(src, dst):
+        if os.fspath(dst).endswith("prev.pt"):
+            raise OSError("crash in the rotation")
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", fail_rotation)
+    with pytest.raises(OSError, match="crash in the rotation"):
+        save_checkpoint({"epoch": 4}, last)
+    monkeypatch.undo()
+    assert load_checkpoint(last) == {"epoch": 2} and leftovers(last.parent) == []

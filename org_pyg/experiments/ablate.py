@@ -437,7 +437,9 @@ def _train_cell(cfg, cell_dir: Path, quiet: bool) -> Dict[str, Any]:
     _log(f"{cell_dir.name}: {'resuming training from ' + str(ckpt) if resume else 'training'}"
          f" ({cfg.epochs} epochs)", quiet)
     t0 = time.perf_counter()
-    result = train(cfg, resume=True if resume else None)
+    # the cell's folder holds this cell's configuration (checked before), so a run
+    # that stopped before its first checkpoint is started over
+    result = train(cfg, resume=True if resume else None, overwrite=not resume)
     info = {"epochs": result["epochs"], "steps": result["steps"],
             "checkpoint": str(result["checkpoint"]), "resumed": resume,
             "seconds": time.perf_counter() - t0, "val": result.get("val")}

@@ -422,7 +422,7 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
     common = dict(common, progress=common["progress"] and not quiet)
     cfg = demo_config(name, epochs=epochs, graph_weights=graph_weights, **common)
     t0 = time.perf_counter()
-    trainer = Trainer(cfg)
+    trainer = Trainer(cfg, overwrite=True)  # each demo run replaces the last one's models
     if lines:
         trainer.on_step = _ProgressLine(name, trainer, PROGRESS_EVERY)
     result = trainer.fit()

@@ -31,18 +31,50 @@ import torch
 from ..eval.depth import dcre_report, frame_dcre
 from ..eval.prediction import errors_report, predict, write_report
 from ..train.builders import build_dataset, build_model_from_config, model_kwargs
-from ..train.checkpoint import find_checkpoint, load_checkpoint
+from ..train.checkpoint import PREV, CheckpointError, find_checkpoint, load_checkpoint
+from ..train.runs import config_for_checkpoint
 from ..train.ddp import resolve_device
 
-__all__ = ["evaluate", "load_trained_model"]
+__all__ = ["evaluate", "load_trained_model", "read_checkpoint", "run_folder"]
 
 PathLike = Union[str, os.PathLike]
 
 
-def load_trained_model(cfg, checkpoint: PathLike, device: torch.device):
-    """The configuration's model with the weights of ``checkpoint``; returns
-    ``(model, state)``."""
-    state = load_checkpoint(checkpoint)
+def run_folder(checkpoint: Path) -> Path:
+    """The run folder of a checkpoint file (the folder above ``checkpoints/``)."""
+    checkpoint = Path(checkpoint)
+    parent = checkpoint.parent
+    return parent.parent if parent.name == "checkpoints" else parent
+
+
+def read_checkpoint(cfg, checkpoint: PathLike):
+    """``(cfg, state)``: the checkpoint's contents and the configuration to use it with,
+    ``cfg`` with the checkpoint's architecture where ``cfg`` sets none
+    (:func:`~org_pyg.train.runs.config_for_checkpoint`).
+
+    Raises:
+        CheckpointError: for an unreadable file, naming ``prev.pt`` when it is there.
+        ConfigError: when ``cfg`` sets an architecture the checkpoint was not
+            trained with, naming both.
+    """
+    path = Path(checkpoint)
+    try:
+        state = load_checkpoint(path)
+    except CheckpointError as e:
+        prev = path.with_name(PREV)
+        if prev.exists() and prev != path:
+            raise CheckpointError(f"{e}; the previous checkpoint {prev} is kept: evaluate it "
+                                  f"with --checkpoint {prev}") from e
+        raise
+    return config_for_checkpoint(cfg, state, path), state
+
+
+def load_trained_model(cfg, checkpoint: PathLike, device: torch.device,
+                       state: Optional[Dict[str, Any]] = None):
+    """The configuration's model with the weights of ``checkpoint`` (or of its
+    already read ``state``); returns ``(model, state)``."""
+    if state is None:
+        cfg, state = read_checkpoint(cfg, checkpoint)
     model = build_model_from_config(cfg)
     try:
         model.load_state_dict(state["model"])
@@ -63,8 +95,13 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
         cfg: the :class:`~org_pyg.train.config.TrainConfig` it was trained with.
         checkpoint: a checkpoint file (or a run folder: its ``checkpoints/last.pt``).
         split: dataset split (default: ``cfg.dataset.test_split``).
-        out_dir: where to write (default: ``<cfg.output>/eval-<split>``).
+        out_dir: where to write (default: ``eval-<split>`` in the checkpoint's run
+            folder, beside its ``checkpoints/``).
         device: overrides ``cfg.device``.
+
+    The network is the checkpoint's: where ``cfg`` sets no architecture value
+    (``model.name``, ``model.kwargs``, ``model.org``) the checkpoint's is used, and
+    one it sets differently is an error naming both.
 
     With ``cfg.eval.dcre`` the DCRE family is added when the split has depth (see the
     module docstring).
@@ -75,7 +112,8 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
     split = split or cfg.dataset.test_split
     ckpt = find_checkpoint(checkpoint, cfg.output)
     dev = resolve_device(device or cfg.device)
-    model, state = load_trained_model(cfg, ckpt, dev)
+    cfg, state = read_checkpoint(cfg, ckpt)
+    model, _ = load_trained_model(cfg, ckpt, dev, state=state)
     dataset = build_dataset(cfg, split, train=False)
     pred = predict(model, dataset, dev, batch_size=cfg.eval.batch_size,
                    num_workers=cfg.num_workers, progress=progress,
@@ -93,7 +131,7 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
             report["errors"]["dcre"] = result["values"]
     else:
         report["dcre"] = {"skipped": "turned off (eval.dcre: false / --no-dcre)"}
-    out = Path(out_dir) if out_dir is not None else Path(cfg.output) / f"eval-{split}"
+    out = Path(out_dir) if out_dir is not None else run_folder(ckpt) / f"eval-{split}"
     extra = {"model": cfg.model.name, "dataset": cfg.dataset.name, "scene": cfg.dataset.scene,
              "split": split, "checkpoint": str(ckpt), "epoch": state.get("epoch"),
              "device": str(dev), "keep_ratio": cfg.eval.keep_ratio}

@@ -12,11 +12,11 @@ payload before unpickling it, so a truncated or corrupted file is refused with a
 
 :func:`save_checkpoint` writes a temporary ``.<name>.*.tmp`` in the same folder
 (through :func:`org_pyg._io.atomic_open`), flushes and ``fsync`` s it, reads it
-back and verifies it, then moves the existing file to ``prev.pt`` and renames the
-new one into place (``os.replace`` is atomic on POSIX), and ``fsync`` s the folder.
-At every moment at least one complete, valid checkpoint exists: a crash while
-writing leaves the old ``last.pt`` (or, between the two renames, ``prev.pt``)
-intact, plus at most a stray temporary file.
+back and verifies it, then makes ``prev.pt`` a hard link to (or a copy of) the
+existing file, which stays in place, and renames the new one onto it
+(``os.replace`` is atomic on POSIX), and ``fsync`` s the folder. So ``last.pt``
+exists at every moment: a crash while writing leaves the old ``last.pt`` intact,
+plus at most a stray temporary file.
 """
 from __future__ import annotations
 
@@ -133,8 +133,27 @@ def save_checkpoint(state: Dict[str, Any], path: PathLike, keep_previous: bool =
         if keep_previous and path.exists():
             prev = path.with_name(PREV if path.name == LAST
                                   else f"{path.stem}.prev{path.suffix}")
-            os.replace(path, prev)  # a rotation of the old file, not a write
+            _keep_as(path, prev)
     return path
+
+
+def _keep_as(path: Path, prev: Path) -> None:
+    """Makes ``prev`` a copy of ``path`` while ``path`` stays in place, so that at
+    every moment of a checkpoint write ``last.pt`` exists (the old one until the new
+    one replaces it): a hard link where the file system has them, else a copy."""
+    tmp = prev.with_name(f".{prev.name}.link.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(path, tmp)
+    except OSError:
+        import shutil
+
+        shutil.copyfile(path, tmp)
+    try:
+        os.replace(tmp, prev)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def find_checkpoint(spec: Optional[PathLike], run_dir: PathLike) -> Path:

@@ -46,6 +46,7 @@ __all__ = [
     "LossConfig", "AugmentConfig", "EvalConfig", "TrainConfig", "load_config",
     "config_from_dict", "config_to_dict", "apply_overrides", "dump_config",
     "DATASET_NAMES", "BOX_UNITS", "AMP_MODES", "AUTO", "MOVED_MODEL_KEYS",
+    "DETECTION_MODES", "EXTRA_DETECTION_MODES", "detection_modes",
 ]
 
 #: Dataset names a configuration may use.
@@ -64,6 +65,17 @@ MOVED_MODEL_KEYS: Dict[str, str] = {
 }
 #: Values of ``amp`` (mixed precision).
 AMP_MODES = ("off", "bf16", "fp16")
+#: Values of ``dataset.detections`` every dataset accepts
+#: (:data:`org_pyg.data.datasets.common.DETECTION_MODES`), and those only some accept
+#: (their classes' ``extra_detection_modes``); kept here so a configuration is checked
+#: without importing the dataset classes (a test compares the two).
+DETECTION_MODES = ("optional", "required", "none")
+EXTRA_DETECTION_MODES: Dict[str, Tuple[str, ...]] = {"rio10": ("instances",)}
+
+
+def detection_modes(dataset: str) -> Tuple[str, ...]:
+    """The values of ``dataset.detections`` dataset ``dataset`` accepts."""
+    return DETECTION_MODES + EXTRA_DETECTION_MODES.get(dataset, ())
 
 
 def _on_cuda(device: str) -> bool:
@@ -480,10 +492,29 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         (cfg.amp != "fp16" or _on_cuda(cfg.device), "amp",
          f"off or bf16 with device {cfg.device!r} (fp16 with its GradScaler runs on CUDA "
          f"only)", cfg.amp),
+        (cfg.optim.lr >= 0.0, "optim.lr", ">= 0", cfg.optim.lr),
+        (cfg.optim.backbone_lr >= 0.0, "optim.backbone_lr", ">= 0", cfg.optim.backbone_lr),
+        (cfg.optim.weight_decay >= 0.0, "optim.weight_decay", ">= 0", cfg.optim.weight_decay),
+        (cfg.optim.eps > 0.0, "optim.eps", "> 0", cfg.optim.eps),
+        (len(cfg.optim.betas) != 2 or all(0.0 <= b < 1.0 for b in cfg.optim.betas),
+         "optim.betas", "two numbers in [0, 1)", cfg.optim.betas),
+        (cfg.optim.lr_gamma > 0.0, "optim.lr_gamma", "> 0", cfg.optim.lr_gamma),
+        (all(m >= 0 for m in cfg.optim.milestones), "optim.milestones",
+         "epochs >= 0", cfg.optim.milestones),
+        (cfg.optim.grad_clip is None or cfg.optim.grad_clip > 0.0, "optim.grad_clip",
+         "null or > 0", cfg.optim.grad_clip),
+        (cfg.loss.rotation_weight >= 0.0, "loss.rotation_weight", ">= 0",
+         cfg.loss.rotation_weight),
+        (cfg.dataset.max_objects is None or cfg.dataset.max_objects >= 0,
+         "dataset.max_objects", "null or >= 0", cfg.dataset.max_objects),
     ]
     for ok, key, expected, got in checks:
         if not ok:
             raise ConfigError(f"{pre}{key}: expected {expected}, got {got!r}")
+    modes = detection_modes(cfg.dataset.name)
+    if cfg.dataset.detections not in modes:
+        raise ConfigError(f"{pre}dataset.detections: expected one of {' | '.join(modes)}, "
+                          f"got {cfg.dataset.detections!r} (dataset {cfg.dataset.name})")
     _validate_org(cfg, pre)
 
 
@@ -594,17 +625,38 @@ def apply_overrides(cfg: TrainConfig, overrides: Sequence[str], source: str = ""
     Raises:
         ConfigError: for a malformed override, an unknown key or a badly typed value.
     """
-    moved = []
+    moved, keys = [], set(set_keys(cfg))
     for text in overrides or ():
         path, raw = _parse_override(text)
         msg = moved_model_key(path)
         if msg:
             moved.append(f"--set {text}: {msg}")
         _set_path(cfg, path, raw, text)
+        keys.add(".".join(path))
+    cfg._set_keys = frozenset(keys)
     if moved and _is_builtin_model(cfg.model.name):  # a registered model may take a 'k'
         raise ConfigError(moved[0])
-    validate(cfg, source or "--set")
+    if not overrides:
+        validate(cfg, source or "--set")
+        return cfg
+    try:  # the configuration was valid before the overrides: they are the culprit
+        validate(cfg)
+    except ConfigError as e:
+        raise ConfigError(f"{_culprit(str(e), overrides)}: {e}") from None
     return cfg
+
+
+def _culprit(message: str, overrides: Sequence[str]) -> str:
+    """``--set KEY=VALUE`` of the last override that set the key ``message`` (a
+    :func:`validate` error, ``"key: expected ..."``) names, or a section above or a
+    key below it; ``--set`` with every override when none did (a value that clashes
+    with another, e.g. ``amp`` with ``device``)."""
+    key = message.split(": ", 1)[0]
+    for text in reversed(list(overrides)):
+        k = text.split("=", 1)[0].strip()
+        if k == key or key.startswith(k + ".") or k.startswith(key + "."):
+            return f"--set {text}"
+    return "--set " + " ".join(overrides)
 
 
 def load_config(path: Optional[Union[str, os.PathLike]] = None,
@@ -627,7 +679,34 @@ def load_config(path: Optional[Union[str, os.PathLike]] = None,
         except yaml.YAMLError as e:
             raise ConfigError(f"{path}: not valid YAML ({e})") from None
         cfg = config_from_dict(data or {}, str(path))
+        cfg._set_keys = frozenset(_dotted_keys(data or {}))
     return apply_overrides(cfg, overrides, str(path) if path else "")
+
+
+def _dotted_keys(data: Mapping[str, Any], prefix: str = "") -> List[str]:
+    out = []
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        out.append(name)
+        if isinstance(value, Mapping):
+            out.extend(_dotted_keys(value, name + "."))
+    return out
+
+
+def set_keys(cfg: TrainConfig) -> frozenset:
+    """The dotted keys the configuration's file and ``--set`` overrides gave
+    (``model.org.k``, ``optim``, ...), as recorded by :func:`load_config`; empty for
+    a configuration built otherwise."""
+    return getattr(cfg, "_set_keys", frozenset())
+
+
+def is_set(cfg: TrainConfig, key: str) -> bool:
+    """Whether the file or an override gave ``key`` (``model.org.k``), itself or
+    through a section above or below it (``model.org``, ``model.org.k``)."""
+    keys = set_keys(cfg)
+    parts = key.split(".")
+    return any(".".join(parts[:i]) in keys for i in range(1, len(parts) + 1)) or \
+        any(k.startswith(key + ".") for k in keys)
 
 
 # --------------------------------------------------------------------------- dumping

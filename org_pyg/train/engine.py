@@ -53,6 +53,7 @@ from . import ddp
 from .builders import (build_criterion, build_dataset, build_model_from_config,
                        build_optimizer, build_train_dataset, collate_fn)
 from .checkpoint import LAST, CheckpointError, find_checkpoint, load_checkpoint, save_checkpoint
+from .runs import architecture, check_resume, prepare_new_run
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
 
 __all__ = ["Trainer", "train", "rng_state", "set_rng_state", "seed_everything",
@@ -203,6 +204,14 @@ class Trainer:
         on_step (callable, optional): called as ``on_step(epoch, step_in_epoch)``
             after every optimiser step (``step_in_epoch`` counts from 1); raising
             :class:`KeyboardInterrupt` in it behaves like Ctrl-C.
+        overwrite (bool): without ``resume``, an output folder that already holds a
+            run (checkpoints, ``metrics.jsonl``) is an error
+            (:class:`~org_pyg.train.runs.RunExistsError`) unless ``overwrite``, which
+            deletes that run's checkpoints and log first.
+
+    On resume, a changed architecture is an error; other changed settings are
+    printed, logged with the ``resume`` event and written to
+    ``config.resume-<step>.yaml`` (``config.yaml`` keeps the run's first settings).
 
     Attributes:
         model, criterion, optimizer, schedule, dist (:class:`~org_pyg.train.ddp.DistInfo`),
@@ -210,13 +219,19 @@ class Trainer:
         steps_per_epoch, last_step (the latest step's loss and its parts, floats).
     """
 
-    def __init__(self, cfg: TrainConfig, resume=None, on_step: Optional[StepHook] = None):
+    def __init__(self, cfg: TrainConfig, resume=None, on_step: Optional[StepHook] = None,
+                 overwrite: bool = False):
         self.cfg = cfg
         self.on_step = on_step
         self.dist = ddp.init_distributed(cfg.device)
         self.device = self.dist.device
         self.run_dir = Path(cfg.output)
         self.ckpt_dir = self.run_dir / "checkpoints"
+        self.resumed = bool(resume)
+        self.changes: Dict[str, tuple] = {}  # settings a resume changes: key -> (old, new)
+        if not resume:  # every process checks; rank 0 clears with overwrite
+            prepare_new_run(self.run_dir, overwrite=overwrite and self.dist.is_main)
+            ddp.barrier()
         self.log = MetricsLog(self.run_dir, self.dist.is_main)
         self.tuples = model_kind(cfg.model.name).takes_tuples
         if cfg.batch_size % self.dist.world_size:
@@ -225,6 +240,7 @@ class Trainer:
         self.batch_size = cfg.batch_size // self.dist.world_size
 
         seed_everything(cfg.seed)  # same initialisation on every process
+        self.architecture = architecture(cfg, resolve=True)
         self.model = build_model_from_config(cfg).to(self.device)
         if cfg.model.graph_weights and not resume:
             self._start_from_graph_model(cfg.model.graph_weights)
@@ -321,6 +337,7 @@ class Trainer:
             "rng": rng_states,
             "config": config_to_dict(self.cfg),
             "model_name": self.cfg.model.name,
+            "architecture": self.architecture,  # num_classes: auto as counted
             "pose_stats": None if ps is None else {"mean": ps.mean.tolist(),
                                                    "std": ps.std.tolist()},
             "val": self.last_val,
@@ -346,6 +363,7 @@ class Trainer:
             hint = (f"; the previous checkpoint {prev} is kept: resume from it with "
                     f"--resume {prev}" if prev.exists() and prev != path else "")
             raise CheckpointError(f"cannot resume: {e}{hint}") from e
+        self.changes = check_resume(self.cfg, state, path)
         self.model.load_state_dict(state["model"])
         self.criterion.load_state_dict(state["criterion"])
         self.optimizer.load_state_dict(state["optimizer"])
@@ -363,7 +381,14 @@ class Trainer:
         if self.step_in_epoch >= self.steps_per_epoch:
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
         self.log.write("resume", self.global_step, epoch=self.epoch,
-                       step_in_epoch=self.step_in_epoch, path=str(path))
+                       step_in_epoch=self.step_in_epoch, path=str(path),
+                       changed={k: list(v) for k, v in self.changes.items()})
+        if self.changes and self.dist.is_main:  # the run's config.yaml stays as it began
+            atomic_write(self.run_dir / f"config.resume-{self.global_step}.yaml",
+                         dump_config(self.cfg))
+            listed = ", ".join(f"{k} {old!r} -> {new!r}" for k, (old, new) in self.changes.items())
+            print(f"resuming with changed settings: {listed} (recorded in "
+                  f"config.resume-{self.global_step}.yaml)", file=sys.stderr)
 
     # ---------------------------------------------------------------- steps
     def _loss(self, batch):
@@ -462,16 +487,22 @@ class Trainer:
 
         Returns:
             ``{"epochs", "steps", "train": last epoch's means, "val": last
-            validation, "checkpoint": path}``.
+            validation, "checkpoint": path}``, plus ``"finished_before": True`` when
+            a resumed run had already trained all its epochs (nothing is done).
 
         Raises:
             TrainingInterrupted: on Ctrl-C, after the checkpoint is saved.
             TrainingAborted: on a second Ctrl-C, saving nothing.
         """
         cfg = self.cfg
+        if self.resumed and self.epoch >= cfg.epochs:  # nothing left to do
+            return {"epochs": self.epoch, "steps": self.global_step, "train": {},
+                    "val": self.last_val, "checkpoint": self._last_checkpoint(),
+                    "finished_before": True}
         if self.dist.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write(self.run_dir / "config.yaml", dump_config(cfg))
+            if not (self.resumed and (self.run_dir / "config.yaml").exists()):
+                atomic_write(self.run_dir / "config.yaml", dump_config(cfg))
             self.log.write("start", self.global_step, epoch=self.epoch,
                            world_size=self.dist.world_size, device=str(self.device),
                            steps_per_epoch=self.steps_per_epoch,
@@ -519,6 +550,7 @@ class Trainer:
             self.log.close()
 
 
-def train(cfg: TrainConfig, resume=None, on_step: Optional[StepHook] = None) -> Dict[str, Any]:
+def train(cfg: TrainConfig, resume=None, on_step: Optional[StepHook] = None,
+          overwrite: bool = False) -> Dict[str, Any]:
     """Builds a :class:`Trainer` and runs :meth:`Trainer.fit`."""
-    return Trainer(cfg, resume=resume, on_step=on_step).fit()
+    return Trainer(cfg, resume=resume, on_step=on_step, overwrite=overwrite).fit()

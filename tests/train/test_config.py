@@ -176,3 +176,91 @@ def test_an_org_run_config_round_trips(tmp_path):
 def test_missing_file():
     with pytest.raises(FileNotFoundError, match="nosuch.yaml"):
         load_config("nosuch.yaml")
+
+
+# --------------------------------------------------------------------------- issue 14 §6:
+# a bad --set value is blamed on --set, numeric ranges and detections name the field
+def test_a_bad_set_value_is_attributed_to_set_not_the_file(tmp_path):
+    p = tmp_path / "run.yaml"
+    p.write_text("epochs: 3\noptim:\n  lr: 1e-3\n")
+    for override, rest in [("optim.lr=abc", "expected a number, got 'abc'"),
+                           ("optim.lr=-1", "optim.lr: expected >= 0, got -1.0")]:
+        with pytest.raises(ConfigError) as e:
+            load_config(p, [override])
+        msg = str(e.value)
+        assert msg == f"--set {override}: {rest}"
+        assert str(p) not in msg
+    # among several overrides, the one that set the key; a section set whole counts
+    with pytest.raises(ConfigError) as e:
+        load_config(p, ["epochs=2", "optim.weight_decay=-0.5", "batch_size=4"])
+    assert str(e.value).startswith("--set optim.weight_decay=-0.5: optim.weight_decay: ")
+    with pytest.raises(ConfigError) as e:
+        load_config(p, ["model.org={k: 0}"])
+    assert str(e.value) == "--set model.org={k: 0}: model.org.k: expected an int >= 1, got 0"
+    # a value the file gave is still the file's
+    p.write_text("optim:\n  lr: -1\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p, ["epochs=2"])
+    assert str(e.value) == f"{p}: optim.lr: expected >= 0, got -1.0"
+
+
+@pytest.mark.parametrize("override, message", [
+    ("optim.lr=-1", "optim.lr: expected >= 0, got -1.0"),
+    ("optim.backbone_lr=-1e-4", "optim.backbone_lr: expected >= 0, got -0.0001"),
+    ("optim.weight_decay=-1", "optim.weight_decay: expected >= 0, got -1.0"),
+    ("optim.eps=0", "optim.eps: expected > 0, got 0.0"),
+    ("optim.betas=[0.9, 1.5]", "optim.betas: expected two numbers in [0, 1), got [0.9, 1.5]"),
+    ("optim.lr_gamma=0", "optim.lr_gamma: expected > 0, got 0.0"),
+    ("optim.milestones=[10, -3]", "optim.milestones: expected epochs >= 0, got [10, -3]"),
+    ("optim.grad_clip=0", "optim.grad_clip: expected null or > 0, got 0.0"),
+    ("loss.rotation_weight=-1", "loss.rotation_weight: expected >= 0, got -1.0"),
+    ("dataset.max_objects=-1", "dataset.max_objects: expected null or >= 0, got -1"),
+    ("epochs=-1", "epochs: expected >= 0, got -1"),
+    ("batch_size=0", "batch_size: expected >= 1, got 0"),
+    ("eval.keep_ratio=1.5", "eval.keep_ratio: expected in [0, 1], got 1.5"),
+    ("augment.keep_ratio=-0.1", "augment.keep_ratio: expected in [0, 1], got -0.1"),
+    ("augment.hue=0.6", "augment.hue: expected in [0, 0.5], got 0.6"),
+    ("augment.box_jitter=-1", "augment.box_jitter: expected >= 0, got -1.0"),
+])
+def test_numeric_ranges_name_the_field(override, message):
+    with pytest.raises(ConfigError) as e:
+        load_config(None, [override])
+    assert str(e.value) == f"--set {override}: {message}"
+
+
+def test_numeric_edge_values_are_accepted():
+    cfg = load_config(None, ["optim.lr=0", "optim.backbone_lr=0", "optim.weight_decay=0",
+                             "optim.milestones=[]", "optim.grad_clip=1", "epochs=0",
+                             "dataset.max_objects=0", "eval.keep_ratio=0"])
+    assert cfg.optim.lr == 0.0 and cfg.optim.backbone_lr == 0.0 and cfg.epochs == 0
+
+
+def test_a_bad_detections_value_names_the_key_and_dataset(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        load_config(None, ["dataset.detections=sometimes"])
+    assert str(e.value) == ("--set dataset.detections=sometimes: dataset.detections: "
+                            "expected one of optional | required | none, got 'sometimes' "
+                            "(dataset 7scenes)")
+    with pytest.raises(ConfigError, match=re.escape(
+            "expected one of optional | required | none | instances, got 'masks' "
+            "(dataset rio10)")):
+        load_config(None, ["dataset.name=rio10", "dataset.detections=masks"])
+    with pytest.raises(ConfigError, match=re.escape("got 'instances' (dataset 7scenes)")):
+        load_config(None, ["dataset.detections=instances"])
+    assert load_config(None, ["dataset.name=rio10",
+                              "dataset.detections=instances"]).dataset.detections == "instances"
+    p = tmp_path / "bad.yaml"
+    p.write_text("dataset:\n  name: robotcar\n  detections: sometimes\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert str(e.value) == (f"{p}: dataset.detections: expected one of optional | required | "
+                            f"none, got 'sometimes' (dataset robotcar)")
+
+
+def test_the_config_detection_modes_are_the_datasets():
+    from org_pyg.data.datasets import DATASETS
+    from org_pyg.data.datasets.common import DETECTION_MODES
+    from org_pyg.train.config import detection_modes
+
+    for name, cls in DATASETS.items():
+        assert detection_modes(name) == DETECTION_MODES + cls.extra_detection_modes, name

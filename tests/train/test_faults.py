@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import torch
 
-from org_pyg.train.checkpoint import CheckpointError, load_checkpoint
+from org_pyg.train.checkpoint import load_checkpoint
 from org_pyg.train.config import dump_config
 from org_pyg.train.engine import Trainer, TrainingAborted, train
 from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
@@ -32,9 +32,9 @@ ENV = dict(os.environ, OMP_NUM_THREADS="1")
 TIMEOUT = 240
 
 #: Runs `org-pyg train` (argv[3:]) with os.replace patched so that the process
-#: SIGKILLs itself inside its argv[2]-th checkpoint write: "rotate" just before the
-#: old last.pt is moved to prev.pt (the new file is complete in its temporary
-#: name), "publish" between that move and the rename of the new file onto last.pt.
+#: SIGKILLs itself inside its argv[2]-th checkpoint write: "rotate" just before
+#: prev.pt becomes a copy of the old last.pt (the new file is complete in its
+#: temporary name), "publish" after that, before the new file replaces last.pt.
 KILL_IN_WRITE = r"""
 import os, signal, sys
 from pathlib import Path
@@ -225,12 +225,10 @@ def test_sigkill_at_random_moments_resumes_bit_for_bit(scene, tmp_path):
             if kind == "rotate":  # the old last.pt is still in place
                 assert load_checkpoint(ckpts / "last.pt")["global_step"] == first[0]["step"]
                 resume = ["--resume"]
-            else:  # between the renames: only prev.pt, and --resume says so
-                assert not (ckpts / "last.pt").exists()
+            else:  # prev.pt already holds the old file, which is still last.pt too
+                assert load_checkpoint(ckpts / "last.pt")["global_step"] == first[0]["step"]
                 assert load_checkpoint(ckpts / "prev.pt")["global_step"] == first[0]["step"]
-                with pytest.raises(CheckpointError, match="prev.pt"):
-                    Trainer(cfg, resume=True)
-                resume = ["--resume", str(ckpts / "prev.pt")]
+                resume = ["--resume"]
             landed.append(f"{kind}: in the write after step {first[0]['step']}")
         else:
             sig = signal.SIGKILL if kind == "kill" else signal.SIGTERM

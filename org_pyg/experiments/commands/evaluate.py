@@ -7,12 +7,14 @@ HELP = ("evaluate a checkpoint: median / mean errors per sequence and overall, p
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--config", required=True, help="YAML configuration the model was trained "
-                                                   "with")
+    p.add_argument("--config", required=True,
+                   help="YAML configuration the model was trained with (a file or a built-in "
+                        "name); architecture values it does not set come from the checkpoint")
     p.add_argument("--checkpoint", default=None,
                    help="checkpoint file or run folder (default: <output>/checkpoints/last.pt)")
     p.add_argument("--split", default=None, help="dataset split (default: dataset.test_split)")
-    p.add_argument("--out", default=None, help="output folder (default: <output>/eval-<split>)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default: eval-<split> in the checkpoint's run folder)")
     p.add_argument("--device", default=None, help="overrides the config's device")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="KEY=VALUE", help="override a config field (repeatable)")

@@ -9,11 +9,17 @@ HELP = "train a pose network from a YAML configuration (torchrun for several pro
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--config", default=None, help="YAML configuration (default: all defaults)")
+    p.add_argument("--config", default=None, help="YAML configuration, a file or a built-in "
+                                                  "name (`org-pyg configs`; default: all "
+                                                  "defaults)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set optim.lr=1e-4 (repeatable)")
     p.add_argument("--resume", nargs="?", const=True, default=None, metavar="CKPT",
                    help="continue from <output>/checkpoints/last.pt, or from CKPT")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start over in an output folder that already holds a run (its "
+                        "checkpoints and metrics are deleted); without it such a folder is "
+                        "refused")
     p.add_argument("--print-config", action="store_true",
                    help="print the resolved configuration with comments and exit")
 
@@ -23,12 +29,16 @@ def run(args) -> int:
     from org_pyg.train.config import dump_config, load_config
     from org_pyg.train.engine import TrainingAborted, TrainingInterrupted, train
 
+    if args.resume and args.overwrite:
+        print("org-pyg train: error: --resume continues a run and --overwrite starts it over; "
+              "give one of them", file=sys.stderr)
+        return 2
     cfg = load_config(args.config, args.overrides)
     if args.print_config:
         print(dump_config(cfg), end="")
         return 0
     try:
-        result = train(cfg, resume=args.resume)
+        result = train(cfg, resume=args.resume, overwrite=args.overwrite)
     except TrainingInterrupted as e:
         print(f"org-pyg train: interrupted; resume with --resume (checkpoint {e.checkpoint})",
               file=sys.stderr)
@@ -41,7 +51,12 @@ def run(args) -> int:
         return 130
     finally:
         ddp.cleanup_distributed()
-    if int(os.environ.get("RANK", "0")) == 0:
+    if int(os.environ.get("RANK", "0")) != 0:
+        return 0
+    if result.get("finished_before"):
+        print(f"nothing left to do: the run already trained its {result['epochs']} epochs "
+              f"(checkpoint {result['checkpoint']}); raise epochs to train on")
+    else:
         print(f"trained {result['epochs']} epochs, {result['steps']} steps; checkpoint "
               f"{result['checkpoint']}")
     return 0
