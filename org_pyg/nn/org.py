@@ -218,12 +218,12 @@ class ObjectRelationGraph(torch.nn.Module):
                      if torch.is_autocast_enabled(x.device.type) else x.dtype)
             return x.new_zeros(num_graphs, self.out_channels, dtype=dtype)
         h = self.node_features(x, batch)
-        if h.dtype in (torch.float16, torch.bfloat16):
-            # Pool in float32 (exact for the max): the mean sums up to thousands of
-            # nodes, and the max pool's node bookkeeping needs exact indices.
-            h = h.float()
-        pooled = torch.cat([_max_pool(h, batch, num_graphs),
-                            _mean_pool(h, batch, num_graphs)], dim=-1)
+        # The max is exact in any dtype (its node bookkeeping is in integers); the
+        # mean sums up to thousands of nodes, so bf16 / fp16 features are summed in
+        # float32.
+        low = h.dtype in (torch.float16, torch.bfloat16)
+        mean = _mean_pool(h.float() if low else h, batch, num_graphs)
+        pooled = torch.cat([_max_pool(h, batch, num_graphs).to(mean.dtype), mean], dim=-1)
         nonempty = torch.bincount(batch, minlength=num_graphs) > 0
         if bool(nonempty.all()):
             return self.head(pooled)

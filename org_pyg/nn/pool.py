@@ -61,6 +61,10 @@ def global_max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
 
 def _max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
     """:func:`global_max_pool` without the checks."""
+    if x.size(0) and bool((batch[1:] >= batch[:-1]).all()):
+        counts = torch.bincount(batch, minlength=size)
+        if size * int(counts.max()) <= 4 * x.size(0) + 4096:  # padding stays small
+            return _max_pool_dense(x, batch, size, counts)
     channels = x.size(1)
     index = batch[:, None].expand(-1, channels)
     tracked = torch.is_grad_enabled() and x.requires_grad
@@ -77,6 +81,34 @@ def _max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
         chosen.scatter_reduce_(0, index, node, "amax", include_self=False)
     empty = torch.bincount(batch, minlength=size) == 0
     return x.gather(0, chosen).masked_fill(empty[:, None], 0.0)
+
+
+def _max_pool_dense(x: Tensor, batch: Tensor, size: int, counts: Tensor) -> Tensor:
+    """:func:`_max_pool` for a sorted ``batch``, from each graph's nodes laid out in a
+    ``[size, n_max]`` block, in reverse order so that the first maximising slot is
+    the node with the largest index (the tie rule of the scatter version). It avoids
+    the ``[N, C]`` integer passes of the scatter version, the larger part of its
+    cost."""
+    n_max = int(counts.max())
+    end = torch.cumsum(counts, 0)  # one past each graph's last node
+    empty = (counts == 0)[:, None]
+    if n_max <= 64 and torch.is_grad_enabled() and x.requires_grad:
+        # The neighbour max of the relation layers on a table of each graph's nodes
+        # (padding repeats a node of the graph): one [size, C] pass per slot, where
+        # torch.max with indices over a padded block is several times slower on CPU.
+        from .fast_max import _MaxNeighbor, _apply
+        slots = torch.minimum(torch.arange(n_max, device=x.device),
+                              (counts - 1).clamp(min=0)[:, None])
+        table = (end[:, None] - 1 - slots).clamp_(min=0)  # [size, n_max] node ids
+        return _apply(_MaxNeighbor, x, table, None).masked_fill(empty, 0.0)
+    num_nodes, channels = x.shape
+    slot = end[batch] - 1 - torch.arange(num_nodes, device=x.device)  # reversed position
+    dense = x.new_full((size, n_max, channels), float("-inf"))  # [size, n_max, C]
+    dense[batch, slot] = x.detach()
+    if not (torch.is_grad_enabled() and x.requires_grad):
+        return dense.amax(dim=1).masked_fill_(empty, 0.0)
+    chosen = (end[:, None] - 1 - dense.max(dim=1).indices).clamp_(min=0)  # [size, C]
+    return x.gather(0, chosen).masked_fill(empty, 0.0)
 
 
 def global_mean_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:

@@ -1,3 +1,4 @@
+import pytest
 import torch
 import torch_geometric.nn as pyg_nn
 
@@ -54,3 +55,73 @@ def test_max_pool_gradient_in_bf16_past_256_nodes():
         rows = (batch == b).nonzero().flatten()
         hit = x.grad[rows] != 0
         assert torch.equal(x.detach()[rows][hit], ref[b][hit.nonzero()[:, 1]])
+
+
+def _max_pool_and_grad(x, batch, size):
+    x = x.detach().clone().requires_grad_()
+    out = global_max_pool(x, batch, size)
+    out.float().sum().backward()
+    return out.detach(), x.grad
+
+
+def _reference_max_pool(x, batch, size):
+    """Value and gradient by the definition: per graph and channel the largest node
+    index attaining the max."""
+    x = x.detach()
+    out = torch.zeros(size, x.size(1), dtype=x.dtype)
+    grad = torch.zeros_like(x)
+    for g in range(size):
+        nodes = (batch == g).nonzero().view(-1)
+        if nodes.numel() == 0:
+            continue
+        vals = x[nodes]
+        best = vals.max(0).values
+        out[g] = best
+        for c in range(x.size(1)):
+            hit = nodes[vals[:, c] == best[c]]
+            grad[hit.max(), c] = 1
+    return out, grad
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float64])
+@pytest.mark.parametrize("sizes", [[3, 0, 5, 1, 7], [70, 2, 0, 9]])  # n_max <= 64 and > 64
+def test_sorted_max_pool_paths_match_the_definition(dtype, sizes):
+    torch.manual_seed(0)
+    batch = torch.repeat_interleave(torch.arange(len(sizes)), torch.tensor(sizes))
+    x = (torch.randn(batch.numel(), 6) * 2).round().to(dtype)  # many ties, both signs
+    want, want_grad = _reference_max_pool(x, batch, len(sizes) + 1)  # a trailing empty graph
+    got, grad = _max_pool_and_grad(x, batch, len(sizes) + 1)
+    assert got.dtype == dtype and torch.equal(got, want)
+    assert torch.equal(grad.to(want_grad.dtype), want_grad)
+    with torch.no_grad():
+        assert torch.equal(global_max_pool(x, batch, len(sizes) + 1), want)
+
+
+def test_unsorted_max_pool_matches_the_definition():
+    torch.manual_seed(2)
+    batch = torch.tensor([2, 0, 2, 1, 0, 2, 1, 1])
+    x = torch.randn(8, 3).round()
+    want, want_grad = _reference_max_pool(x, batch, 4)
+    x = x.requires_grad_()
+    out = global_max_pool(x, batch, 4)
+    out.sum().backward()
+    assert torch.equal(out.detach(), want) and torch.equal(x.grad, want_grad)
+
+
+def test_sorted_max_pool_gradcheck():
+    torch.manual_seed(3)
+    batch = torch.tensor([0, 0, 0, 2, 2, 3])
+    x = torch.randn(6, 4, dtype=torch.float64, requires_grad=True)  # distinct values
+    assert torch.autograd.gradcheck(lambda v: global_max_pool(v, batch, 4), (x,))
+
+
+def test_sorted_max_pool_under_autocast_keeps_bf16():
+    torch.manual_seed(4)
+    batch = torch.repeat_interleave(torch.arange(4), torch.tensor([5, 0, 3, 8]))
+    x = torch.randn(16, 8).to(torch.bfloat16).requires_grad_()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = global_max_pool(x, batch, 4)
+    assert out.dtype == torch.bfloat16
+    want, want_grad = _reference_max_pool(x, batch, 4)
+    out.float().sum().backward()
+    assert torch.equal(out.detach(), want) and torch.equal(x.grad.float(), want_grad.float())
