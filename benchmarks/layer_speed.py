@@ -320,7 +320,28 @@ def format_amp_table(rows: List[AmpRow], num_graphs: int, rates: Dict[str, float
     lines += _amp_table(rows, "module", rates)
     lines += ["", "The encoder and the four relation layers only, with their kNN graphs:", ""]
     lines += _amp_table(rows, "layers", rates)
+    lines += _amp_targets(rows)
     return "\n".join(lines)
+
+
+#: The targets of the bf16 training step (issue 11): (part, baseline, ratio).
+AMP_TARGETS = (("module", "stock PyG float32", 3.0), ("module", "org_pyg float32", 1.5),
+               ("layers", "stock PyG float32", 3.0))
+
+
+def _amp_targets(rows: List[AmpRow]) -> List[str]:
+    """One line per target: the org_pyg bf16 training step's speed-up over the
+    baseline, for sizes uniform in [0, 32] when that row was run (else every row)."""
+    chosen = [r for r in rows if r.sizes == "variable" and r.n == 32] or rows
+    lines = ["", "Targets (fwd+bwd of `org_pyg bf16`):", ""]
+    names = {"module": "whole module", "layers": "encoder + relation layers"}
+    for part, base, want in AMP_TARGETS:
+        for row in chosen:
+            results = getattr(row, part)
+            got = results[base].train_ms / results["org_pyg bf16"].train_ms
+            lines.append(f"- {names[part]}, {row.sizes} N = {row.n}: {got:.2f}× faster than "
+                         f"{base} (target {want:.1f}×: {'met' if got >= want else 'not met'})")
+    return lines
 
 
 def run(sizes: List[int], num_graphs: int, reps: int) -> List[Row]:
@@ -397,6 +418,26 @@ def write_section(path: Path, body: str) -> None:
     common.write_section(path, body, "layer_speed")
 
 
+AMP_TITLE = "### Mixed precision (bf16 autocast)"
+
+
+def write_amp_subsection(path: Path, table: str, argv_text: str) -> None:
+    """Replace the mixed-precision subsection (its title to the section's end) of the
+    layer_speed section of ``path`` with ``table``, under its own command, date and
+    machine lines; the tables above it are left as they are."""
+    text = Path(path).read_text()
+    if MARK_BEGIN not in text or MARK_END not in text:
+        raise SystemExit(f"{path} has no layer_speed section; run without --amp-only first")
+    head, rest = text.split(MARK_BEGIN, 1)
+    section = rest.split(MARK_END, 1)[0]
+    above = section.split(AMP_TITLE, 1)[0].rstrip("\n")
+    title, body = table.split("\n", 1)
+    sub = (f"{title}\n\nCommand: `python benchmarks/layer_speed.py {argv_text}` (this "
+           f"subsection; the tables above are from an earlier run)  \nDate: "
+           f"{datetime.date.today().isoformat()}  \nMachine: {machine()}\n{body}")
+    write_section(path, (above.strip("\n") + "\n\n" + sub).strip("\n"))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[8, 32, 100],
@@ -408,7 +449,31 @@ def main(argv=None) -> int:
                         help="skip the mixed-precision (bf16 autocast) tables")
     parser.add_argument("--amp-sizes", type=int, nargs="+", default=None,
                         help="graph sizes N of the mixed-precision tables (default: --sizes)")
+    parser.add_argument("--amp-only", action="store_true",
+                        help="run only the mixed-precision tables; --write then replaces "
+                             "only their subsection of the layer_speed section")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads (default: torch's own choice)")
+    parser.add_argument("--note", default="",
+                        help="a paragraph appended to the mixed-precision subsection "
+                             "(with --amp-only --write): the conditions of the run")
     args = parser.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    words = list(sys.argv[1:] if argv is None else argv)
+    if "--note" in words[:-1]:  # the paragraph itself is printed below the tables
+        words[words.index("--note") + 1] = '"(the paragraph at the end)"'
+    argv_text = " ".join(words)
+    if args.amp_only:
+        rates = matmul_rates()
+        amp_sizes = args.sizes if args.amp_sizes is None else args.amp_sizes
+        table = format_amp_table(run_amp(amp_sizes, args.graphs, args.reps), args.graphs, rates)
+        if args.note:
+            table += "\n\n" + args.note
+        print(table)
+        if args.write:
+            write_amp_subsection(args.write, table, argv_text)
+        return 0
 
     peak = matmul_gflops()
     rows = run(args.sizes, args.graphs, args.reps)
@@ -420,7 +485,6 @@ def main(argv=None) -> int:
                                               args.graphs, rates)
     print(table)
     if args.write:
-        argv_text = " ".join(sys.argv[1:] if argv is None else argv)
         body = (f"## Layer speed\n\nCommand: `python benchmarks/layer_speed.py {argv_text}` "
                 f"(also `make bench`)  \nDate: {datetime.date.today().isoformat()}  \n"
                 f"Machine: {machine()}\n\n{table}")
