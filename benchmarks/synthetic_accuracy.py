@@ -1,36 +1,48 @@
-"""Accuracy on the synthetic benchmark: PoseNet, ORGPoseNet, MapNet, ORGMapNet and
-ORGOnly, several seeds each, then the ablation grid of ``org-pyg ablate`` on ORGPoseNet.
+"""Accuracy on the synthetic benchmark with the demo's training recipe: PoseNet,
+ORGPoseNet, MapNet, ORGMapNet and ORGOnly on three scenes, each evaluated on both
+test splits, then the paper's ablation grid (Table IV) on ORGPoseNet.
 
-The scene is the ``full`` synthetic preset (6 training loops, 4 test loops of 250
-frames at 320×240; the test loops have other lighting, fog, blur and noise and
-more moving people and cars). Every model starts from its
-``configs/synthetic/<model>.yaml`` (the paper's optimiser, losses and widths) and
-is scaled down to fit a 2-core CPU in the same way for all of them (see
-:func:`run_overrides`): ResNet-18 from random weights (no ImageNet offline) at a
-64 px short side, backbone lr 1e-3 (random init needs it), the head's lr divided
-by 10 halfway. Image models see the same number of frames and optimiser steps:
-PoseNet / ORGPoseNet 8 epochs of 16 frames per step, MapNet / ORGMapNet 3 epochs
-of 5 three-frame tuples (15 frames) per step; ORGOnly, which has no image branch,
-trains 40 epochs, and once more at the image models' 8 epochs (row ``orgonly-8ep``)
-so that its gain can be told apart from its longer training.
+The scene is the demo's ``small`` preset (6 training walks of 3 routes, 80 frames
+each; two test splits of 2 walks each: ``in_distribution``, held-out walks under
+the training appearance, and ``shifted``, other lighting, fog, blur, noise and more
+moving people and cars). As in ``org-pyg demo``, a seed sets both the scene and the
+training, so the three seeds are three scenes.
 
-Each run is evaluated on the appearance-shifted test split and on its own training
-split, so underfitting (both high) and failure to generalise (test high only) can
-be told apart. Seeds change initialisation, shuffling and augmentation, never the
-scene. The table shows the mean over seeds ± their standard deviation; the
-constant training-mean pose is the floor every model must beat.
+Every model trains with the demo's recipe, imported from :mod:`org_pyg.demo` so the
+two cannot drift: :data:`~org_pyg.demo.RECIPE` for every model,
+:data:`~org_pyg.demo.GRAPH_RECIPE` for the graph models, and
+:data:`~org_pyg.demo.FUSION_RECIPE` (image dropout 0.25, warm start from the trained
+ORGOnly with ``model.graph_weights``) for ORGPoseNet and ORGMapNet alike.
+ResNet-18 from random weights at a 64 px short side, backbone lr 1e-3, batch 16
+frames, the demo's epochs (PoseNet / ORGPoseNet 30, ORGOnly 60). MapNet and
+ORGMapNet see as many frames: 10 epochs of 5 three-frame tuples (15 frames) per
+step, an epoch holding about one tuple per training frame.
 
-The ablation grid is ``org-pyg ablate`` of the ORGPoseNet configuration above,
-seed 0, with its cells trained in parallel processes.
+Each run is evaluated on ``in_distribution``, ``shifted`` and its own training
+split (underfitting: all high; failure to generalise: test splits high only). Two
+baselines per scene: the constant pose (the mean training pose) and the pose of the
+nearest training image (L2 distance of standardised 32×24 grey thumbnails).
 
-Every run and cell is resumable: a finished one (``result.json`` with the same
-configuration) is skipped, an interrupted one resumes from its checkpoint.
+The ablation grid is :func:`org_pyg.eval.ablate.default_grid` of the seed-0
+ORGPoseNet configuration. A cell that changes the graph (layers, k, aggregation,
+update mode, class encoding, box units) trains its own ORGOnly with that change and
+then its ORGPoseNet from it, as the recipe does; the base cell is the main table's
+seed-0 ORGPoseNet, the "0 layers" cell its seed-0 PoseNet, and the keep-ratio cells
+evaluate the base checkpoint with ``eval.keep_ratio``. Every cell is evaluated on
+both test splits, beside the direction Table IV of the paper reports.
+
+Runs are scheduled two at a time (``--jobs``) in the order of importance: the main
+table's seeds first, then the ablation cells. Every run is resumable: a finished
+one (``result.json`` with the same configuration) is skipped, an interrupted one
+resumes from its checkpoint. With ``--write`` the Markdown section is rewritten
+after every finished run, so an interrupted benchmark leaves the table of what is
+done.
 
 Usage::
 
-    python benchmarks/synthetic_accuracy.py                  # full preset, 3 seeds, ablation
     python benchmarks/synthetic_accuracy.py --write docs/benchmarks.md
-    python benchmarks/synthetic_accuracy.py --quick          # tiny preset, 1 epoch, 1 seed
+    python benchmarks/synthetic_accuracy.py --no-ablation        # main table only
+    python benchmarks/synthetic_accuracy.py --quick              # tiny preset, 1 epoch, 1 seed
 """
 from __future__ import annotations
 
@@ -40,7 +52,7 @@ import multiprocessing as mp
 import statistics
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+import traceback
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
@@ -51,40 +63,64 @@ if str(ROOT / "benchmarks") not in sys.path:
 from common import header, mean_std, write_section  # noqa: E402  (benchmarks/common.py)
 
 NAME = "synthetic_accuracy"
-EMBEDDING = ("model.kwargs.org_kwargs.class_encoding=embedding",
-             "model.kwargs.org_kwargs.num_classes=auto")
-#: Table rows, in order: name → (model, epochs, extra overrides). Epochs and the
-#: batch size (frames; tuples for the MapNets) give the four image models equal
-#: frames seen and optimiser steps; ``orgonly-8ep`` is ORGOnly at the image models'
-#: step count; ``orgposenet-emb`` / ``orgmapnet-emb`` use a learned class embedding
-#: (the largest single effect of the ablation grid) instead of the scalar class id.
-ROWS = {"posenet": ("posenet", 8, ()), "orgposenet": ("orgposenet", 8, ()),
-        "mapnet": ("mapnet", 3, ()), "orgmapnet": ("orgmapnet", 3, ()),
-        "orgonly": ("orgonly", 40, ()), "orgonly-8ep": ("orgonly", 8, ()),
-        "orgposenet-emb": ("orgposenet", 8, EMBEDDING),
-        "orgmapnet-emb": ("orgmapnet", 3, EMBEDDING)}
-BATCH = {"posenet": 16, "orgposenet": 16, "mapnet": 5, "orgmapnet": 5, "orgonly": 16}
-IMAGE_MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet")
-#: Columns: title, summary key, decimals.
-COLUMNS = (("median t (m)", "median_translation", 3), ("median r (°)", "median_rotation", 1),
-           ("mean t (m)", "mean_translation", 3), ("mean r (°)", "mean_rotation", 1))
+#: Table rows, in order.
+MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet", "orgonly")
+#: The demo model each MapNet takes its recipe and epochs from.
+DEMO_TWIN = {"mapnet": "posenet", "orgmapnet": "orgposenet"}
+#: Models started from the trained ORGOnly (``model.graph_weights``).
+WARM_STARTED = ("orgposenet", "orgmapnet")
+#: Frames per MapNet tuple (the config default, ``tuples.steps``).
+TUPLE_STEPS = 3
+#: Frames per optimiser step of the single-frame models (the demo's batch).
+BATCH = 16
+#: Splits evaluated, in table order (the training split is the underfitting check).
+SPLITS = ("in_distribution", "shifted")
+#: Baseline rows.
+CONSTANT = "constant pose (train mean)"
+NEAREST = "nearest training image"
+#: Thumbnail of the nearest-image baseline (width, height).
+THUMB = (32, 24)
+#: What Table IV of the paper reports for each cell against its base (4 layers,
+#: k = 5, max, dynamic, all detections): the error is higher.
+PAPER = {"layers0": "higher", "layers1": "higher", "layers2": "higher", "layers3": "higher",
+         "k3": "higher", "aggr_sum": "higher", "static": "higher",
+         "keep0.2": "higher", "keep0.6": "higher", "keep0.8": "higher"}
 
 
-def config_path(model: str) -> Path:
-    return ROOT / "configs" / "synthetic" / f"{model}.yaml"
+# --------------------------------------------------------------------------- configs
+def epochs_of(model: str, epochs: Optional[int] = None) -> int:
+    """The demo's epochs; the MapNets a third of their twin's (3 frames a tuple)."""
+    from org_pyg.demo import EPOCHS
+
+    if model in DEMO_TWIN:
+        return max(1, (epochs or EPOCHS[DEMO_TWIN[model]]) // TUPLE_STEPS)
+    return epochs or EPOCHS[model]
+
+
+def batch_of(model: str) -> int:
+    return max(1, BATCH // TUPLE_STEPS) if model in DEMO_TWIN else BATCH
 
 
 def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size: int,
-                  backbone: str, data_root: str = "") -> List[str]:
-    """The ``--set`` overrides of one run (on top of ``configs/synthetic/<model>.yaml``)."""
-    sets = [f"dataset.scene={preset}", f"dataset.root={data_root}", "dataset.kwargs.seed=0",
-            f"dataset.image_size={image_size}", f"epochs={epochs}",
-            f"batch_size={BATCH[model]}", f"seed={seed}",
-            f"optim.milestones=[{max(1, epochs // 2)}]", "val_every=0",
-            f"checkpoint_every={max(1, epochs // 4)}", "progress=false", "log_every=50",
-            "eval.batch_size=32", "eval.plot=false", "device=cpu"]
-    if model in IMAGE_MODELS:
-        sets += [f"model.kwargs.backbone={backbone}", "optim.backbone_lr=1e-3"]
+                  backbone: str, out: str, data_root: str = "",
+                  graph_weights: Optional[str] = None) -> List[str]:
+    """The ``--set`` overrides of one run: those of
+    :func:`org_pyg.demo.demo_config` (whose config they reproduce for the demo's
+    models) with the demo's recipe, plus checkpoints for resuming and no DCRE."""
+    from org_pyg.demo import model_overrides, recipe_overrides
+
+    sets = ["dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
+            f"dataset.kwargs.seed={seed}", f"dataset.image_size={image_size}",
+            "dataset.test_split=shifted", "dataset.val_split=in_distribution",
+            f"epochs={epochs}", f"batch_size={batch_of(model)}", f"seed={seed}",
+            f"optim.milestones=[{max(1, epochs // 2)}]", "optim.backbone_lr=1e-3",
+            f"output={out}", "val_every=0", f"checkpoint_every={max(1, epochs // 4)}",
+            "progress=false", "log_every=50", "eval.batch_size=32", "eval.plot=false",
+            "eval.dcre=false", "device=cpu"]
+    sets += model_overrides(model, backbone, None)
+    sets += recipe_overrides(DEMO_TWIN.get(model, model))
+    if graph_weights and model in WARM_STARTED:
+        sets.append(f"model.graph_weights={graph_weights}")
     return sets
 
 
@@ -99,10 +135,18 @@ def _same_config(path: Path, config: dict) -> bool:
     return done is not None and fingerprint(done) == fingerprint(config)
 
 
-def train_and_evaluate(row: str, model: str, seed: int, sets: Sequence[str], out: str,
-                       threads: int) -> dict:
-    """Trains one run (resuming it when interrupted) and evaluates it on the test and
-    training splits; returns (and writes to ``out/result.json``) its summary."""
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=float) + "\n")
+    tmp.replace(path)
+
+
+# --------------------------------------------------------------------------- one run
+def run_task(task: dict) -> dict:
+    """Trains one run (resuming it when interrupted), or for an eval-only task
+    takes the checkpoint of ``task["checkpoint_of"]``, and evaluates it on both test
+    splits and (trained runs) the training split; returns (and writes to
+    ``<dir>/result.json``) its summary."""
     import torch
 
     from org_pyg.eval.evaluate import evaluate
@@ -110,104 +154,257 @@ def train_and_evaluate(row: str, model: str, seed: int, sets: Sequence[str], out
     from org_pyg.train.config import config_to_dict, load_config
     from org_pyg.train.engine import train
 
-    torch.set_num_threads(threads)
-    run_dir = Path(out)
-    cfg = load_config(config_path(model), list(sets) + [f"output={run_dir}"])
+    torch.set_num_threads(task["threads"])
+    run_dir = Path(task["dir"])
+    cfg = load_config(None, list(task["sets"]))
     config = config_to_dict(cfg)
     result_path = run_dir / "result.json"
     if _same_config(result_path, config):
         return json.loads(result_path.read_text())
-    ckpt = run_dir / "checkpoints" / LAST
+    run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    trained = train(cfg, resume=True if ckpt.is_file() else None)
+    if task.get("checkpoint_of"):
+        ckpt = Path(task["checkpoint_of"]) / "checkpoints" / LAST
+        trained = {"epochs": None, "steps": None}
+        splits = SPLITS
+    else:
+        ckpt = run_dir / "checkpoints" / LAST
+        trained = train(cfg, resume=True if ckpt.is_file() else None)
+        splits = SPLITS + (cfg.dataset.train_split,)
     train_s = time.perf_counter() - t0
-    test = evaluate(cfg, ckpt, split=cfg.dataset.test_split, progress=False,
-                    out_dir=run_dir / "eval-test")
-    cfg.eval.dcre = False
-    own = evaluate(cfg, ckpt, split=cfg.dataset.train_split, progress=False,
-                   out_dir=run_dir / "eval-train")
-    result = {"row": row, "model": model, "seed": seed, "config": config,
-              "epochs": trained["epochs"],
-              "steps": trained["steps"], "train_seconds": train_s,
-              "test": test["overall"], "train": own["overall"],
-              "test_frames": test["frames"], "train_frames": own["frames"],
-              "dcre": (test.get("dcre") or {}).get("overall"),
-              "ms_per_frame": test["ms_per_frame"]}
-    tmp = result_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=float) + "\n")
-    tmp.replace(result_path)
-    print(f"[accuracy] {row} seed {seed}: {trained['epochs']} epochs in {train_s:.0f} s; "
-          f"test median {test['overall']['median_translation']:.3f} m / "
-          f"{test['overall']['median_rotation']:.1f}°, train median "
-          f"{own['overall']['median_translation']:.3f} m", flush=True)
+    metrics = {s: evaluate(cfg, ckpt, split=s, progress=False, out_dir=run_dir / f"eval-{s}")
+               for s in splits}
+    result = {"name": task["name"], "model": cfg.model.name, "seed": cfg.seed,
+              "config": config, "epochs": trained["epochs"], "steps": trained["steps"],
+              "train_seconds": train_s if not task.get("checkpoint_of") else 0.0,
+              "eval_seconds": time.perf_counter() - t0 - train_s,
+              "splits": {s: m["overall"] for s, m in metrics.items()},
+              "frames": {s: m["frames"] for s, m in metrics.items()},
+              "ms_per_frame": metrics[SPLITS[0]]["ms_per_frame"]}
+    _write_json(result_path, result)
+    print(f"[accuracy] {task['name']}: {trained['epochs']} epochs in {train_s:.0f} s; median "
+          + ", ".join(f"{s} {result['splits'][s]['median_translation']:.3f} m / "
+                      f"{result['splits'][s]['median_rotation']:.1f}°" for s in splits),
+          flush=True)
     return result
 
 
-def constant_row(model: str, sets: Sequence[str]) -> dict:
-    """Errors of the constant training-mean pose on the test and training splits."""
-    from org_pyg.eval.metrics import constant_pose_errors, summarize
+def run_all(tasks: List[dict], jobs: int, on_done=None) -> Dict[str, dict]:
+    """Runs ``tasks`` (in list order, each once the tasks in its ``after`` are
+    done), ``jobs`` at a time in spawned processes. A failed task is reported and
+    its dependants are skipped; the others go on. Returns name → result."""
+    results: Dict[str, dict] = {}
+    failed: Dict[str, str] = {}
+    pending = list(tasks)
+
+    def ready(t):
+        return all(a in results for a in t.get("after", ()))
+
+    def blocked(t):
+        return any(a in failed for a in t.get("after", ()))
+
+    def finish(name, result=None, error=None):
+        if error is None:
+            results[name] = result
+        else:
+            failed[name] = error
+            print(f"[accuracy] {name} FAILED: {error}", file=sys.stderr, flush=True)
+        if on_done is not None:
+            on_done(results, failed)
+
+    if jobs <= 1:
+        for t in pending:
+            if blocked(t):
+                finish(t["name"], error="skipped: a run it starts from failed")
+                continue
+            try:
+                finish(t["name"], run_task(t))
+            except Exception:  # noqa: BLE001  (reported, the others go on)
+                finish(t["name"], error=traceback.format_exc(limit=3))
+        return results
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        running = {}
+        while pending or running:
+            for t in list(pending):
+                if blocked(t):
+                    pending.remove(t)
+                    finish(t["name"], error="skipped: a run it starts from failed")
+                elif len(running) < jobs and ready(t):
+                    running[pool.submit(run_task, t)] = t["name"]
+                    pending.remove(t)
+            if not running:
+                break
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                name = running.pop(fut)
+                try:
+                    finish(name, fut.result())
+                except Exception:  # noqa: BLE001
+                    finish(name, error="".join(traceback.format_exception_only(
+                        type(fut.exception()), fut.exception())).strip())
+    return results
+
+
+# --------------------------------------------------------------------------- baselines
+def baselines(cfg) -> Dict[str, Dict[str, dict]]:
+    """The constant pose and the nearest training image of one scene:
+    ``{row: {split: summary}}``."""
+    import cv2
+    import numpy as np
+
+    from org_pyg.eval.metrics import constant_pose_errors, pose_errors, summarize
     from org_pyg.train.builders import build_dataset
-    from org_pyg.train.config import load_config
 
-    cfg = load_config(config_path(model), list(sets))
-    train_poses = build_dataset(cfg, cfg.dataset.train_split).poses
-    test_poses = build_dataset(cfg, cfg.dataset.test_split).poses
-    return {split: summarize(constant_pose_errors(train_poses, poses))
-            for split, poses in (("test", test_poses), ("train", train_poses))}
+    def thumbs(ds):
+        out = []
+        for i in range(len(ds)):
+            grey = cv2.cvtColor(ds.read_image(i), cv2.COLOR_RGB2GRAY)
+            x = cv2.resize(grey, THUMB, interpolation=cv2.INTER_AREA).astype(np.float64).ravel()
+            out.append((x - x.mean()) / (x.std() + 1e-6))
+        return np.stack(out)
+
+    train = build_dataset(cfg, cfg.dataset.train_split, train=False)
+    train_thumbs = thumbs(train)
+    rows: Dict[str, Dict[str, dict]] = {CONSTANT: {}, NEAREST: {}}
+    for split in SPLITS:
+        ds = build_dataset(cfg, split, train=False)
+        rows[CONSTANT][split] = summarize(constant_pose_errors(train.poses, ds.poses))
+        d = ((thumbs(ds)[:, None, :] - train_thumbs[None, :, :]) ** 2).sum(-1)
+        nearest = train.poses[d.argmin(1)]
+        rows[NEAREST][split] = summarize(pose_errors(nearest, ds.poses))
+    return rows
 
 
-def format_table(results: Dict[str, List[dict]], constant: dict) -> str:
-    """One row per model: test errors (mean ± std over seeds), the training split's
-    median errors and the training time."""
-    head = ("| model | seeds | " + " | ".join(c[0] for c in COLUMNS)
-            + " | train-split median t (m) / r (°) | train (s) |")
-    lines = [head, "|---|---:|" + "---:|" * len(COLUMNS) + "---:|---:|"]
+# --------------------------------------------------------------------------- tables
+def _split_cells(runs: Sequence[dict], split: str) -> List[str]:
+    return [mean_std([r["splits"][split]["median_translation"] for r in runs], 3),
+            mean_std([r["splits"][split]["median_rotation"] for r in runs], 1)]
+
+
+def format_table(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) -> str:
+    """One row per model and baseline: both test splits' medians (mean ± std over
+    the seeds), the training split's median translation and the training time."""
+    head = ("| model | seeds | " + " | ".join(f"{s} median t (m) | {s} median r (°)"
+                                            for s in SPLITS)
+            + " | train-split median t (m) | train (s) |")
+    lines = [head, "|---|---:|" + "---:|" * (2 * len(SPLITS)) + "---:|---:|"]
     for model, runs in results.items():
-        cells = [mean_std([r["test"][key] for r in runs], d) for _, key, d in COLUMNS]
-        own = (f"{mean_std([r['train']['median_translation'] for r in runs], 3)} / "
-               f"{mean_std([r['train']['median_rotation'] for r in runs], 1)}")
+        if not runs:
+            lines.append(f"| {model} | 0 |" + " not run |" * (2 * len(SPLITS) + 2))
+            continue
+        cells = [c for s in SPLITS for c in _split_cells(runs, s)]
+        own = mean_std([r["splits"]["train"]["median_translation"] for r in runs], 3)
         secs = statistics.mean(r["train_seconds"] for r in runs)
         lines.append(f"| {model} | {len(runs)} | " + " | ".join(cells)
                      + f" | {own} | {secs:.0f} |")
-    cells = [f"{constant['test'][key]:.{d}f}" for _, key, d in COLUMNS]
-    lines.append("| constant (train mean) | – | " + " | ".join(cells)
-                 + f" | {constant['train']['median_translation']:.3f} / "
-                   f"{constant['train']['median_rotation']:.1f} | 0 |")
+    for row, per_seed in base.items():
+        cells = [c for s in SPLITS for c in _split_cells(per_seed, s)]
+        lines.append(f"| {row} | {len(per_seed)} | " + " | ".join(cells) + " | – | 0 |")
     return "\n".join(lines)
 
 
-def format_seeds(results: Dict[str, List[dict]]) -> str:
-    """Every run: test median translation / rotation per seed."""
-    seeds = sorted({r["seed"] for runs in results.values() for r in runs})
-    lines = ["| model | " + " | ".join(f"seed {s}" for s in seeds) + " |",
-             "|---|" + "---:|" * len(seeds)]
-    for model, runs in results.items():
+def format_seeds(results: Dict[str, List[dict]], base: Dict[str, List[dict]],
+                 seeds: Sequence[int]) -> str:
+    """Every run and baseline: median translation per split and seed."""
+    lines = ["| model | " + " | ".join(f"seed {s} {sp} t (m)" for s in seeds for sp in SPLITS)
+             + " |", "|---|" + "---:|" * (len(seeds) * len(SPLITS))]
+    for model, runs in list(results.items()) + list(base.items()):
         by_seed = {r["seed"]: r for r in runs}
-        cells = [f"{by_seed[s]['test']['median_translation']:.3f} m / "
-                 f"{by_seed[s]['test']['median_rotation']:.1f}°" if s in by_seed else "–"
-                 for s in seeds]
+        cells = [f"{by_seed[s]['splits'][sp]['median_translation']:.3f}" if s in by_seed
+                 else "–" for s in seeds for sp in SPLITS]
         lines.append(f"| {model} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def ablation_table(path: Path) -> str:
-    """The table of ``ablation.md`` without its title (the rows and the cell list)."""
-    text = Path(path).read_text()
-    text = text.split("\n", 1)[1] if text.startswith("# ") else text
-    text = text.replace(f"{ROOT}/", "")  # the base config relative to the repository
-    return text.replace("\n## Cells\n", "\nCells:\n").strip()
+def check_lines(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) -> List[str]:
+    """Counts over the seeds: which models beat the constant pose and the nearest
+    image on each split (both medians lower), and where ORGPoseNet / ORGMapNet beat
+    their image-only twin on median translation."""
+    out = []
+    const = {r["seed"]: r for r in base.get(CONSTANT, [])}
+    near = {r["seed"]: r for r in base.get(NEAREST, [])}
+    keys = ("median_translation", "median_rotation")
+
+    def below(run, ref, split):
+        return all(run["splits"][split][k] < ref["splits"][split][k] for k in keys)
+
+    for model, runs in results.items():
+        for split in SPLITS:
+            paired = [r for r in runs if r["seed"] in const]
+            if paired:
+                n_c = sum(below(r, const[r["seed"]], split) for r in paired)
+                n_n = sum(below(r, near[r["seed"]], split) for r in paired if r["seed"] in near)
+                out.append(f"{model} on {split}: both medians below the constant pose's on "
+                           f"{n_c} of {len(paired)} seed(s), below the nearest image's on "
+                           f"{n_n} of {len(paired)}")
+    for graph, image in (("orgposenet", "posenet"), ("orgmapnet", "mapnet")):
+        g = {r["seed"]: r for r in results.get(graph, [])}
+        i = {r["seed"]: r for r in results.get(image, [])}
+        common = sorted(set(g) & set(i))
+        for split in SPLITS:
+            if common:
+                ratios = [g[s]["splits"][split]["median_translation"]
+                          / i[s]["splits"][split]["median_translation"] for s in common]
+                out.append(f"{graph} / {image} median translation on {split}: "
+                           + ", ".join(f"{x:.2f}" for x in ratios)
+                           + f" (seeds {', '.join(map(str, common))}; below 1 on "
+                           f"{sum(x < 1 for x in ratios)} of {len(ratios)})")
+    return out
 
 
+def ablation_table(cells, results: Dict[str, dict], tasks: Dict[str, str]) -> str:
+    """One row per cell: both test splits' medians and the change of the median
+    translation against the base, beside the direction Table IV reports."""
+    base = results.get("base")
+    head = ("| group | configuration | cell | " + " | ".join(
+        f"{s} median t (m) / r (°)" for s in SPLITS)
+            + " | Δ t vs base (" + " / ".join(SPLITS) + ") | paper (Table IV): error | "
+              "ours: error | agrees |")
+    lines = [head, "|---|---|---|" + "---|" * len(SPLITS) + "---|---|---|---|"]
+    previous = None
+    for c in cells:
+        group = c.group if c.group != previous else ""
+        previous = c.group
+        r = results.get(c.name)
+        paper = PAPER.get(c.name, "not ablated")
+        if r is None:
+            lines.append(f"| {group} | {c.label} | `{c.name}` |" + " not run |" * len(SPLITS)
+                         + f" – | {paper} | – | – |")
+            continue
+        vals = [f"{r['splits'][s]['median_translation']:.3f} / "
+                f"{r['splits'][s]['median_rotation']:.1f}" for s in SPLITS]
+        if c.name == "base" or base is None:
+            delta, ours, agree = "–", "–", "–"
+        else:
+            d = [r["splits"][s]["median_translation"] / base["splits"][s]["median_translation"]
+                 - 1 for s in SPLITS]
+            delta = " / ".join(f"{100 * x:+.0f} %" for x in d)
+            dirs = ["higher" if x > 0 else "lower" for x in d]
+            ours = " / ".join(dirs)
+            agree = "–" if paper not in ("higher", "lower") else " / ".join(
+                "yes" if x == paper else "no" for x in dirs)
+        lines.append(f"| {group} | {c.label} | `{c.name}` | " + " | ".join(vals)
+                     + f" | {delta} | {paper} | {ours} | {agree} |")
+    lines += ["", "Cells (each on top of the seed-0 ORGPoseNet of the main table):", ""]
+    for c in cells:
+        sets = ", ".join(f"`{o}`" for o in c.overrides) or "no overrides"
+        lines.append(f"- `{c.name}` ({tasks.get(c.name, '')}): {sets}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- main
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="full", choices=("tiny", "small", "full"))
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated training seeds")
-    p.add_argument("--models", default=",".join(ROWS),
-                   help="comma-separated table rows (default: all of " + ", ".join(ROWS) + ")")
+    p.add_argument("--preset", default="small", choices=("tiny", "small", "full"))
+    p.add_argument("--seeds", default="0,1,2", help="comma-separated scene and training seeds")
+    p.add_argument("--models", default=",".join(MODELS),
+                   help="comma-separated models (default: all of " + ", ".join(MODELS) + ")")
     p.add_argument("--epochs", type=int, default=None,
-                   help="epochs of every row (default: " + ", ".join(
-                       f"{r} {e}" for r, (_, e, _) in ROWS.items()) + ")")
+                   help="epochs of the single-frame models, a third of them for the "
+                        "MapNets (default: the demo's, posenet / orgposenet 30, orgonly 60)")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--backbone", default="resnet18", choices=("resnet18", "resnet34"))
     p.add_argument("--jobs", type=int, default=2, help="runs at a time, one process each")
@@ -215,87 +412,176 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--out", default="runs/bench/synthetic_accuracy")
     p.add_argument("--data-root", default="", help="scene folder (default: the cache)")
     p.add_argument("--no-ablation", action="store_true", help="skip the ablation grid")
-    p.add_argument("--cells", default=None, help="ablation cells to run (default: all)")
+    p.add_argument("--cells", default=None,
+                   help="ablation cells to run (default: all; the base cell always)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: tiny preset, 1 epoch, 1 seed, 32 px, two ablation cells")
     p.add_argument("--write", default=None, metavar="FILE",
-                   help="write the section into this Markdown file")
+                   help="write the section into this Markdown file (after every run)")
     args = p.parse_args(argv)
     if args.quick:
         args.preset, args.seeds, args.epochs, args.image_size = "tiny", "0", 1, 32
         args.cells = args.cells or "k3,keep0.6"
     import org_pyg  # noqa: F401
-    from org_pyg.eval.ablate import run_ablation
+    from org_pyg.eval.ablate import default_grid, select_cells
     from org_pyg.train.builders import ensure_synthetic
     from org_pyg.train.config import load_config
 
     models = [m.strip() for m in args.models.split(",") if m.strip()]
-    unknown = sorted(set(models) - set(ROWS))
+    unknown = sorted(set(models) - set(MODELS))
     if unknown or not models:
-        p.error(f"--models: unknown {unknown}; choose from {list(ROWS)}")
+        p.error(f"--models: unknown {unknown}; choose from {list(MODELS)}")
+    if any(m in WARM_STARTED for m in models) and "orgonly" not in models:
+        models.append("orgonly")  # the warm start needs it
+    models = [m for m in MODELS if m in models]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     out = Path(args.out)
     t_start = time.perf_counter()
 
-    def sets_of(row: str, seed: int) -> List[str]:
-        model, epochs, extra = ROWS[row]
+    def run_dir(name: str) -> str:
+        return str(out / "runs" / name)
+
+    def sets_of(model: str, seed: int, out_dir: str, extra: Sequence[str] = (),
+                graph_weights: Optional[str] = None) -> List[str]:
         return run_overrides(model, preset=args.preset, seed=seed,
-                             epochs=args.epochs or epochs, image_size=args.image_size,
-                             backbone=args.backbone, data_root=args.data_root) + list(extra)
+                             epochs=epochs_of(model, args.epochs), image_size=args.image_size,
+                             backbone=args.backbone, out=out_dir, data_root=args.data_root,
+                             graph_weights=graph_weights) + list(extra)
 
-    first = load_config(config_path(ROWS[models[0]][0]), sets_of(models[0], seeds[0]))
-    scene_root, _ = ensure_synthetic(first.dataset, progress=False)
-    print(f"[accuracy] scene {scene_root}", flush=True)
+    def task(name, model, seed, out_dir, extra=(), after=(), graph_weights=None, **kw):
+        return {"name": name, "dir": out_dir, "threads": args.threads,
+                "sets": sets_of(model, seed, out_dir, extra, graph_weights),
+                "after": list(after), "model": model, "seed": seed, **kw}
 
-    tasks = [(row, ROWS[row][0], s, sets_of(row, s), str(out / "runs" / f"{row}-seed{s}"),
-              args.threads) for s in seeds for row in models]
-    if args.jobs > 1:
-        with ProcessPoolExecutor(max_workers=args.jobs,
-                                 mp_context=mp.get_context("spawn")) as pool:
-            finished = list(pool.map(train_and_evaluate, *zip(*tasks)))
-    else:
-        finished = [train_and_evaluate(*t) for t in tasks]
-    results: Dict[str, List[dict]] = {m: [] for m in models}
-    for r in finished:
-        results[r.get("row", r["model"])].append(r)
-    constant = constant_row(ROWS[models[0]][0], sets_of(models[0], seeds[0]))
-    frames = finished[0]
+    # the main table: seed by seed, ORGOnly first (the warm starts wait for it)
+    tasks: List[dict] = []
+    for s in seeds:
+        only = f"orgonly-seed{s}"
+        for m in sorted(models, key=lambda m: 0 if m == "orgonly" else 1):
+            warm = m in WARM_STARTED
+            tasks.append(task(f"{m}-seed{s}", m, s, run_dir(f"{m}-seed{s}"),
+                              after=[only] if warm else [],
+                              graph_weights=run_dir(only) if warm else None))
+    main_names = {t["name"] for t in tasks}
 
-    ablation = None
+    # the ablation grid on the seed-0 ORGPoseNet
+    s0 = seeds[0]
+    cells, cell_task, cell_kind = [], {}, {}
     if not args.no_ablation:
-        cells = [c.strip() for c in args.cells.split(",")] if args.cells else None
-        abl = run_ablation(config_path("orgposenet"), out / "ablation",
-                           sets_of("orgposenet", seeds[0]), cells, quiet=False,
-                           jobs=args.jobs, threads=args.threads)
-        ablation = ablation_table(abl["table"])
-        cell_seconds = sum(c["seconds"]["train"] + c["seconds"]["eval"] for c in abl["cells"])
-    else:
-        cell_seconds = 0.0
-    wall = time.perf_counter() - t_start
-    cpu_minutes = (sum(r["train_seconds"] for r in finished) + cell_seconds) / 60
+        base_cfg = load_config(None, sets_of("orgposenet", s0, run_dir(f"orgposenet-seed{s0}"),
+                                             graph_weights=run_dir(f"orgonly-seed{s0}")))
+        chosen = [c.strip() for c in args.cells.split(",") if c.strip()] if args.cells else None
+        cells = select_cells(default_grid(base_cfg), chosen)
+        base_run = f"orgposenet-seed{s0}"
+        if base_run not in main_names:
+            p.error("the ablation grid starts from the main table's orgposenet: "
+                    "include orgposenet in --models or pass --no-ablation")
+        graph_cells = []
+        for c in cells:
+            if c.name == "base":
+                cell_task[c.name], cell_kind[c.name] = base_run, f"the main table's {base_run}"
+            elif c.name == "layers0":
+                if f"posenet-seed{s0}" not in main_names:
+                    continue
+                cell_task[c.name] = f"posenet-seed{s0}"
+                cell_kind[c.name] = f"the main table's posenet-seed{s0}"
+            elif c.test_only:
+                name = f"ablation-{c.name}"
+                tasks.append(task(name, "orgposenet", s0, str(out / "ablation" / c.name),
+                                  extra=c.overrides, after=[base_run],
+                                  graph_weights=run_dir(f"orgonly-seed{s0}"),
+                                  checkpoint_of=run_dir(base_run)))
+                cell_task[c.name] = name
+                cell_kind[c.name] = f"test time only: evaluates {base_run}"
+            else:
+                graph_cells.append(c)
+        # ORGOnly of every graph cell first, then their ORGPoseNets
+        for c in graph_cells:
+            tasks.append(task(f"ablation-{c.name}-orgonly", "orgonly", s0,
+                              str(out / "ablation" / c.name / "orgonly"), extra=c.overrides))
+        for c in graph_cells:
+            only_dir = str(out / "ablation" / c.name / "orgonly")
+            tasks.append(task(f"ablation-{c.name}", "orgposenet", s0,
+                              str(out / "ablation" / c.name / "orgposenet"), extra=c.overrides,
+                              after=[f"ablation-{c.name}-orgonly"], graph_weights=only_dir))
+            cell_task[c.name] = f"ablation-{c.name}"
+            cell_kind[c.name] = "trains its own ORGOnly, then ORGPoseNet from it"
+
+    # the scenes and the baselines (cheap; in this process)
+    base_rows: Dict[str, List[dict]] = {CONSTANT: [], NEAREST: []}
+    frames = {}
+    for s in seeds:
+        cfg = load_config(None, sets_of(models[0], s, run_dir("scene")))
+        scene_root, _ = ensure_synthetic(cfg.dataset, progress=False)
+        print(f"[accuracy] scene seed {s}: {scene_root}", flush=True)
+        for row, per_split in baselines(cfg).items():
+            base_rows[row].append({"seed": s, "splits": per_split})
+        if not frames:
+            from org_pyg.train.builders import build_dataset
+
+            frames = {sp: len(build_dataset(cfg, sp, train=False))
+                      for sp in ("train",) + SPLITS}
 
     cmd = " ".join(argv if argv is not None else sys.argv[1:])
-    body = [header("Accuracy on the synthetic benchmark", "synthetic_accuracy.py", cmd),
-            "",
-            f"Synthetic `{args.preset}` preset: {frames['train_frames']} training frames, "
-            f"{frames['test_frames']} appearance-shifted test frames. {args.backbone} from "
-            f"random weights at a {args.image_size} px short side; epochs "
-            + ", ".join(f"{r} {args.epochs or ROWS[r][1]}" for r in models)
-            + f"; {len(seeds)} seed(s) ({', '.join(map(str, seeds))}), "
-              f"{args.jobs} run(s) at a time with {args.threads} thread(s) each, "
-              f"{cpu_minutes:.0f} process-minutes of training and ablation in all "
-              f"(this invocation: {wall / 60:.0f} min; finished runs are reused). "
-              "Test errors are the mean over seeds ± their standard deviation.",
-            "", format_table(results, constant), "", "Per seed (test median):", "",
-            format_seeds(results)]
-    if ablation is not None:
-        body += ["", f"### Ablation grid on ORGPoseNet (seed {seeds[0]})", "", ablation]
-    text = "\n".join(body)
+    machine_line = None
+
+    def render(results: Dict[str, dict], failed: Dict[str, str]) -> str:
+        per_model = {m: [results[f"{m}-seed{s}"] for s in seeds if f"{m}-seed{s}" in results]
+                     for m in models}
+        wall = time.perf_counter() - t_start
+        trained = [r for r in results.values() if r.get("train_seconds")]
+        cpu_minutes = sum(r["train_seconds"] + r.get("eval_seconds", 0.0)
+                          for r in results.values()) / 60
+        epochs = ", ".join(f"{m} {epochs_of(m, args.epochs)}" for m in models)
+        body = [header("Accuracy on the synthetic benchmark", "synthetic_accuracy.py", cmd,
+                       machine_line),
+                "",
+                f"Synthetic `{args.preset}` preset, one scene per seed ({', '.join(map(str, seeds))}; "
+                f"the seed sets scene and training, as in `org-pyg demo --seed`): "
+                f"{frames['train']} training, {frames['in_distribution']} in-distribution and "
+                f"{frames['shifted']} appearance-shifted test frames per scene. The demo's "
+                f"recipe (`org_pyg.demo.RECIPE`, `GRAPH_RECIPE` for the graph models, "
+                f"`FUSION_RECIPE` with the warm start from the seed's ORGOnly for "
+                f"ORGPoseNet and ORGMapNet); {args.backbone} from random weights at a "
+                f"{args.image_size} px short side; epochs {epochs} (batch {BATCH} frames, "
+                f"the MapNets {batch_of('mapnet')} tuples of {TUPLE_STEPS} frames: the same "
+                f"frames seen). {args.jobs} run(s) at a time with {args.threads} thread(s) "
+                f"each; {len(results)} of {len(tasks)} runs finished, "
+                f"{cpu_minutes:.0f} process-minutes of training and evaluation "
+                f"(this invocation: {wall / 60:.0f} min; finished runs are reused). "
+                "Medians are the mean over the seeds ± their standard deviation; the "
+                "training seconds are indicative (a shared machine).",
+                "", format_table(per_model, base_rows), "",
+                "Per seed (median translation, m):", "",
+                format_seeds(per_model, base_rows, seeds), "", "Checks:", ""]
+        body += [f"- {line}" for line in check_lines(per_model, base_rows)]
+        if cells:
+            abl = {c.name: results[cell_task[c.name]] for c in cells
+                   if cell_task.get(c.name) in results}
+            body += ["", f"### Ablation grid on ORGPoseNet (seed {s0})", "",
+                     ablation_table(cells, abl, cell_kind)]
+        if failed:
+            body += ["", "Runs that failed: " + ", ".join(f"`{n}`" for n in sorted(failed))]
+        del trained
+        return "\n".join(body)
+
+    from common import machine
+
+    machine_line = machine()
+
+    def on_done(results, failed):
+        if args.write:
+            write_section(Path(args.write), render(results, failed), NAME)
+
+    results = run_all(tasks, args.jobs, on_done)
+    failed = {t["name"] for t in tasks} - set(results)
+    text = render(results, {n: "" for n in failed})
     print(text)
     if args.write:
         write_section(Path(args.write), text, NAME)
         print(f"[accuracy] wrote section '{NAME}' of {args.write}")
-    return 0
+    print(f"[accuracy] wall {time.perf_counter() - t_start:.0f} s", flush=True)
+    return 0 if not failed else 1
 
 
 if __name__ == "__main__":

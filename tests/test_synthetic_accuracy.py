@@ -1,6 +1,8 @@
-"""The synthetic-accuracy benchmark at its smallest size: every model trains and is
-evaluated on both splits, the table matches the runs' results, the ablation grid runs
-through `org-pyg ablate`, and a rerun reuses the finished runs (no timing checked)."""
+"""The synthetic-accuracy benchmark: its configs are the demo's, its ablation table
+compares each cell with the base beside the paper's direction, and at its smallest
+size every model trains and is evaluated on both test splits, the tables match the
+runs' results, a graph cell trains its own ORGOnly first, and a rerun reuses the
+finished runs (no timing checked)."""
 import json
 import sys
 from pathlib import Path
@@ -8,6 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+BEGIN, END = "<!-- synthetic_accuracy:begin -->", "<!-- synthetic_accuracy:end -->"
 
 
 @pytest.fixture
@@ -20,40 +23,145 @@ def accuracy(monkeypatch):
         sys.modules.pop(name, None)
 
 
+@pytest.mark.parametrize("model", ["posenet", "orgposenet", "orgonly"])
+def test_runs_use_the_demo_config(accuracy, tmp_path, model):
+    """The benchmark's run of a demo model is the demo's config (cosmetic settings
+    such as the run folder and the checkpoint frequency aside)."""
+    from org_pyg.demo import EPOCHS, demo_config
+    from org_pyg.eval.ablate import fingerprint
+    from org_pyg.train.config import config_to_dict, load_config
+
+    warm = str(tmp_path / "orgonly") if model == "orgposenet" else None
+    ours = load_config(None, accuracy.run_overrides(
+        model, preset="small", seed=2, epochs=accuracy.epochs_of(model), image_size=64,
+        backbone="resnet18", out=str(tmp_path / model), graph_weights=warm))
+    demo = demo_config(model, preset="small", data_root="", out=tmp_path, epochs=EPOCHS[model],
+                       image_size=64, batch_size=16, backbone="resnet18", backbone_weights=None,
+                       seed=2, progress=False, graph_weights=warm)
+    assert fingerprint(config_to_dict(ours)) == fingerprint(config_to_dict(demo))
+
+
+def test_mapnets_see_the_frames_of_their_twin(accuracy, tmp_path):
+    from org_pyg.train.config import load_config
+
+    sets = accuracy.run_overrides("orgmapnet", preset="small", seed=0,
+                                  epochs=accuracy.epochs_of("orgmapnet"), image_size=64,
+                                  backbone="resnet18", out=str(tmp_path),
+                                  graph_weights=str(tmp_path / "only"))
+    cfg = load_config(None, sets)
+    assert (cfg.epochs, cfg.batch_size, cfg.tuples.steps) == (10, 5, 3)
+    assert cfg.model.graph_weights == str(tmp_path / "only")
+    assert cfg.model.kwargs["image_dropout"] == 0.25
+    assert "org_kwargs" not in load_config(None, accuracy.run_overrides(
+        "mapnet", preset="small", seed=0, epochs=10, image_size=64, backbone="resnet18",
+        out=str(tmp_path))).model.kwargs
+
+
+def _run(splits):
+    keys = ("median_translation", "median_rotation")
+    return {"splits": {s: dict(zip(keys, v)) for s, v in splits.items()}}
+
+
+def test_ablation_table_directions(accuracy):
+    from org_pyg.eval.ablate import Cell
+
+    cells = [Cell("base", "GNN layers", "4 (base)"),
+             Cell("k3", "KNN neighbours", "k = 5 → 3", ["model.kwargs.k=3"]),
+             Cell("class_scalar", "Class encoding", "onehot → scalar", ["x=1"]),
+             Cell("static", "Update mode", "dynamic → static", ["y=1"])]
+    results = {"base": _run({"in_distribution": (1.0, 10.0), "shifted": (2.0, 20.0)}),
+               "k3": _run({"in_distribution": (1.5, 11.0), "shifted": (1.0, 25.0)}),
+               "class_scalar": _run({"in_distribution": (0.5, 1.0), "shifted": (4.0, 2.0)})}
+    rows = {line.split("|")[3].strip(): [c.strip() for c in line.split("|")[1:-1]]
+            for line in accuracy.ablation_table(cells, results, {}).splitlines()
+            if line.startswith("| ") and "`" in line}
+    assert rows["`k3`"][3:] == ["1.500 / 11.0", "1.000 / 25.0", "+50 % / -50 %", "higher",
+                                "higher / lower", "yes / no"]
+    assert rows["`class_scalar`"][5:] == ["-50 % / +100 %", "not ablated", "lower / higher",
+                                          "–"]
+    assert rows["`static`"][3:5] == ["not run", "not run"]
+    assert rows["`base`"][3:] == ["1.000 / 10.0", "2.000 / 20.0", "–", "not ablated", "–", "–"]
+
+
+def _table(section: str, title: str):
+    """Rows of the first Markdown table after ``title`` (first column → cells)."""
+    rows, started = {}, False
+    for line in section.split(title, 1)[1].splitlines():
+        if line.startswith("| "):
+            started = True
+            cells = [c.strip() for c in line.split("|")[1:-1]]
+            rows[cells[0] if cells[0] and "`" not in cells[2] else cells[2]] = cells
+        elif started and not line.startswith("|"):
+            break
+    return rows
+
+
 @pytest.mark.slow
-def test_synthetic_accuracy_smoke(tmp_path, capsys, accuracy):
+def test_synthetic_accuracy_smoke(tmp_path, accuracy):
+    from org_pyg.eval.metrics import constant_pose_errors, summarize
+    from org_pyg.train.builders import build_dataset
+    from org_pyg.train.config import load_config
+
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n\nkept text\n")
     out = tmp_path / "acc"
-    argv = ["--quick", "--jobs", "1", "--models", "posenet,orgonly-8ep", "--cells", "keep0.6",
+    argv = ["--quick", "--jobs", "1", "--models", "posenet,orgposenet", "--cells", "k3,keep0.6",
             "--out", str(out), "--write", str(doc)]
     assert accuracy.main(argv) == 0
     text = doc.read_text()
-    begin, end = "<!-- synthetic_accuracy:begin -->", "<!-- synthetic_accuracy:end -->"
-    assert "kept text" in text and text.count(begin) == 1 and end in text
-    section = text.split(begin, 1)[1].split(end, 1)[0]
+    assert "kept text" in text and text.count(BEGIN) == 1 and END in text
+    section = text.split(BEGIN, 1)[1].split(END, 1)[0]
     assert "## Accuracy on the synthetic benchmark" in section
     assert "Command: `python benchmarks/synthetic_accuracy.py --quick" in section
-    rows = {}  # first table only: the per-seed table repeats the model names
-    for line in section.split("Per seed")[0].splitlines():
-        if line.startswith("| "):
-            rows[line.split("|")[1].strip()] = [c.strip() for c in line.split("|")[2:-1]]
-    for model in ("posenet", "orgonly-8ep"):
-        result = json.loads((out / "runs" / f"{model}-seed0" / "result.json").read_text())
-        assert result["test_frames"] == 12 and result["train_frames"] == 24
-        assert rows[model][1] == f"{result['test']['median_translation']:.3f}"
-        assert rows[model][5].startswith(f"{result['train']['median_translation']:.3f} / ")
-        assert (out / "runs" / f"{model}-seed0" / "eval-train" / "metrics.json").is_file()
-    assert "constant (train mean)" in rows
-    assert "`keep0.6`" in section and "keep ratio = 0.6" in section
-    assert "## Cells" not in section and str(ROOT) not in section
-    abl = json.loads((out / "ablation" / "cells" / "base" / "result.json").read_text())
-    assert abl["metrics"]["overall"]["median_translation"] > 0
+    assert "6 of 6 runs finished" in section  # k3: its ORGOnly and ORGPoseNet
+
+    main = _table(section, "Machine:")
+    runs = out / "runs"
+    for model in ("posenet", "orgposenet", "orgonly"):  # orgonly: orgposenet starts from it
+        result = json.loads((runs / f"{model}-seed0" / "result.json").read_text())
+        assert result["frames"] == {"in_distribution": 12, "shifted": 12, "train": 24}
+        row = main[model]
+        assert row[1] == "1"
+        for i, split in enumerate(("in_distribution", "shifted")):
+            assert row[2 + 2 * i] == f"{result['splits'][split]['median_translation']:.3f}"
+            assert row[3 + 2 * i] == f"{result['splits'][split]['median_rotation']:.1f}"
+            assert (runs / f"{model}-seed0" / f"eval-{split}" / "metrics.json").is_file()
+        assert row[6] == f"{result['splits']['train']['median_translation']:.3f}"
+    warm = json.loads((runs / "orgposenet-seed0" / "result.json").read_text())["config"]
+    assert warm["model"]["graph_weights"] == str(runs / "orgonly-seed0")
+
+    cfg = load_config(None, accuracy.run_overrides(
+        "posenet", preset="tiny", seed=0, epochs=1, image_size=32, backbone="resnet18",
+        out=str(tmp_path / "x")))
+    train = build_dataset(cfg, "train").poses
+    for i, split in enumerate(("in_distribution", "shifted")):
+        const = summarize(constant_pose_errors(train, build_dataset(cfg, split).poses))
+        assert main[accuracy.CONSTANT][2 + 2 * i] == f"{const['median_translation']:.3f}"
+        assert main[accuracy.CONSTANT][3 + 2 * i] == f"{const['median_rotation']:.1f}"
+        assert float(main[accuracy.NEAREST][2 + 2 * i]) >= 0
+
+    abl = _table(section, "### Ablation grid on ORGPoseNet (seed 0)")
+    keep = json.loads((out / "ablation" / "keep0.6" / "result.json").read_text())
+    assert keep["config"]["eval"]["keep_ratio"] == 0.6 and keep["train_seconds"] == 0.0
+    base = json.loads((runs / "orgposenet-seed0" / "result.json").read_text())
+    dirs = ["higher" if keep["splits"][s]["median_translation"]
+            > base["splits"][s]["median_translation"] else "lower"
+            for s in ("in_distribution", "shifted")]
+    assert abl["`keep0.6`"][1] == "keep ratio = 0.6"
+    assert abl["`keep0.6`"][6:] == ["higher", " / ".join(dirs), " / ".join(
+        "yes" if d == "higher" else "no" for d in dirs)]
+    k3 = json.loads((out / "ablation" / "k3" / "orgposenet" / "result.json").read_text())
+    only = json.loads((out / "ablation" / "k3" / "orgonly" / "result.json").read_text())
+    assert k3["config"]["model"]["kwargs"]["k"] == 3 == only["config"]["model"]["kwargs"]["k"]
+    assert k3["config"]["model"]["graph_weights"] == str(out / "ablation" / "k3" / "orgonly")
+    assert abl["`k3`"][3] == (f"{k3['splits']['in_distribution']['median_translation']:.3f} / "
+                              f"{k3['splits']['in_distribution']['median_rotation']:.1f}")
+    assert "`layers1`" not in abl and str(ROOT) not in section
 
     # a rerun reuses every finished run and cell
-    watched = [out / "runs" / "posenet-seed0" / "result.json",
-               out / "ablation" / "cells" / "base" / "result.json"]
+    watched = [runs / "posenet-seed0" / "result.json", out / "ablation" / "keep0.6" / "result.json",
+               out / "ablation" / "k3" / "orgposenet" / "result.json"]
     before = [p.stat().st_mtime_ns for p in watched]
     assert accuracy.main(argv) == 0
     assert [p.stat().st_mtime_ns for p in watched] == before
-    assert doc.read_text().count(begin) == 1
+    assert doc.read_text().count(BEGIN) == 1
