@@ -69,6 +69,12 @@ MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet", "orgonly")
 DEMO_TWIN = {"mapnet": "posenet", "orgmapnet": "orgposenet"}
 #: Models started from the trained ORGOnly (``model.graph_weights``).
 WARM_STARTED = ("orgposenet", "orgmapnet")
+#: The MapNets' addition to the demo's recipe (the demo trains no MapNet): the
+#: relative term's rotation weight starts at -1 like the absolute one
+#: (``loss.gamma=-1`` of :data:`~org_pyg.demo.RECIPE`), not at the config's -3, which
+#: weighs the relative rotation e^3 ≈ 20 times the relative translation; with it
+#: MapNet stayed at the constant pose's error after 10 epochs.
+MAPNET_RECIPE = ("loss.rel_gamma=-1",)
 #: Frames per MapNet tuple (the config default, ``tuples.steps``).
 TUPLE_STEPS = 3
 #: Frames per optimiser step of the single-frame models (the demo's batch).
@@ -85,6 +91,9 @@ THUMB = (32, 24)
 PAPER = {"layers0": "higher", "layers1": "higher", "layers2": "higher", "layers3": "higher",
          "k3": "higher", "aggr_sum": "higher", "static": "higher",
          "keep0.2": "higher", "keep0.6": "higher", "keep0.8": "higher"}
+#: Order in which the trained ablation cells run: the paper's ablations first.
+PRIORITY = ("layers1", "k3", "aggr_sum", "static", "layers2", "layers3", "class_scalar",
+            "class_embedding", "pixel_boxes")
 
 
 # --------------------------------------------------------------------------- configs
@@ -106,7 +115,8 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
                   graph_weights: Optional[str] = None) -> List[str]:
     """The ``--set`` overrides of one run: those of
     :func:`org_pyg.demo.demo_config` (whose config they reproduce for the demo's
-    models) with the demo's recipe, plus checkpoints for resuming and no DCRE."""
+    models) with the demo's recipe (the MapNets: their twin's, plus
+    :data:`MAPNET_RECIPE`), plus checkpoints for resuming and no DCRE."""
     from org_pyg.demo import model_overrides, recipe_overrides
 
     sets = ["dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
@@ -119,6 +129,8 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
             "eval.dcre=false", "device=cpu"]
     sets += model_overrides(model, backbone, None)
     sets += recipe_overrides(DEMO_TWIN.get(model, model))
+    if model in DEMO_TWIN:
+        sets += list(MAPNET_RECIPE)
     if graph_weights and model in WARM_STARTED:
         sets.append(f"model.graph_weights={graph_weights}")
     return sets
@@ -131,7 +143,12 @@ def _same_config(path: Path, config: dict) -> bool:
 
     if not path.is_file():
         return False
-    done = json.loads(path.read_text()).get("config")
+    if path.suffix == ".yaml":
+        import yaml
+
+        done = yaml.safe_load(path.read_text())
+    else:
+        done = json.loads(path.read_text()).get("config")
     return done is not None and fingerprint(done) == fingerprint(config)
 
 
@@ -169,6 +186,9 @@ def run_task(task: dict) -> dict:
         splits = SPLITS
     else:
         ckpt = run_dir / "checkpoints" / LAST
+        if ckpt.is_file() and not _same_config(run_dir / "config.yaml", config):
+            raise ValueError(f"{run_dir} holds a checkpoint of another configuration; "
+                             f"delete the folder to train this one")
         trained = train(cfg, resume=True if ckpt.is_file() else None)
         splits = SPLITS + (cfg.dataset.train_split,)
     train_s = time.perf_counter() - t0
@@ -495,12 +515,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 cell_kind[c.name] = f"test time only: evaluates {base_run}"
             else:
                 graph_cells.append(c)
-        # ORGOnly of every graph cell first, then their ORGPoseNets
-        for c in graph_cells:
-            tasks.append(task(f"ablation-{c.name}-orgonly", "orgonly", s0,
-                              str(out / "ablation" / c.name / "orgonly"), extra=c.overrides))
+        # cell by cell in PRIORITY order, its ORGOnly before its ORGPoseNet, so an
+        # interrupted grid leaves whole cells
+        graph_cells.sort(key=lambda c: PRIORITY.index(c.name) if c.name in PRIORITY
+                         else len(PRIORITY))
         for c in graph_cells:
             only_dir = str(out / "ablation" / c.name / "orgonly")
+            tasks.append(task(f"ablation-{c.name}-orgonly", "orgonly", s0, only_dir,
+                              extra=c.overrides))
             tasks.append(task(f"ablation-{c.name}", "orgposenet", s0,
                               str(out / "ablation" / c.name / "orgposenet"), extra=c.overrides,
                               after=[f"ablation-{c.name}-orgonly"], graph_weights=only_dir))

@@ -52,6 +52,7 @@ def test_mapnets_see_the_frames_of_their_twin(accuracy, tmp_path):
     assert (cfg.epochs, cfg.batch_size, cfg.tuples.steps) == (10, 5, 3)
     assert cfg.model.graph_weights == str(tmp_path / "only")
     assert cfg.model.kwargs["image_dropout"] == 0.25
+    assert (cfg.loss.gamma, cfg.loss.rel_gamma) == (-1.0, -1.0)
     assert "org_kwargs" not in load_config(None, accuracy.run_overrides(
         "mapnet", preset="small", seed=0, epochs=10, image_size=64, backbone="resnet18",
         out=str(tmp_path))).model.kwargs
