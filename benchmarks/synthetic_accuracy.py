@@ -374,7 +374,8 @@ def check_lines(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) -> 
     return out
 
 
-def ablation_table(cells, results: Dict[str, dict], tasks: Dict[str, str]) -> str:
+def ablation_table(cells, results: Dict[str, dict], tasks: Dict[str, str],
+                   cell_list: bool = True) -> str:
     """One row per cell: both test splits' medians and the change of the median
     translation against the base, beside the direction Table IV reports."""
     base = results.get("base")
@@ -407,6 +408,8 @@ def ablation_table(cells, results: Dict[str, dict], tasks: Dict[str, str]) -> st
                 "yes" if x == paper else "no" for x in dirs)
         lines.append(f"| {group} | {c.label} | `{c.name}` | " + " | ".join(vals)
                      + f" | {delta} | {paper} | {ours} | {agree} |")
+    if not cell_list:
+        return "\n".join(lines)
     lines += ["", "Cells (each on top of the seed-0 ORGPoseNet of the main table):", ""]
     for c in cells:
         sets = ", ".join(f"`{o}`" for o in c.overrides) or "no overrides"
@@ -436,6 +439,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="ablation cells to run (default: all; the base cell always)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: tiny preset, 1 epoch, 1 seed, 32 px, two ablation cells")
+    p.add_argument("--report-only", action="store_true",
+                   help="train nothing: write the tables of the runs finished so far (e.g. "
+                        "of an interrupted benchmark)")
     p.add_argument("--write", default=None, metavar="FILE",
                    help="write the section into this Markdown file (after every run)")
     args = p.parse_args(argv)
@@ -486,13 +492,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     # the ablation grid on the seed-0 ORGPoseNet
     s0 = seeds[0]
-    cells, cell_task, cell_kind = [], {}, {}
+    cells, cell_task, cell_kind, only_task = [], {}, {}, {}
     if not args.no_ablation:
         base_cfg = load_config(None, sets_of("orgposenet", s0, run_dir(f"orgposenet-seed{s0}"),
                                              graph_weights=run_dir(f"orgonly-seed{s0}")))
         chosen = [c.strip() for c in args.cells.split(",") if c.strip()] if args.cells else None
         cells = select_cells(default_grid(base_cfg), chosen)
-        base_run = f"orgposenet-seed{s0}"
+        base_run, base_only = f"orgposenet-seed{s0}", f"orgonly-seed{s0}"
         if base_run not in main_names:
             p.error("the ablation grid starts from the main table's orgposenet: "
                     "include orgposenet in --models or pass --no-ablation")
@@ -500,29 +506,35 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for c in cells:
             if c.name == "base":
                 cell_task[c.name], cell_kind[c.name] = base_run, f"the main table's {base_run}"
+                only_task[c.name] = base_only
             elif c.name == "layers0":
                 if f"posenet-seed{s0}" not in main_names:
                     continue
                 cell_task[c.name] = f"posenet-seed{s0}"
                 cell_kind[c.name] = f"the main table's posenet-seed{s0}"
             elif c.test_only:
-                name = f"ablation-{c.name}"
-                tasks.append(task(name, "orgposenet", s0, str(out / "ablation" / c.name),
-                                  extra=c.overrides, after=[base_run],
-                                  graph_weights=run_dir(f"orgonly-seed{s0}"),
-                                  checkpoint_of=run_dir(base_run)))
-                cell_task[c.name] = name
-                cell_kind[c.name] = f"test time only: evaluates {base_run}"
+                for model, run, names in (("orgposenet", base_run, cell_task),
+                                          ("orgonly", base_only, only_task)):
+                    name = f"ablation-{c.name}" + ("-orgonly" if model == "orgonly" else "")
+                    folder = out / "ablation" / c.name / (model if model == "orgonly" else "")
+                    tasks.append(task(name, model, s0, str(folder), extra=c.overrides,
+                                      after=[run], graph_weights=run_dir(base_only),
+                                      checkpoint_of=run_dir(run)))
+                    names[c.name] = name
+                cell_kind[c.name] = f"test time only: evaluates {base_run} and {base_only}"
             else:
                 graph_cells.append(c)
-        # cell by cell in PRIORITY order, its ORGOnly before its ORGPoseNet, so an
-        # interrupted grid leaves whole cells
+        # every cell's ORGOnly first (cheap: the whole grid on the graph branch), then
+        # the cells' ORGPoseNets in PRIORITY order
         graph_cells.sort(key=lambda c: PRIORITY.index(c.name) if c.name in PRIORITY
                          else len(PRIORITY))
         for c in graph_cells:
             only_dir = str(out / "ablation" / c.name / "orgonly")
             tasks.append(task(f"ablation-{c.name}-orgonly", "orgonly", s0, only_dir,
                               extra=c.overrides))
+            only_task[c.name] = f"ablation-{c.name}-orgonly"
+        for c in graph_cells:
+            only_dir = str(out / "ablation" / c.name / "orgonly")
             tasks.append(task(f"ablation-{c.name}", "orgposenet", s0,
                               str(out / "ablation" / c.name / "orgposenet"), extra=c.overrides,
                               after=[f"ablation-{c.name}-orgonly"], graph_weights=only_dir))
@@ -544,7 +556,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             frames = {sp: len(build_dataset(cfg, sp, train=False))
                       for sp in ("train",) + SPLITS}
 
-    cmd = " ".join(argv if argv is not None else sys.argv[1:])
+    # the command of the benchmark: a --report-only rewrite says so in the text
+    cmd = " ".join(a for a in (argv if argv is not None else sys.argv[1:])
+                   if a != "--report-only")
     machine_line = None
 
     def render(results: Dict[str, dict], failed: Dict[str, str]) -> str:
@@ -572,7 +586,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 f"{cpu_minutes:.0f} process-minutes of training and evaluation "
                 f"(this invocation: {wall / 60:.0f} min; finished runs are reused). "
                 "Medians are the mean over the seeds ± their standard deviation; the "
-                "training seconds are indicative (a shared machine).",
+                "training seconds are indicative (a shared machine)."
+                + (" Written with `--report-only` from the runs finished when the "
+                   "benchmark was stopped; the runs not finished are marked `not run`."
+                   if args.report_only else ""),
                 "", format_table(per_model, base_rows), "",
                 "Per seed (median translation, m):", "",
                 format_seeds(per_model, base_rows, seeds), "", "Checks:", ""]
@@ -582,6 +599,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    if cell_task.get(c.name) in results}
             body += ["", f"### Ablation grid on ORGPoseNet (seed {s0})", "",
                      ablation_table(cells, abl, cell_kind)]
+            only = {c.name: results[only_task[c.name]] for c in cells
+                    if only_task.get(c.name) in results}
+            body += ["", f"### The same cells on ORGOnly (seed {s0})", "",
+                     "The ORGOnly each cell's ORGPoseNet starts from (the base: the main "
+                     f"table's orgonly-seed{s0}; the keep ratios evaluate it).", "",
+                     ablation_table([c for c in cells if c.name in only_task], only,
+                                    {}, cell_list=False)]
         if failed:
             body += ["", "Runs that failed: " + ", ".join(f"`{n}`" for n in sorted(failed))]
         del trained
@@ -595,15 +619,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.write:
             write_section(Path(args.write), render(results, failed), NAME)
 
-    results = run_all(tasks, args.jobs, on_done)
-    failed = {t["name"] for t in tasks} - set(results)
-    text = render(results, {n: "" for n in failed})
+    if args.report_only:
+        results = {}
+        for t in tasks:
+            path = Path(t["dir"]) / "result.json"
+            from org_pyg.train.config import config_to_dict
+
+            if _same_config(path, config_to_dict(load_config(None, t["sets"]))):
+                results[t["name"]] = json.loads(path.read_text())
+        text = render(results, {})
+    else:
+        results = run_all(tasks, args.jobs, on_done)
+        failed = {t["name"] for t in tasks} - set(results)
+        text = render(results, {n: "" for n in failed})
     print(text)
     if args.write:
         write_section(Path(args.write), text, NAME)
         print(f"[accuracy] wrote section '{NAME}' of {args.write}")
     print(f"[accuracy] wall {time.perf_counter() - t_start:.0f} s", flush=True)
-    return 0 if not failed else 1
+    return 0 if args.report_only or not failed else 1
 
 
 if __name__ == "__main__":

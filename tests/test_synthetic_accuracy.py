@@ -114,7 +114,8 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     section = text.split(BEGIN, 1)[1].split(END, 1)[0]
     assert "## Accuracy on the synthetic benchmark" in section
     assert "Command: `python benchmarks/synthetic_accuracy.py --quick" in section
-    assert "6 of 6 runs finished" in section  # k3: its ORGOnly and ORGPoseNet
+    # posenet, orgonly, orgposenet; k3: its ORGOnly and ORGPoseNet; keep0.6: two evaluations
+    assert "7 of 7 runs finished" in section
 
     main = _table(section, "Machine:")
     runs = out / "runs"
@@ -158,6 +159,14 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     assert abl["`k3`"][3] == (f"{k3['splits']['in_distribution']['median_translation']:.3f} / "
                               f"{k3['splits']['in_distribution']['median_rotation']:.1f}")
     assert "`layers1`" not in abl and str(ROOT) not in section
+    graph = _table(section, "### The same cells on ORGOnly (seed 0)")
+    assert graph["`k3`"][3] == (f"{only['splits']['in_distribution']['median_translation']:.3f}"
+                                f" / {only['splits']['in_distribution']['median_rotation']:.1f}")
+    keep_only = json.loads((out / "ablation" / "keep0.6" / "orgonly" / "result.json").read_text())
+    assert keep_only["config"]["model"]["name"] == "orgonly"
+    assert graph["`keep0.6`"][4].startswith(
+        f"{keep_only['splits']['shifted']['median_translation']:.3f} / ")
+    assert "`layers0`" not in graph
 
     # a rerun reuses every finished run and cell
     watched = [runs / "posenet-seed0" / "result.json", out / "ablation" / "keep0.6" / "result.json",
@@ -166,3 +175,13 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     assert accuracy.main(argv) == 0
     assert [p.stat().st_mtime_ns for p in watched] == before
     assert doc.read_text().count(BEGIN) == 1
+
+    # --report-only trains nothing and writes the same tables, saying so
+    (runs / "posenet-seed0" / "result.json").unlink()
+    assert accuracy.main(argv + ["--report-only"]) == 0
+    assert not (runs / "posenet-seed0" / "result.json").exists()
+    again = doc.read_text().split(BEGIN, 1)[1].split(END, 1)[0]
+    command = next(line for line in again.splitlines() if line.startswith("Command:"))
+    assert "Written with `--report-only`" in again and "--report-only" not in command
+    assert "6 of 7 runs finished" in again and _table(again, "Machine:")["posenet"][1] == "0"
+    assert _table(again, "### Ablation grid")["`k3`"] == abl["`k3`"]
