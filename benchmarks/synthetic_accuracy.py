@@ -209,6 +209,24 @@ def run_task(task: dict) -> dict:
     return result
 
 
+def epoch_seconds(run_dir: Path) -> Optional[float]:
+    """Training seconds of a run from its ``metrics.jsonl``: the sum of its epochs'
+    times, an epoch trained again after a resume counted once (its last time), so
+    a resumed run is not reported by its last leg only; ``None`` without a log."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.is_file():
+        return None
+    last = {}
+    for line in path.read_text().splitlines():
+        try:
+            e = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if e.get("event") == "epoch" and "seconds" in e:
+            last[e["epoch"]] = float(e["seconds"])
+    return sum(last.values()) if last else None
+
+
 def run_all(tasks: List[dict], jobs: int, on_done=None) -> Dict[str, dict]:
     """Runs ``tasks`` (in list order, each once the tasks in its ``after`` are
     done), ``jobs`` at a time in spawned processes. A failed task is reported and
@@ -561,7 +579,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    if a != "--report-only")
     machine_line = None
 
+    dirs = {t["name"]: t["dir"] for t in tasks}
+
     def render(results: Dict[str, dict], failed: Dict[str, str]) -> str:
+        results = {n: {**r, "train_seconds": epoch_seconds(Path(dirs[n])) or r["train_seconds"]}
+                   if r.get("train_seconds") else r for n, r in results.items()}
         per_model = {m: [results[f"{m}-seed{s}"] for s in seeds if f"{m}-seed{s}" in results]
                      for m in models}
         wall = time.perf_counter() - t_start
@@ -586,7 +608,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 f"{cpu_minutes:.0f} process-minutes of training and evaluation "
                 f"(this invocation: {wall / 60:.0f} min; finished runs are reused). "
                 "Medians are the mean over the seeds ± their standard deviation; the "
-                "training seconds are indicative (a shared machine)."
+                "training seconds (the sum of the epochs' times in each run's `metrics.jsonl`, "
+                "so a resumed run counts every epoch once) are indicative: the machine is "
+                "shared."
                 + (" Written with `--report-only` from the runs finished when the "
                    "benchmark was stopped; the runs not finished are marked `not run`."
                    if args.report_only else ""),
