@@ -611,8 +611,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 "training seconds (the sum of the epochs' times in each run's `metrics.jsonl`, "
                 "so a resumed run counts every epoch once) are indicative: the machine is "
                 "shared."
-                + (" Written with `--report-only` from the runs finished when the "
-                   "benchmark was stopped; the runs not finished are marked `not run`."
+                + (" Written with `--report-only` from the finished runs (a run not "
+                   "finished is marked `not run`)."
                    if args.report_only else ""),
                 "", format_table(per_model, base_rows), "",
                 "Per seed (median translation, m):", "",
