@@ -324,7 +324,7 @@ def format_amp_table(rows: List[AmpRow], num_graphs: int, rates: Dict[str, float
     return "\n".join(lines)
 
 
-#: The targets of the bf16 training step (issue 11): (part, baseline, ratio).
+#: The targets of the bf16 training step: (part, baseline, ratio).
 AMP_TARGETS = (("module", "stock PyG float32", 3.0), ("module", "org_pyg float32", 1.5),
                ("layers", "stock PyG float32", 3.0))
 

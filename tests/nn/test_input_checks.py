@@ -1,4 +1,4 @@
-"""Bad inputs to the layers get a ValueError that says what is wrong (issue 14 §7):
+"""Bad inputs to the layers get a ValueError that says what is wrong:
 a graph count smaller than the batch needs, float64 node features into float32
 parameters, out-of-range class ids, and NaN / inf nodes with `check_inputs=True`;
 integer node features are converted."""

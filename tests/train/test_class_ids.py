@@ -1,5 +1,5 @@
 """Class ids outside the vocabulary are reported with their file and frame when a
-dataset is built (issue 14 §4): `num_classes: auto` counted from ids, an explicit
+dataset is built: `num_classes: auto` counted from ids, an explicit
 `num_classes`, and the scalar encoding with the class names of a synthetic build."""
 import re
 

@@ -178,7 +178,7 @@ def test_missing_file():
         load_config("nosuch.yaml")
 
 
-# --------------------------------------------------------------------------- issue 14 §6:
+# --------------------------------------------------------------------------- messages:
 # a bad --set value is blamed on --set, numeric ranges and detections name the field
 def test_a_bad_set_value_is_attributed_to_set_not_the_file(tmp_path):
     p = tmp_path / "run.yaml"
