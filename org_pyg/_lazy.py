@@ -15,7 +15,9 @@ def attach(package: str, submodules: Iterable[str] = (),
     Args:
         package: the package's ``__name__``.
         submodules: submodules reachable as attributes (``org_pyg.nn``).
-        names: public name → the submodule (relative to ``package``) defining it.
+        names: public name → the submodule (relative to ``package``) defining it,
+            or ``"submodule:attribute"`` for a name the submodule defines under
+            another name.
     """
     submodules = tuple(submodules)
     names = dict(names or {})
@@ -23,7 +25,8 @@ def attach(package: str, submodules: Iterable[str] = (),
 
     def __getattr__(name: str):
         if name in names:
-            return getattr(importlib.import_module(f"{package}.{names[name]}"), name)
+            module, _, attr = names[name].partition(":")
+            return getattr(importlib.import_module(f"{package}.{module}"), attr or name)
         if name in submodules:
             return importlib.import_module(f"{package}.{name}")
         raise AttributeError(f"module {package!r} has no attribute {name!r}")

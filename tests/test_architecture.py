@@ -112,6 +112,7 @@ def test_lazy_names_resolve():
     assert pose.ORGPoseNet.__name__ == "ORGPoseNet" and data.KeepRatio.__module__.endswith(
         "transforms")
     assert evaluation.summarize is evaluation.metrics.summarize
+    assert evaluation.read_rio10_poses is evaluation.rio10_format.read_poses  # an alias
     assert "ORGOnly" in dir(pose) and "nn" in dir(org_pyg)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         pose.nope

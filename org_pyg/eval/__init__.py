@@ -14,31 +14,10 @@ _METRICS = ("DCRE_THRESHOLDS", "INVALID_DEPTH", "OUTLIER_THRESHOLD", "THRESHOLDS
 _PLOTS = ("plot_trajectory", "plot_object_graph", "plot_error_cdf", "save_figure")
 _PREDICT = ("Predictions", "predict", "errors_report", "write_report")
 
-__getattr__, __dir__, _NAMES = attach(
+__getattr__, __dir__, __all__ = attach(
     __name__, ("metrics", "depth", "prediction", "plots", "rio10_format"),
     {**{n: "metrics" for n in _METRICS}, **{n: "plots" for n in _PLOTS},
-     **{n: "prediction" for n in _PREDICT}})
-
-
-def read_rio10_poses(*args, **kwargs):
-    """:func:`org_pyg.eval.rio10_format.read_poses`."""
-    from .rio10_format import read_poses
-
-    return read_poses(*args, **kwargs)
-
-
-def write_rio10_poses(*args, **kwargs):
-    """:func:`org_pyg.eval.rio10_format.write_poses`."""
-    from .rio10_format import write_poses
-
-    return write_poses(*args, **kwargs)
-
-
-def rio10_frame_name(*args, **kwargs):
-    """:func:`org_pyg.eval.rio10_format.frame_name`."""
-    from .rio10_format import frame_name
-
-    return frame_name(*args, **kwargs)
-
-
-__all__ = [*_NAMES, "read_rio10_poses", "write_rio10_poses", "rio10_frame_name"]
+     **{n: "prediction" for n in _PREDICT},
+     "read_rio10_poses": "rio10_format:read_poses",
+     "write_rio10_poses": "rio10_format:write_poses",
+     "rio10_frame_name": "rio10_format:frame_name"})

@@ -496,6 +496,7 @@ class Trainer:
         """
         cfg = self.cfg
         if self.resumed and self.epoch >= cfg.epochs:  # nothing left to do
+            self.log.close()
             return {"epochs": self.epoch, "steps": self.global_step, "train": {},
                     "val": self.last_val, "checkpoint": self._last_checkpoint(),
                     "finished_before": True}
