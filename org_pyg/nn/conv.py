@@ -11,6 +11,7 @@ from torch_geometric.nn.inits import reset
 from .blocks import (ActSpec, NormSpec, float_input, init_linear, make_act, make_norm,
                      param_dtype)
 from .fast_max import batch_norm_of, is_monotone, max_of_monotone
+from .fused_max import fused_slope, relation_max
 from .knn import NeighborTable, knn, knn_table
 
 PairTensor = Tuple[Tensor, Tensor]
@@ -132,6 +133,9 @@ class ObjectRelationConv(MessagePassing):
         out_dtype = both.dtype
         bn = batch_norm_of(self.norm)
         fast = self.aggr == "max" and is_monotone(self.act) and bn is not False
+        slope = fused_slope(self.act) if fast and bn is not None else None
+        if slope is not None:  # the whole max path in one autograd function
+            return relation_max(both, table, bn, slope, self.training)
         if fast and out_dtype in (torch.float16, torch.bfloat16):
             # Under autocast: the matmul ran in low precision; the max, the edge
             # statistics, the norm and their gradients run on one float32 copy

@@ -218,12 +218,14 @@ class ObjectRelationGraph(torch.nn.Module):
                      if torch.is_autocast_enabled(x.device.type) else x.dtype)
             return x.new_zeros(num_graphs, self.out_channels, dtype=dtype)
         h = self.node_features(x, batch)
-        # The max is exact in any dtype (its node bookkeeping is in integers); the
-        # mean sums up to thousands of nodes, so bf16 / fp16 features are summed in
-        # float32.
+        # The mean sums up to thousands of nodes, so bf16 / fp16 features are summed
+        # in float32; the max (exact in any dtype) shares that float32 copy, whose
+        # unused low bits let it carry each candidate's slot.
         low = h.dtype in (torch.float16, torch.bfloat16)
-        mean = _mean_pool(h.float() if low else h, batch, num_graphs)
-        pooled = torch.cat([_max_pool(h, batch, num_graphs).to(mean.dtype), mean], dim=-1)
+        wide = h.float() if low else h
+        mean = _mean_pool(wide, batch, num_graphs)
+        top = _max_pool(wide, batch, num_graphs, source_dtype=h.dtype if low else None)
+        pooled = torch.cat([top, mean], dim=-1)
         nonempty = torch.bincount(batch, minlength=num_graphs) > 0
         if bool(nonempty.all()):
             return self.head(pooled)

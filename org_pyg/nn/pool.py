@@ -59,12 +59,16 @@ def global_max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
     return _max_pool(x, batch, size)
 
 
-def _max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
-    """:func:`global_max_pool` without the checks."""
+def _max_pool(x: Tensor, batch: Tensor, size: int,
+              source_dtype: Optional[torch.dtype] = None) -> Tensor:
+    """:func:`global_max_pool` without the checks. ``source_dtype`` (bf16 / fp16)
+    says that float32 ``x`` holds numbers of that dtype, which lets the sorted path
+    carry each candidate's slot in their unused low bits (ties of negative values
+    then go to some maximising node)."""
     if x.size(0) and bool((batch[1:] >= batch[:-1]).all()):
         counts = torch.bincount(batch, minlength=size)
         if size * int(counts.max()) <= 4 * x.size(0) + 4096:  # padding stays small
-            return _max_pool_dense(x, batch, size, counts)
+            return _max_pool_dense(x, batch, size, counts, source_dtype)
     channels = x.size(1)
     index = batch[:, None].expand(-1, channels)
     tracked = torch.is_grad_enabled() and x.requires_grad
@@ -83,7 +87,8 @@ def _max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
     return x.gather(0, chosen).masked_fill(empty[:, None], 0.0)
 
 
-def _max_pool_dense(x: Tensor, batch: Tensor, size: int, counts: Tensor) -> Tensor:
+def _max_pool_dense(x: Tensor, batch: Tensor, size: int, counts: Tensor,
+                    source_dtype: Optional[torch.dtype] = None) -> Tensor:
     """:func:`_max_pool` for a sorted ``batch``, from each graph's nodes laid out in a
     ``[size, n_max]`` block, in reverse order so that the first maximising slot is
     the node with the largest index (the tie rule of the scatter version). It avoids
@@ -96,11 +101,12 @@ def _max_pool_dense(x: Tensor, batch: Tensor, size: int, counts: Tensor) -> Tens
         # The neighbour max of the relation layers on a table of each graph's nodes
         # (padding repeats a node of the graph): one [size, C] pass per slot, where
         # torch.max with indices over a padded block is several times slower on CPU.
-        from .fast_max import _MaxNeighbor, _apply
+        from .fast_max import FREE_BITS, _MaxNeighbor, _apply
         slots = torch.minimum(torch.arange(n_max, device=x.device),
                               (counts - 1).clamp(min=0)[:, None])
         table = (end[:, None] - 1 - slots).clamp_(min=0)  # [size, n_max] node ids
-        return _apply(_MaxNeighbor, x, table, None).masked_fill(empty, 0.0)
+        free_bits = FREE_BITS.get(source_dtype, 0) if x.dtype == torch.float32 else 0
+        return _apply(_MaxNeighbor, x, table, None, free_bits).masked_fill(empty, 0.0)
     num_nodes, channels = x.shape
     slot = end[batch] - 1 - torch.arange(num_nodes, device=x.device)  # reversed position
     dense = x.new_full((size, n_max, channels), float("-inf"))  # [size, n_max, C]

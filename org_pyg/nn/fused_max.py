@@ -1,0 +1,294 @@
+r"""The fused fast path of :class:`~org_pyg.nn.ObjectRelationConv`: for max aggregation,
+a per-channel batch norm and a (leaky) ReLU, everything after the layer's matmul in
+one autograd function.
+
+With the per-node terms :math:`c_i, n_j` of the linear map (messages
+:math:`m_{ij} = c_i + n_j`), :mod:`~org_pyg.nn.fast_max` shows that
+
+.. math::
+    \max_{j} \sigma(s(c_i + n_j) + t) = \sigma\big(s\,p_i + t\big), \qquad
+    p_i = c_i + \max_j n_j \quad (s \ge 0;\ \text{a min where } s < 0)
+
+and that the norm's statistics over all edges come from node-level sums. Here one
+pass over the neighbour slots finds the max, its slot and the neighbour sums
+:math:`S_i = \sum_{j \in \mathcal{N}(i)} n_j` together; the moments, the affine
+map and the activation follow, and the backward pass writes the gradients of
+:math:`c` and :math:`n` with one scatter per slot and no edge-sized tensor. Against
+the composition of :func:`~org_pyg.nn.fast_max.max_of_monotone` this runs about a
+third of the tensor operations, which is what a training step on small graphs
+spends its time on.
+
+All arithmetic is in float32 for bf16 / fp16 input (float64 input stays float64),
+with autocast off inside; the output has the input's dtype.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from torch.autograd.function import once_differentiable
+
+from .fast_max import FREE_BITS, _apply, stats_dtype, update_running_stats
+from .knn import NeighborTable
+
+
+def fused_slope(act: torch.nn.Module) -> Optional[float]:
+    """The negative slope of an activation the fused path computes itself
+    (LeakyReLU with slope >= 0, ReLU, Identity); ``None`` for any other."""
+    if isinstance(act, torch.nn.LeakyReLU) and act.negative_slope >= 0:
+        return float(act.negative_slope)
+    if isinstance(act, torch.nn.ReLU):
+        return 0.0
+    if isinstance(act, torch.nn.Identity):
+        return 1.0
+    return None
+
+
+class _Setting(NamedTuple):
+    eps: float
+    slope: float
+    batch_stats: bool  # normalise with the edges' moments (else the given ones)
+    num_edges: int
+    padded: bool  # some rows have fewer than k neighbours
+    empty: bool  # some rows have none
+    free_bits: int  # see fast_max._max_and_slot_packed
+    track: bool  # gradients wanted
+
+
+def _neighbor_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
+                  setting: _Setting):
+    """Max over the slots of ``columns`` [k, N] of the rows of ``values``, the
+    neighbour attaining it (when tracked: ``(ids, True)``, int32 node ids, or
+    ``(slots, False)``, uint8 / long slots) and the sum over the real neighbours
+    (when asked)."""
+    k, num_nodes = columns.shape
+    if setting.track and setting.free_bits and values.dtype == torch.float32:
+        if num_nodes <= 1 << setting.free_bits:
+            # bf16 / fp16 numbers held in float32 carry a neighbour's node id in their
+            # zero low bits: one float max per slot finds value and neighbour together
+            # (ties go to some maximising neighbour)
+            return _packed_max(values, columns, want_sum, pad_weight, setting, ids=True)
+        if k <= 1 << setting.free_bits:
+            return _packed_max(values, columns, want_sum, pad_weight, setting, ids=False)
+    best = values.index_select(0, columns[0])
+    total = None
+    if want_sum:
+        total = best * pad_weight if setting.padded else best.clone()
+    slot = None
+    if setting.track:
+        slot_dtype = values.dtype if k <= 256 else torch.float32
+        slot = torch.zeros(best.shape, dtype=slot_dtype, device=best.device)
+    for s in range(1, k):
+        gathered = values.index_select(0, columns[s])
+        if want_sum:
+            total.add_(gathered)
+        candidate = torch.maximum(best, gathered)
+        if setting.track:  # 1 where slot s is strictly larger, 0 where not
+            step = (candidate - best).sign_()
+            slot.addcmul_(step, slot.neg().add_(s))
+        best = candidate
+    if slot is None:
+        return best, None, total
+    return best, (slot.to(torch.uint8 if k <= 256 else torch.long), False), total
+
+
+def _packed_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
+                setting: _Setting, ids: bool):
+    """:func:`_neighbor_max` for float32 ``values`` whose lowest ``free_bits`` are zero:
+    each candidate carries its node id (``ids``) or ``k - 1 - slot`` in those bits."""
+    k = columns.size(0)
+    low = (1 << setting.free_bits) - 1
+    bits = values.view(torch.int32)
+    tags = ([c.to(torch.int32)[:, None] for c in columns] if ids else
+            [k - 1 - s for s in range(k)])
+    best, total = None, None
+    for s in range(k):
+        candidate = bits.index_select(0, columns[s])
+        if want_sum:
+            value = candidate.view(torch.float32)
+            if total is None:
+                total = value * pad_weight if setting.padded else value.clone()
+            else:
+                total.add_(value)
+        if ids or tags[s]:
+            candidate.bitwise_or_(tags[s])
+        if best is None:
+            best = candidate.view(torch.float32)
+        else:
+            torch.maximum(best, candidate.view(torch.float32), out=best)
+    keys = best.view(torch.int32)
+    choice = keys.bitwise_and(low)
+    if not ids:
+        choice = choice.neg_().add_(k - 1).to(torch.uint8)
+    keys.bitwise_and_(~low)  # the value itself, in place
+    return best, (choice, ids), total
+
+
+class _RelationMax(torch.autograd.Function):
+    r""":math:`\sigma(\mathrm{BN}(p))`, :math:`p_i = c_i + \max_j n_j`, from ``both =
+    [c | n]`` :math:`(N, 2C)`; with ``batch_stats`` the norm uses the moments over the
+    edges of :math:`c_i + n_j` and returns them (for the running statistics)."""
+
+    cast_inputs = None  # the body casts once, to float32, with autocast off
+
+    @staticmethod
+    def forward(ctx, both: Tensor, weight: Tensor, bias: Tensor, index: Tensor,
+                mask: Tensor, deg: Tensor, in_deg: Tensor, mean: Tensor, var: Tensor,
+                setting: _Setting):
+        with torch.autocast(both.device.type, enabled=False):
+            return _RelationMax._forward(ctx, both, weight, bias, index, mask, deg, in_deg,
+                                         mean, var, setting)
+
+    @staticmethod
+    def _forward(ctx, both, weight, bias, index, mask, deg, in_deg, mean, var, setting):
+        dtype = stats_dtype(both.dtype)
+        c_out = both.size(1) // 2
+        values = both.to(dtype)
+        center, neighbor = values[:, :c_out], values[:, c_out:]
+        param_dtype = weight.dtype
+        weight, bias = weight.to(dtype), bias.to(dtype)
+        signed, sign = neighbor, None
+        if bool((weight < 0).any()):  # negative scale: the max of those channels is a min
+            sign = torch.where(weight < 0, -1.0, 1.0).to(dtype)
+            signed = neighbor * sign
+        k = index.size(1)
+        columns = index.t().contiguous()
+        pad_weight = (deg - (k - 1))[:, None] if setting.padded else None
+        best, choice, total = _neighbor_max(signed, columns, setting.batch_stats,
+                                            pad_weight, setting)
+        choice, is_id = choice if choice is not None else (None, False)
+        if sign is not None:
+            best.mul_(sign)
+            if total is not None:
+                total.mul_(sign)
+        e = float(setting.num_edges)
+        c0 = n0 = None
+        if setting.batch_stats:
+            mean_n = (in_deg @ neighbor) / e
+            mean = (deg @ center) / e + mean_n
+            # Both terms are centred before squaring, which keeps the rounding of the
+            # variance small unless |c| and |n| exceed the spread of m by ~1000x.
+            c0 = center - (mean - mean_n)
+            n0 = neighbor - mean_n
+            s0 = total.addr_(deg, mean_n, alpha=-1.0)  # sum of n0 over each row's edges
+            var = ((deg @ (c0 * c0)) + 2 * (c0 * s0).sum(0) + (in_deg @ (n0 * n0))) / e
+            var = var.clamp_(min=0)
+        else:
+            mean, var, s0 = mean.to(dtype), var.to(dtype), None
+        inv = torch.rsqrt(var + setting.eps)
+        scale = weight * inv
+        pre = best.add_(center)  # p = c + max n
+        y = torch.addcmul(bias - mean * scale, pre, scale)
+        out = F.leaky_relu(y, setting.slope) if setting.slope != 1.0 else y
+        out = out.to(both.dtype)
+        has_neighbor = None
+        if setting.empty:
+            has_neighbor = mask.any(1, keepdim=True)
+            out = out.masked_fill_(~has_neighbor, 0.0)
+        if setting.track:
+            ctx.save_for_backward(index, mask, choice, pre, c0, n0, s0, deg, in_deg,
+                                  weight, bias, mean, inv, has_neighbor)
+            ctx.setting, ctx.both_dtype, ctx.param_dtype = setting, both.dtype, param_dtype
+            ctx.is_id = is_id
+        if setting.batch_stats:
+            mean_out, var_out = mean.detach().clone(), var.detach().clone()
+            ctx.mark_non_differentiable(mean_out, var_out)
+            return out, mean_out, var_out
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out: Tensor, *unused):
+        with torch.autocast(grad_out.device.type, enabled=False):
+            return _RelationMax._backward(ctx, grad_out)
+
+    @staticmethod
+    def _backward(ctx, grad_out):
+        (index, mask, choice, pre, c0, n0, s0, deg, in_deg, weight, bias, mean, inv,
+         has_neighbor) = ctx.saved_tensors
+        setting = ctx.setting
+        dtype = pre.dtype
+        g = grad_out.to(dtype)
+        if has_neighbor is not None:
+            g = g.masked_fill(~has_neighbor, 0.0)
+        scale = weight * inv
+        y = torch.addcmul(bias - mean * scale, pre, scale)
+        if setting.slope != 1.0:
+            g = torch.ops.aten.leaky_relu_backward(g, y, setting.slope, False)
+        grad_bias = g.sum(0)
+        centred = (g * pre).sum(0) - mean * grad_bias  # sum of g (p - mean)
+        grad_weight = centred * inv
+        grad_pre = g.mul_(scale)  # g is no longer needed
+        num_nodes, c_out = pre.shape
+        k = index.size(1)
+        # [N, C] the neighbour attaining each max
+        chosen = choice.long() if ctx.is_id else index.gather(1, choice.long())
+        grad_both = torch.empty(num_nodes, 2 * c_out, dtype=dtype, device=pre.device)
+        grad_center, grad_neighbor = grad_both[:, :c_out], grad_both[:, c_out:]
+        if setting.batch_stats:
+            e = float(setting.num_edges)
+            grad_var = -0.5 * weight * inv * inv * centred * inv
+            grad_mean = -scale * grad_bias
+            alpha, beta = grad_var * (2.0 / e), grad_mean / e
+            # d var / d c_i = 2/E (d_i c0_i + S0_i); d mean / d c_i = d_i / E
+            torch.addcmul(grad_pre, s0, alpha, out=grad_center)
+            grad_center.addcmul_(torch.addcmul(beta, c0, alpha), deg[:, None])
+            # d var / d n_j = 2/E (d_in_j n0_j + T0_j), T0_j the sum of c0 over the
+            # edges into j; d mean / d n_j = d_in_j / E
+            t0 = torch.zeros_like(c0)
+            columns = index.t()
+            for s in range(k):
+                t0.index_add_(0, columns[s], c0)
+            if setting.padded:  # padding repeats slot 0: take its extra copies back
+                t0.index_add_(0, columns[0], c0 * (deg - k)[:, None])
+            torch.mul(t0, alpha, out=grad_neighbor)
+            grad_neighbor.addcmul_(torch.addcmul(beta, n0, alpha), in_deg[:, None])
+        else:
+            grad_center.copy_(grad_pre)
+            grad_neighbor.zero_()
+        grad_neighbor.scatter_add_(0, chosen, grad_pre)
+        return (grad_both.to(ctx.both_dtype), grad_weight.to(ctx.param_dtype),
+                grad_bias.to(ctx.param_dtype), None, None, None, None, None, None, None)
+
+
+def relation_max(both: Tensor, table: NeighborTable, bn: torch.nn.BatchNorm1d,
+                 slope: float, training: bool,
+                 source_dtype: Optional[torch.dtype] = None) -> Tensor:
+    r""":math:`\max_j \sigma(\mathrm{BN}(c_i + n_j))` over the rows of ``table`` for
+    ``both = [c | n]``, a batch norm ``bn`` and a LeakyReLU of ``slope`` (0: ReLU, 1:
+    none); zeros for rows without neighbours. In training mode with more than one
+    edge the norm uses the edges' batch statistics and updates ``bn``'s running ones.
+
+    Shapes:
+        - **input:** ``both`` :math:`(N, 2C)`; ``table`` :math:`(N, k)`
+        - **output:** :math:`(N, C)`, the dtype of ``both``
+
+    ``source_dtype`` (bf16 / fp16) says that float32 ``both`` holds numbers of that
+    dtype, which lets the max carry its slot in their unused low bits; bf16 / fp16
+    ``both`` itself is computed on in float32.
+    """
+    mask = table.mask
+    num_edges = int(mask.sum())
+    dtype = stats_dtype(both.dtype)
+    batch_stats = training and num_edges > 1
+    deg = mask.sum(1).to(dtype)
+    if num_edges == mask.numel():
+        in_deg = torch.bincount(table.index.flatten(), minlength=both.size(0))
+    else:
+        in_deg = torch.bincount(table.index[mask], minlength=both.size(0))
+    free_bits = FREE_BITS.get(source_dtype or both.dtype, 0)
+    setting = _Setting(eps=float(bn.eps), slope=float(slope), batch_stats=batch_stats,
+                       num_edges=num_edges, padded=num_edges < mask.numel(),
+                       empty=bool((deg == 0).any()), free_bits=free_bits,
+                       track=torch.is_grad_enabled() and (
+                           both.requires_grad or bn.weight.requires_grad
+                           or bn.bias.requires_grad))
+    out = _apply(_RelationMax, both, bn.weight, bn.bias, table.index, mask, deg,
+                 in_deg.to(dtype), bn.running_mean, bn.running_var, setting)
+    if not batch_stats:
+        return out
+    out, mean, var = out
+    update_running_stats(bn, mean, var, num_edges)
+    return out
