@@ -11,7 +11,7 @@ from .blocks import ActSpec, NormSpec, LinearBlock, float_input, param_dtype
 from .conv import ObjectRelationConv
 from .encoder import DetectionEncoder
 from .knn import knn_table
-from .pool import _max_pool, _mean_pool, check_graph_count
+from .pool import _max_mean_pool, check_graph_count
 
 ConvFactory = Callable[[int, int], torch.nn.Module]
 
@@ -219,12 +219,8 @@ class ObjectRelationGraph(torch.nn.Module):
             return x.new_zeros(num_graphs, self.out_channels, dtype=dtype)
         h = self.node_features(x, batch)
         # The mean sums up to thousands of nodes, so bf16 / fp16 features are summed
-        # in float32; the max (exact in any dtype) shares that float32 copy, whose
-        # unused low bits let it carry each candidate's slot.
-        low = h.dtype in (torch.float16, torch.bfloat16)
-        wide = h.float() if low else h
-        mean = _mean_pool(wide, batch, num_graphs)
-        top = _max_pool(wide, batch, num_graphs, source_dtype=h.dtype if low else None)
+        # in float32 (the max is exact in any dtype).
+        top, mean = _max_mean_pool(h, batch, num_graphs)
         pooled = torch.cat([top, mean], dim=-1)
         nonempty = torch.bincount(batch, minlength=num_graphs) > 0
         if bool(nonempty.all()):

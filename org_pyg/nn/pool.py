@@ -136,3 +136,68 @@ def _mean_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
     """:func:`global_mean_pool` without the checks."""
     count = torch.bincount(batch, minlength=size).clamp(min=1).to(x.dtype)
     return x.new_zeros(size, x.size(1)).index_add(0, batch, x) / count[:, None]
+
+
+class _MaxMeanLow(torch.autograd.Function):
+    r"""Max and mean pooling of bf16 / fp16 ``x`` in one pass: the mean is summed in
+    float32, and the max finds value and node together as one float max per element,
+    each float32 copy of a node's value carrying the node's index in its zero low
+    bits (ties go to some maximising node). The backward pass writes the gradient
+    of ``x`` once, in ``x``'s dtype: the mean's share, and at each graph's
+    maximising nodes the float32 sum of both shares, rounded once."""
+
+    cast_inputs = None  # a max and a float32 sum of the given values
+
+    @staticmethod
+    def forward(ctx, x: Tensor, batch: Tensor, size: int, free_bits: int):
+        num_nodes, channels = x.shape
+        counts = torch.bincount(batch, minlength=size)
+        wide = x.float()
+        mean = wide.new_zeros(size, channels).index_add_(0, batch, wide)
+        mean /= counts.clamp(min=1).to(mean.dtype)[:, None]
+        nodes = torch.arange(num_nodes, dtype=torch.int32, device=x.device)[:, None]
+        keys = wide.view(torch.int32).bitwise_or_(nodes).view(torch.float32)
+        # zeros stay in place for graphs without nodes (include_self=False)
+        best = keys.new_zeros(size, channels).scatter_reduce_(
+            0, batch[:, None].expand(num_nodes, channels), keys, "amax", include_self=False)
+        low = (1 << free_bits) - 1
+        bits = best.view(torch.int32)
+        chosen = bits.bitwise_and(low)
+        bits.bitwise_and_(~low)  # the value itself, in place
+        ctx.save_for_backward(batch, counts, chosen)
+        ctx.dtype = x.dtype
+        ctx.mark_non_differentiable(chosen)
+        return best, mean
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_max: Optional[Tensor], grad_mean: Optional[Tensor]):
+        batch, counts, chosen = ctx.saved_tensors
+        size, channels = chosen.shape
+        if grad_mean is None:
+            share = chosen.new_zeros(size, channels, dtype=torch.float32)
+        else:
+            share = grad_mean.float() / counts.clamp(min=1).to(torch.float32)[:, None]
+        grad = share.to(ctx.dtype).index_select(0, batch)
+        if grad_max is not None:
+            nonempty = counts > 0
+            top = share + grad_max.float()
+            index = chosen.long()
+            if not bool(nonempty.all()):
+                top, index = top[nonempty], index[nonempty]
+            grad.scatter_(0, index, top.to(ctx.dtype))  # one node per graph and channel
+        return grad, None, None, None
+
+
+def _max_mean_pool(x: Tensor, batch: Tensor, size: int):
+    """Max and mean pooling ``[B, C]`` each, float32 for bf16 / fp16 ``x`` (the mean
+    summed in float32), else in ``x``'s dtype."""
+    from .fast_max import FREE_BITS, _apply
+
+    free_bits = FREE_BITS.get(x.dtype, 0)
+    if free_bits and x.size(0) and x.size(0) <= 1 << free_bits:
+        return _apply(_MaxMeanLow, x, batch, size, free_bits)
+    wide = x.float() if free_bits else x
+    # the float32 copy of bf16 / fp16 numbers lets the max carry its slot in its low bits
+    top = _max_pool(wide, batch, size, source_dtype=x.dtype if free_bits else None)
+    return top, _mean_pool(wide, batch, size)
