@@ -134,7 +134,10 @@ class LinearBlock(torch.nn.Module):
             self.norm.reset_parameters()
 
     def forward(self, x: Tensor) -> Tensor:
-        x = self.lin(x)
+        return self.post(self.lin(x))
+
+    def post(self, x: Tensor) -> Tensor:
+        """The norm and activation of the block, on rows of the linear map's output."""
         if self.norm is not None:
             x = self.norm(x)
         return self.act(x)

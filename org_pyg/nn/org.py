@@ -225,7 +225,10 @@ class ObjectRelationGraph(torch.nn.Module):
         nonempty = torch.bincount(batch, minlength=num_graphs) > 0
         if bool(nonempty.all()):
             return self.head(pooled)
-        rows = self.head(pooled[nonempty])
+        # The linear map runs on every row (an empty graph's zeros cost nothing and
+        # keep the matmul's shape that of the batch, which the bf16 kernels tile far
+        # better than an odd row count); its norm and activation see real graphs only.
+        rows = self.head.post(self.head.lin(pooled)[nonempty])
         out = rows.new_zeros(num_graphs, self.out_channels)
         out[nonempty] = rows
         return out

@@ -182,10 +182,11 @@ class _MaxMeanLow(torch.autograd.Function):
         if grad_max is not None:
             nonempty = counts > 0
             top = share + grad_max.float()
-            index = chosen.long()
+            # flat positions: one node per graph and channel, so none repeats
+            flat = chosen.long() * channels + torch.arange(channels, device=grad.device)
             if not bool(nonempty.all()):
-                top, index = top[nonempty], index[nonempty]
-            grad.scatter_(0, index, top.to(ctx.dtype))  # one node per graph and channel
+                top, flat = top[nonempty], flat[nonempty]
+            grad.view(-1).index_put_((flat.view(-1),), top.to(ctx.dtype).view(-1))
         return grad, None, None, None
 
 

@@ -45,7 +45,9 @@ def test_empty_graphs_give_zero_rows_and_no_stats(device):
     assert torch.all(out[[1, 3]].abs().sum(-1) > 0)
     # empty graphs do not enter the head's batch statistics
     again = _org().to(device).train()(batch_of([4, 6], device=device))
-    torch.testing.assert_close(out[[1, 3]], again)
+    # the head's matmul has 5 rows here and 2 there: equal up to its rounding, which
+    # a norm over two rows magnifies
+    torch.testing.assert_close(out[[1, 3]], again, atol=1e-4, rtol=1e-4)
 
 
 @pytest.mark.parametrize("sizes", [[1], [3], [0, 1], [0, 0], [0]])
