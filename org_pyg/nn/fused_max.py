@@ -55,6 +55,29 @@ class _Setting(NamedTuple):
     empty: bool  # some rows have none
     free_bits: int  # see fast_max._max_and_slot_packed
     track: bool  # gradients wanted
+    self_first: bool  # slot 0 of every row is the node itself (a kNN table with loop)
+
+
+class _NeighborSum:
+    """Sum over the real neighbours of the gathered slots, started by the second
+    slot (one operation for the first two), the padding's copies of slot 0 left out
+    through ``pad_weight`` (degree minus ``k - 1``)."""
+
+    def __init__(self, first: Tensor, pad_weight: Optional[Tensor]):
+        self.first, self.pad_weight, self.total = first, pad_weight, None
+
+    def add(self, value: Tensor) -> None:
+        if self.total is not None:
+            self.total.add_(value)
+        elif self.pad_weight is not None:
+            self.total = torch.addcmul(value, self.first, self.pad_weight)
+        else:
+            self.total = self.first + value
+
+    def result(self) -> Tensor:
+        if self.total is not None:
+            return self.total
+        return self.first * self.pad_weight if self.pad_weight is not None else self.first.clone()
 
 
 def _neighbor_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
@@ -72,10 +95,11 @@ def _neighbor_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
             return _packed_max(values, columns, want_sum, pad_weight, setting, ids=True)
         if k <= 1 << setting.free_bits:
             return _packed_max(values, columns, want_sum, pad_weight, setting, ids=False)
-    best = values.index_select(0, columns[0])
-    total = None
-    if want_sum:
-        total = best * pad_weight if setting.padded else best.clone()
+    # slot 0 is the rows themselves in a kNN table with loop: no gather (a view that
+    # nothing below changes in place unless k == 1)
+    first = values if setting.self_first and k > 1 else values.index_select(0, columns[0])
+    best = first
+    total = _NeighborSum(best, pad_weight) if want_sum else None
     slot = None
     if setting.track:
         slot_dtype = values.dtype if k <= 256 else torch.float32
@@ -83,12 +107,13 @@ def _neighbor_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
     for s in range(1, k):
         gathered = values.index_select(0, columns[s])
         if want_sum:
-            total.add_(gathered)
+            total.add(gathered)
         candidate = torch.maximum(best, gathered)
         if setting.track:  # 1 where slot s is strictly larger, 0 where not
             step = (candidate - best).sign_()
             slot.addcmul_(step, slot.neg().add_(s))
         best = candidate
+    total = total.result() if want_sum else None
     if slot is None:
         return best, None, total
     return best, (slot.to(torch.uint8 if k <= 256 else torch.long), False), total
@@ -105,19 +130,24 @@ def _packed_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
             [k - 1 - s for s in range(k)])
     best, total = None, None
     for s in range(k):
-        candidate = bits.index_select(0, columns[s])
+        shared = s == 0 and setting.self_first  # the rows themselves, never changed
+        candidate = bits if shared else bits.index_select(0, columns[s])
+        if best is None:
+            if want_sum:  # the sum reads the untagged first candidate later
+                total = _NeighborSum(candidate.view(torch.float32), pad_weight)
+            if ids or tags[s]:
+                candidate = (candidate.bitwise_or(tags[s]) if want_sum or shared else
+                             candidate.bitwise_or_(tags[s]))
+            elif shared:
+                candidate = candidate.clone()  # best changes in place below
+            best = candidate.view(torch.float32)
+            continue
         if want_sum:
-            value = candidate.view(torch.float32)
-            if total is None:
-                total = value * pad_weight if setting.padded else value.clone()
-            else:
-                total.add_(value)
+            total.add(candidate.view(torch.float32))
         if ids or tags[s]:
             candidate.bitwise_or_(tags[s])
-        if best is None:
-            best = candidate.view(torch.float32)
-        else:
-            torch.maximum(best, candidate.view(torch.float32), out=best)
+        torch.maximum(best, candidate.view(torch.float32), out=best)
+    total = total.result() if want_sum else None
     keys = best.view(torch.int32)
     choice = keys.bitwise_and(low)
     if not ids:
@@ -220,36 +250,40 @@ class _RelationMax(torch.autograd.Function):
         grad_bias = g.sum(0)
         centred = (g * pre).sum(0) - mean * grad_bias  # sum of g (p - mean)
         grad_weight = centred * inv
-        grad_pre = g.mul_(scale)  # g is no longer needed
+        grad_pre = g * scale if g is grad_out else g.mul_(scale)  # g is ours: in place
         num_nodes, c_out = pre.shape
         k = index.size(1)
         # [N, C] the neighbour attaining each max
         chosen = choice.long() if ctx.is_id else index.gather(1, choice.long())
-        grad_both = torch.empty(num_nodes, 2 * c_out, dtype=dtype, device=pre.device)
-        grad_center, grad_neighbor = grad_both[:, :c_out], grad_both[:, c_out:]
         if setting.batch_stats:
             e = float(setting.num_edges)
             grad_var = -0.5 * weight * inv * inv * centred * inv
             grad_mean = -scale * grad_bias
             alpha, beta = grad_var * (2.0 / e), grad_mean / e
+            scaled = c0 * alpha
             # d var / d c_i = 2/E (d_i c0_i + S0_i); d mean / d c_i = d_i / E
-            torch.addcmul(grad_pre, s0, alpha, out=grad_center)
-            grad_center.addcmul_(torch.addcmul(beta, c0, alpha), deg[:, None])
+            grad_center = torch.addcmul(grad_pre, s0, alpha)
+            grad_center.addcmul_(scaled + beta, deg[:, None])
             # d var / d n_j = 2/E (d_in_j n0_j + T0_j), T0_j the sum of c0 over the
-            # edges into j; d mean / d n_j = d_in_j / E
-            t0 = torch.zeros_like(c0)
+            # edges into j; d mean / d n_j = d_in_j / E. (Scatters go to contiguous
+            # tensors: into a column slice they run several times slower.)
+            grad_neighbor = torch.addcmul(beta, n0, alpha).mul_(in_deg[:, None])
             columns = index.t()
             for s in range(k):
-                t0.index_add_(0, columns[s], c0)
+                if s == 0 and setting.self_first:
+                    grad_neighbor.add_(scaled)
+                else:
+                    grad_neighbor.index_add_(0, columns[s], scaled)
             if setting.padded:  # padding repeats slot 0: take its extra copies back
-                t0.index_add_(0, columns[0], c0 * (deg - k)[:, None])
-            torch.mul(t0, alpha, out=grad_neighbor)
-            grad_neighbor.addcmul_(torch.addcmul(beta, n0, alpha), in_deg[:, None])
+                grad_neighbor.index_add_(0, columns[0], scaled * (deg - k)[:, None])
         else:
-            grad_center.copy_(grad_pre)
-            grad_neighbor.zero_()
+            grad_center, grad_neighbor = grad_pre, torch.zeros_like(grad_pre)
         grad_neighbor.scatter_add_(0, chosen, grad_pre)
-        return (grad_both.to(ctx.both_dtype), grad_weight.to(ctx.param_dtype),
+        # [c | n] in the input's dtype, cast while copied
+        grad_both = torch.empty(num_nodes, 2 * c_out, dtype=ctx.both_dtype, device=pre.device)
+        grad_both[:, :c_out].copy_(grad_center)
+        grad_both[:, c_out:].copy_(grad_neighbor)
+        return (grad_both, grad_weight.to(ctx.param_dtype),
                 grad_bias.to(ctx.param_dtype), None, None, None, None, None, None, None)
 
 
@@ -284,7 +318,9 @@ def relation_max(both: Tensor, table: NeighborTable, bn: torch.nn.BatchNorm1d,
                        empty=bool((deg == 0).any()), free_bits=free_bits,
                        track=torch.is_grad_enabled() and (
                            both.requires_grad or bn.weight.requires_grad
-                           or bn.bias.requires_grad))
+                           or bn.bias.requires_grad),
+                       self_first=torch.equal(table.index[:, 0], torch.arange(
+                           both.size(0), device=both.device)))
     out = _apply(_RelationMax, both, bn.weight, bn.bias, table.index, mask, deg,
                  in_deg.to(dtype), bn.running_mean, bn.running_var, setting)
     if not batch_stats:
