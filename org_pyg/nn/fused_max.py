@@ -10,13 +10,16 @@ With the per-node terms :math:`c_i, n_j` of the linear map (messages
     p_i = c_i + \max_j n_j \quad (s \ge 0;\ \text{a min where } s < 0)
 
 and that the norm's statistics over all edges come from node-level sums. Here one
-pass over the neighbour slots finds the max, its slot and the neighbour sums
-:math:`S_i = \sum_{j \in \mathcal{N}(i)} n_j` together; the moments, the affine
-map and the activation follow, and the backward pass writes the gradients of
-:math:`c` and :math:`n` with one scatter per slot and no edge-sized tensor. Against
-the composition of :func:`~org_pyg.nn.fast_max.max_of_monotone` this runs about a
-third of the tensor operations, which is what a training step on small graphs
-spends its time on.
+pass over the neighbour slots finds the max, the neighbour attaining it and the
+neighbour sums :math:`S_i = \sum_{j \in \mathcal{N}(i)} n_j` together; the moments,
+the affine map and the activation follow. The backward pass writes the gradients of
+:math:`c` and :math:`n` with one row scatter per slot and one element scatter for the
+max: no edge-sized tensor, no sparse matrix, no gradient accumulated between
+separate functions. Against the composition of
+:func:`~org_pyg.nn.fast_max.max_of_monotone` (neighbour max, edge moments, norm and
+activation as separate autograd nodes) it reads and writes fewer ``[N, C]`` tensors,
+which is what a training step on small graphs spends its time on
+(``benchmarks/layer_speed.py``).
 
 All arithmetic is in float32 for bf16 / fp16 input (float64 input stays float64),
 with autocast off inside; the output has the input's dtype.
@@ -53,7 +56,7 @@ class _Setting(NamedTuple):
     num_edges: int
     padded: bool  # some rows have fewer than k neighbours
     empty: bool  # some rows have none
-    free_bits: int  # see fast_max._max_and_slot_packed
+    free_bits: int  # zero low bits of the float32 values (see _packed_max)
     track: bool  # gradients wanted
     self_first: bool  # slot 0 of every row is the node itself (a kNN table with loop)
 
