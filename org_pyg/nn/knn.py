@@ -221,6 +221,29 @@ def _pad(x: Tensor, batch: Tensor, num_graphs: int):
     return dense, counts, ptr, local
 
 
+def _pad_copies(x: Tensor, batch: Tensor, num_graphs: int):
+    """:func:`_pad` with each graph's padding slots holding copies of its last node
+    (finite values, and one gather instead of zero-filling the block and scattering
+    into it); also return the squared norm of every node ``[N]``."""
+    counts = torch.bincount(batch, minlength=num_graphs)
+    ptr = torch.zeros(num_graphs + 1, dtype=torch.long, device=x.device)
+    torch.cumsum(counts, dim=0, out=ptr[1:])
+    n_max = int(counts.max()) if num_graphs > 0 else 0
+    local = torch.arange(x.size(0), device=x.device) - ptr[batch]
+    slots = torch.minimum(torch.arange(n_max, device=x.device),
+                          (counts - 1).clamp(min=0)[:, None])
+    rows = (ptr[:-1, None] + slots).clamp_(max=max(x.size(0) - 1, 0))
+    dense = x.index_select(0, rows.view(-1)).view(num_graphs, n_max, x.size(1))
+    return dense, counts, ptr, local
+
+
+def _scatter_rows(values: Tensor, batch: Tensor, local: Tensor, shape) -> Tensor:
+    """Per-node ``values [N]`` laid out as ``[B, n_max]`` (zeros elsewhere)."""
+    out = values.new_zeros(shape)
+    out[batch, local] = values
+    return out
+
+
 def _smallest_k(dist: Tensor, k: int) -> tuple[Tensor, Tensor]:
     """Indices of the ``k`` smallest entries of each row of ``dist [..., n]`` ordered
     by (distance, index), and whether each is finite."""
@@ -319,11 +342,16 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
         y = x if same else torch.nn.functional.normalize(y.double(), dim=-1)
     work = _work_dtype(x.dtype, device)
 
-    xd, nx, ptr_x, _ = _pad(x.to(work), batch_x, num_graphs)
+    xw = x.to(work)
+    xd, nx, ptr_x, local_x = _pad_copies(xw, batch_x, num_graphs)
+    # squared norms from the nodes themselves: half the elements of the padded block
+    xx = _scatter_rows((xw * xw).sum(-1), batch_x, local_x, xd.shape[:2])
     if same:
-        yd, local_y = xd, torch.arange(m, device=device) - ptr_x[batch_y]
+        yd, local_y, yy = xd, local_x, None
     else:
-        yd, _, _, local_y = _pad(y.to(work), batch_y, num_graphs)
+        yw = y.to(work)
+        yd, _, _, local_y = _pad_copies(yw, batch_y, num_graphs)
+        yy = _scatter_rows((yw * yw).sum(-1), batch_y, local_y, yd.shape[:2])
     n_max_x = xd.size(1)
     x_pad = torch.arange(n_max_x, device=device) >= nx[:, None]  # [B, nx]
 
@@ -338,13 +366,14 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
         # measured on the values the matmul sees; the mean makes them smallest.
         ctx = (x, y, xd, yd, x_pad, nx, ptr_x, batch_y, local_y, num_graphs, m, same,
                want, others, work)
-        ranked = _rank(*ctx, max_doubt=None if cosine else 4 + m // 32)
+        ranked = _rank(*ctx, max_doubt=None if cosine else 4 + m // 32, norms=(xx, yy))
         if ranked is None:
-            shift = xd.sum(1, keepdim=True) / nx.clamp(min=1)[:, None, None]
+            total = xw.new_zeros(num_graphs, xw.size(1)).index_add_(0, batch_x, xw)
+            shift = (total / nx.clamp(min=1)[:, None])[:, None, :]
             xd.sub_(shift)
             if not same:
                 yd.sub_(shift)
-            ranked = _rank(*ctx, max_doubt=None)
+            ranked = _rank(*ctx, max_doubt=None)  # norms of the shifted values
         index, mask = ranked
     else:
         index = torch.zeros(m, 0, dtype=torch.long, device=device)
@@ -362,16 +391,23 @@ def _dense_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
 def _rank(x: Tensor, y: Tensor, xd: Tensor, yd: Tensor, x_pad: Tensor, nx: Tensor,
           ptr_x: Tensor, batch_y: Tensor, local_y: Tensor, num_graphs: int, m: int,
           same: bool, want: int, others: int, work: torch.dtype,
-          max_doubt: Optional[int]) -> Optional[tuple[Tensor, Tensor]]:
+          max_doubt: Optional[int], norms=(None, None)
+          ) -> Optional[tuple[Tensor, Tensor]]:
     """Matmul candidates for the padded ``xd``/``yd`` and their certificate (see
-    :func:`_certify`); None when more than ``max_doubt`` rows are in doubt."""
+    :func:`_certify`); None when more than ``max_doubt`` rows are in doubt.
+    ``norms``: the squared norms ``[B, n_max]`` of ``xd``'s and ``yd``'s rows when
+    already known (``None``: computed here)."""
     device = xd.device
     n_max_x, n_max_y, num_features = xd.size(1), yd.size(1), xd.size(2)
-    xx = (xd * xd).sum(-1)
+    xx, yy = norms
+    xx = (xd * xd).sum(-1) if xx is None else xx
     r2 = xx.masked_fill(x_pad, 0.0).amax(1)  # largest |x_j|^2 per graph
     # Padding columns get |x|^2 = inf, so their distances are inf without a mask pass.
     xx.masked_fill_(x_pad, float("inf"))
-    yy_all = xx if same else (yd * yd).sum(-1)
+    if same:
+        yy_all = xx
+    else:
+        yy_all = (yd * yd).sum(-1) if yy is None else yy
     # One candidate more than needed: its gap to the last one is the certificate.
     num_cand = min(want + 1, others)
     chunk = max(1, _MAX_BLOCK // max(1, num_graphs * n_max_x))

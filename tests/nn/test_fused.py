@@ -148,7 +148,8 @@ def test_low_precision_max_mean_pool(dtype, sorted_batch):
     x = torch.randn(batch.numel(), 5).to(dtype)
     x[batch == 4, 0] = 1.5  # a tie in graph 4, channel 0
     xl = x.clone().requires_grad_()
-    top, mean = _max_mean_pool(xl, batch, 6)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # declared: runs as given
+        top, mean = _max_mean_pool(xl, batch, 6)
     xf, ref_top, ref_mean = _pool_reference(x, batch, 6)
     assert top.dtype == mean.dtype == torch.float32
     assert torch.equal(top, ref_top.detach())
