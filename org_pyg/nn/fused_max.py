@@ -154,7 +154,7 @@ def _packed_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
     keys = best.view(torch.int32)
     choice = keys.bitwise_and(low)
     if not ids:
-        choice = choice.neg_().add_(k - 1).to(torch.uint8)
+        choice = choice.neg_().add_(k - 1).to(torch.uint8 if k <= 256 else torch.long)
     keys.bitwise_and_(~low)  # the value itself, in place
     return best, (choice, ids), total
 

@@ -98,6 +98,25 @@ def test_max_modes_agree_with_the_composed_path(num_nodes, low, mode):
     torch.testing.assert_close(ga[:, tied].sum(), gb[:, tied].sum(), atol=1e-3, rtol=1e-4)
 
 
+@pytest.mark.parametrize("k", [3, 300])
+def test_slot_packing_past_256_slots(k):
+    """With more nodes than the free bits number, the slot is packed instead; past
+    256 slots it no longer fits a byte."""
+    torch.manual_seed(7)
+    num_nodes, channels = 9000, 3
+    values = torch.randn(num_nodes, channels).to(torch.float16).float()
+    columns = torch.randint(0, num_nodes, (k, num_nodes))
+    setting = fused_max._Setting(eps=1e-5, slope=0.2, batch_stats=False, num_edges=k * num_nodes,
+                                 padded=False, empty=False, free_bits=13, track=True,
+                                 self_first=False)
+    best, (slot, is_id), _ = fused_max._neighbor_max(values, columns, False, None, setting)
+    assert not is_id
+    gathered = values[columns.t()]  # [N, k, C]
+    assert torch.equal(best, gathered.amax(1))
+    picked = gathered.gather(1, slot.long()[:, None, :]).squeeze(1)
+    assert torch.equal(picked, best)  # the slot attains the max
+
+
 def test_tables_whose_first_slot_is_not_the_node():
     """A table given by hand (its first slot another node, padding, a row without
     neighbours) takes the gathering path and still equals the composed one."""
