@@ -307,10 +307,11 @@ def relation_max(both: Tensor, table: NeighborTable, bn: torch.nn.BatchNorm1d,
     ``both`` itself is computed on in float32.
     """
     mask = table.mask
-    num_edges = int(mask.sum())
     dtype = stats_dtype(both.dtype)
+    deg = mask.sum(1)
+    num_edges = int(deg.sum())
+    deg = deg.to(dtype)
     batch_stats = training and num_edges > 1
-    deg = mask.sum(1).to(dtype)
     if num_edges == mask.numel():
         in_deg = torch.bincount(table.index.flatten(), minlength=both.size(0))
     else:

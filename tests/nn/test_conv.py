@@ -20,10 +20,14 @@ def _grads(out, inputs):
 @pytest.mark.parametrize("aggr", ["max", "sum", "mean"])
 @pytest.mark.parametrize("loop", [True, False])
 @pytest.mark.parametrize("norm", ["batch_norm", "layer_norm", None])
-def test_fast_path_equals_propagate(device, aggr, loop, norm):
+# LeakyReLU, ReLU and none take the fused max path with a batch norm, ELU the
+# composed one (see test_fused.py)
+@pytest.mark.parametrize("act", ["leaky_relu", "relu", None, "elu"])
+def test_fast_path_equals_propagate(device, aggr, loop, norm, act):
     torch.manual_seed(0)
     data = batch_of(SIZES, channels=6, device=device, dtype=torch.float64)
-    conv = ObjectRelationConv(6, 8, k=3, aggr=aggr, loop=loop, norm=norm).double().to(device)
+    conv = ObjectRelationConv(6, 8, k=3, aggr=aggr, loop=loop, norm=norm,
+                              act=act).double().to(device)
     if norm is not None:  # some negative scales: the max of those channels is a min
         affine = getattr(conv.norm, "module", conv.norm)
         with torch.no_grad():

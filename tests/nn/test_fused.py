@@ -8,7 +8,7 @@ import torch
 
 from org_pyg.nn import ObjectRelationConv, ObjectRelationGraph, fused_max
 from org_pyg.nn.fast_max import max_of_monotone
-from org_pyg.nn.knn import NeighborTable, knn_graph, knn_table
+from org_pyg.nn.knn import NeighborTable, knn_table
 from org_pyg.nn.pool import _max_mean_pool, global_max_pool, global_mean_pool
 
 from .helpers import batch_of
@@ -22,32 +22,15 @@ def _grads(out, inputs, seed=0):
     return torch.autograd.grad((out * w).sum(), inputs)
 
 
-@pytest.mark.parametrize("act", ["leaky_relu", "relu", None, "elu"])
-@pytest.mark.parametrize("loop", [True, False])
-def test_every_activation_equals_propagate(act, loop):
-    """LeakyReLU, ReLU and no activation take the fused path, ELU the composed one;
-    all equal the per-edge reference in float64, with some negative norm scales."""
-    torch.manual_seed(0)
-    data = batch_of(SIZES, channels=6, dtype=torch.float64)
-    conv = ObjectRelationConv(6, 8, k=3, act=act, loop=loop).double()
-    assert (fused_max.fused_slope(conv.act) is None) == (act == "elu")
-    with torch.no_grad():
-        conv.norm.module.weight.copy_(torch.linspace(-1.5, 2.0, 8) + 0.1)
-        conv.norm.module.bias.copy_(torch.linspace(-0.3, 0.4, 8))
-    twin = copy.deepcopy(conv)
-    x = data.x.clone().requires_grad_()
-    edge_index = knn_graph(x.detach(), 3, data.batch, loop=loop)
-    for mode in (True, False):
-        conv.train(mode)
-        twin.train(mode)
-        fast = conv(x, data.batch)
-        ref = twin(x, data.batch, edge_index=edge_index)
-        torch.testing.assert_close(fast, ref)
-        for a, b in zip(_grads(fast, [x, *conv.parameters()]),
-                        _grads(ref, [x, *twin.parameters()])):
-            torch.testing.assert_close(a, b)
-        torch.testing.assert_close(conv.norm.module.running_var,
-                                   twin.norm.module.running_var)
+def test_which_activations_are_fused():
+    """The fused path computes LeakyReLU (slope >= 0), ReLU and no activation itself;
+    any other activation takes the composed path (both are checked against
+    ``propagate`` in test_conv.py)."""
+    assert fused_max.fused_slope(torch.nn.LeakyReLU(0.2)) == 0.2
+    assert fused_max.fused_slope(torch.nn.ReLU()) == 0.0
+    assert fused_max.fused_slope(torch.nn.Identity()) == 1.0
+    assert fused_max.fused_slope(torch.nn.ELU()) is None
+    assert fused_max.fused_slope(torch.nn.LeakyReLU(-0.1)) is None  # not monotone
 
 
 def _fused_vs_composed(both, table, bn, source_dtype=None):
