@@ -209,13 +209,20 @@ def _scipy_spatial():
     return spatial
 
 
-def _pad(x: Tensor, batch: Tensor, num_graphs: int):
-    """Scatter ``x [N, F]`` into ``[B, n_max, F]``; also return ptr and local index."""
+def _layout(x: Tensor, batch: Tensor, num_graphs: int):
+    """Node counts per graph, ``ptr`` (first node of each graph, then ``N``), the
+    largest graph's size and each node's index within its graph."""
     counts = torch.bincount(batch, minlength=num_graphs)
     ptr = torch.zeros(num_graphs + 1, dtype=torch.long, device=x.device)
     torch.cumsum(counts, dim=0, out=ptr[1:])
     n_max = int(counts.max()) if num_graphs > 0 else 0
     local = torch.arange(x.size(0), device=x.device) - ptr[batch]
+    return counts, ptr, n_max, local
+
+
+def _pad(x: Tensor, batch: Tensor, num_graphs: int):
+    """Scatter ``x [N, F]`` into ``[B, n_max, F]``; also return ptr and local index."""
+    counts, ptr, n_max, local = _layout(x, batch, num_graphs)
     dense = x.new_zeros(num_graphs, n_max, x.size(1))
     dense[batch, local] = x
     return dense, counts, ptr, local
@@ -224,12 +231,8 @@ def _pad(x: Tensor, batch: Tensor, num_graphs: int):
 def _pad_copies(x: Tensor, batch: Tensor, num_graphs: int):
     """:func:`_pad` with each graph's padding slots holding copies of its last node
     (finite values, and one gather instead of zero-filling the block and scattering
-    into it); also return the squared norm of every node ``[N]``."""
-    counts = torch.bincount(batch, minlength=num_graphs)
-    ptr = torch.zeros(num_graphs + 1, dtype=torch.long, device=x.device)
-    torch.cumsum(counts, dim=0, out=ptr[1:])
-    n_max = int(counts.max()) if num_graphs > 0 else 0
-    local = torch.arange(x.size(0), device=x.device) - ptr[batch]
+    into it)."""
+    counts, ptr, n_max, local = _layout(x, batch, num_graphs)
     slots = torch.minimum(torch.arange(n_max, device=x.device),
                           (counts - 1).clamp(min=0)[:, None])
     rows = (ptr[:-1, None] + slots).clamp_(max=max(x.size(0) - 1, 0))
