@@ -22,7 +22,9 @@ which is what a training step on small graphs spends its time on
 (``benchmarks/layer_speed.py``).
 
 All arithmetic is in float32 for bf16 / fp16 input (float64 input stays float64),
-with autocast off inside; the output has the input's dtype.
+with autocast off inside; the output has the input's dtype. The activation's
+gradient is taken from the saved output, in its dtype (that of the incoming
+gradient), and then widened: the backward pass recomputes nothing.
 """
 from __future__ import annotations
 
@@ -221,8 +223,11 @@ class _RelationMax(torch.autograd.Function):
             has_neighbor = mask.any(1, keepdim=True)
             out = out.masked_fill_(~has_neighbor, 0.0)
         if setting.track:
+            # the output's sign is the activation's input's (a slope >= 0 keeps it):
+            # the backward pass takes the activation's gradient from it
             ctx.save_for_backward(index, mask, choice, pre, c0, n0, s0, deg, in_deg,
-                                  weight, bias, mean, inv, has_neighbor)
+                                  weight, mean, inv, has_neighbor,
+                                  out if setting.slope != 1.0 else None)
             ctx.setting, ctx.both_dtype, ctx.param_dtype = setting, both.dtype, param_dtype
             ctx.is_id = is_id
         if setting.batch_stats:
@@ -239,21 +244,22 @@ class _RelationMax(torch.autograd.Function):
 
     @staticmethod
     def _backward(ctx, grad_out):
-        (index, mask, choice, pre, c0, n0, s0, deg, in_deg, weight, bias, mean, inv,
-         has_neighbor) = ctx.saved_tensors
+        (index, mask, choice, pre, c0, n0, s0, deg, in_deg, weight, mean, inv,
+         has_neighbor, out) = ctx.saved_tensors
         setting = ctx.setting
-        dtype = pre.dtype
-        g = grad_out.to(dtype)
+        given = grad_out
+        if out is not None:  # in the output's dtype, then float32
+            grad_out = torch.ops.aten.leaky_relu_backward(grad_out, out, setting.slope, True)
+        g = grad_out.to(pre.dtype)
+        if g is given:
+            g = g.clone()  # changed in place below
         if has_neighbor is not None:
-            g = g.masked_fill(~has_neighbor, 0.0)
+            g.masked_fill_(~has_neighbor, 0.0)
         scale = weight * inv
-        y = torch.addcmul(bias - mean * scale, pre, scale)
-        if setting.slope != 1.0:
-            g = torch.ops.aten.leaky_relu_backward(g, y, setting.slope, False)
         grad_bias = g.sum(0)
         centred = (g * pre).sum(0) - mean * grad_bias  # sum of g (p - mean)
         grad_weight = centred * inv
-        grad_pre = g * scale if g is grad_out else g.mul_(scale)  # g is ours: in place
+        grad_pre = g.mul_(scale)
         num_nodes, c_out = pre.shape
         k = index.size(1)
         # [N, C] the neighbour attaining each max
@@ -263,14 +269,16 @@ class _RelationMax(torch.autograd.Function):
             grad_var = -0.5 * weight * inv * inv * centred * inv
             grad_mean = -scale * grad_bias
             alpha, beta = grad_var * (2.0 / e), grad_mean / e
-            scaled = c0 * alpha
-            # d var / d c_i = 2/E (d_i c0_i + S0_i); d mean / d c_i = d_i / E
-            grad_center = torch.addcmul(grad_pre, s0, alpha)
-            grad_center.addcmul_(scaled + beta, deg[:, None])
             # d var / d n_j = 2/E (d_in_j n0_j + T0_j), T0_j the sum of c0 over the
             # edges into j; d mean / d n_j = d_in_j / E. (Scatters go to contiguous
             # tensors: into a column slice they run several times slower.)
             grad_neighbor = torch.addcmul(beta, n0, alpha).mul_(in_deg[:, None])
+            grad_neighbor.scatter_add_(0, chosen, grad_pre)
+            scaled = c0 * alpha
+            # d var / d c_i = 2/E (d_i c0_i + S0_i); d mean / d c_i = d_i / E
+            # (grad_pre is not needed any more: the centre's gradient takes its place)
+            grad_center = grad_pre.addcmul_(s0, alpha).addcmul_(scaled, deg[:, None])
+            grad_center.addr_(deg, beta)
             columns = index.t()
             for s in range(k):
                 if s == 0 and setting.self_first:
@@ -278,10 +286,13 @@ class _RelationMax(torch.autograd.Function):
                 else:
                     grad_neighbor.index_add_(0, columns[s], scaled)
             if setting.padded:  # padding repeats slot 0: take its extra copies back
-                grad_neighbor.index_add_(0, columns[0], scaled * (deg - k)[:, None])
+                rows = (deg < k).nonzero().squeeze(1)
+                grad_neighbor.index_add_(0, columns[0].index_select(0, rows),
+                                         scaled.index_select(0, rows)
+                                         .mul_((deg.index_select(0, rows) - k)[:, None]))
         else:
-            grad_center, grad_neighbor = grad_pre, torch.zeros_like(grad_pre)
-        grad_neighbor.scatter_add_(0, chosen, grad_pre)
+            grad_center = grad_pre
+            grad_neighbor = torch.zeros_like(grad_pre).scatter_add_(0, chosen, grad_pre)
         # [c | n] in the input's dtype, cast while copied
         grad_both = torch.empty(num_nodes, 2 * c_out, dtype=ctx.both_dtype, device=pre.device)
         grad_both[:, :c_out].copy_(grad_center)

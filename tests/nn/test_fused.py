@@ -128,6 +128,19 @@ def test_fused_path_under_autocast_keeps_its_dtypes():
     assert conv.norm.module.running_var.dtype == torch.float32
 
 
+@pytest.mark.parametrize("act", ["leaky_relu", "relu"])
+def test_activation_gradient_comes_from_the_saved_output(act):
+    """The backward pass reads the activation's gradient off the output: changing the
+    output in place before backward() is autograd's error, not a wrong gradient."""
+    torch.manual_seed(4)
+    data = batch_of([9, 6], channels=5)
+    conv = ObjectRelationConv(5, 8, k=3, act=act).train()
+    out = conv(data.x.clone().requires_grad_(), data.batch)
+    out.add_(1.0)
+    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+        out.sum().backward()
+
+
 # --------------------------------------------------------------------------- pooling
 def _pool_reference(x, batch, size):
     xf = x.detach().float().requires_grad_()
