@@ -506,6 +506,11 @@ class ORGPoseNet(PoseRegressor):
             feature :math:`\mathbf{x}_c` is zeroed before the head, so the head
             also learns to locate a frame from its objects alone. (default: ``0``,
             the paper)
+        graph_dropout (float): in training, the probability that a frame's graph
+            feature :math:`\mathbf{x}_g` is zeroed instead (never both features of
+            one frame), so the head also learns to locate a frame from its image
+            alone. ``image_dropout + graph_dropout`` must stay below 1.
+            (default: ``0``, the paper)
 
     Shapes:
         - **input:** ``images`` :math:`(B, 3, H, W)`; ``graphs`` a ``Batch`` (or a
@@ -522,11 +527,16 @@ class ORGPoseNet(PoseRegressor):
                  graph_channels: Optional[int] = None, org: OrgLike = None,
                  hidden_channels: int = 512, dropout: float = 0.5,
                  norm: NormSpec = "batch_norm", act: ActSpec = "leaky_relu",
-                 image_dropout: float = 0.0):
+                 image_dropout: float = 0.0, graph_dropout: float = 0.0):
         super().__init__()
-        if not 0.0 <= image_dropout < 1.0:
-            raise ValueError(f"image_dropout must be in [0, 1), got {image_dropout}")
+        for name, p in (("image_dropout", image_dropout), ("graph_dropout", graph_dropout)):
+            if not 0.0 <= p < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {p}")
+        if image_dropout + graph_dropout >= 1.0:
+            raise ValueError(f"image_dropout + graph_dropout must be below 1 (a frame keeps "
+                             f"one of its features), got {image_dropout} + {graph_dropout}")
         self.image_dropout = float(image_dropout)
+        self.graph_dropout = float(graph_dropout)
         self.image_branch = ImageBranch(backbone, backbone_weights, conv_channels,
                                         image_channels, norm=norm, act=act)
         self.graph_branch, self.graph_channels = _build_graph_branch(
@@ -539,10 +549,16 @@ class ORGPoseNet(PoseRegressor):
 
     def forward(self, images: Tensor, graphs: GraphsLike) -> Tensor:
         x_c = self.image_branch(images)
-        if self.training and self.image_dropout > 0:
-            keep = torch.rand(x_c.size(0), 1, device=x_c.device) >= self.image_dropout
-            x_c = x_c * keep.to(x_c.dtype)
+        lost = None
+        if self.training and (self.image_dropout > 0 or self.graph_dropout > 0):
+            # one draw per frame: below image_dropout the image feature is zeroed,
+            # in the next graph_dropout the graph feature
+            u = torch.rand(x_c.size(0), 1, device=x_c.device)
+            x_c = x_c * (u >= self.image_dropout).to(x_c.dtype)
+            lost = (u >= self.image_dropout) & (u < self.image_dropout + self.graph_dropout)
         x_g = self.graph_branch(_as_batch(graphs, images.size(0), images.device))
+        if lost is not None and self.graph_dropout > 0:
+            x_g = x_g * (~lost).to(x_g.dtype)
         return self.head(torch.cat([x_g, x_c], dim=-1))
 
 

@@ -400,6 +400,39 @@ def test_image_dropout_zeroes_the_image_feature_in_training_only():
         small_org(image_dropout=1.0)
 
 
+def test_graph_dropout_zeroes_the_graph_feature_never_both():
+    torch.manual_seed(0)
+    model = small_org(graph_dropout=0.999, dropout=0.0)
+    model.train()
+    imgs = images(2, seed=1)
+    torch.manual_seed(1)
+    a = model(imgs, graphs([4, 3]))
+    torch.manual_seed(1)
+    b = model(imgs, graphs([6, 2]))
+    assert torch.allclose(a, b)  # the graphs never reach the head
+    model.eval()
+    assert not torch.allclose(model(imgs, graphs([4, 3])), model(imgs, graphs([6, 2])))
+    # one draw per frame splits the frames: image dropped, graph dropped, or neither
+    both = small_org(image_dropout=0.5, graph_dropout=0.49, dropout=0.0).train()
+    seen = set()
+    calls = []
+    both.head.register_forward_pre_hook(lambda m, args: calls.append(args[0].detach()))
+    for seed in range(8):
+        torch.manual_seed(seed)
+        both(images(4, seed=seed), graphs([3, 2, 4, 5]))
+    width = both.graph_channels
+    for feat in calls:
+        no_graph = (feat[:, :width] == 0).all(1)
+        no_image = (feat[:, width:] == 0).all(1)
+        assert not bool((no_graph & no_image).any())
+        seen.update(zip(no_graph.tolist(), no_image.tolist()))
+    assert {(True, False), (False, True)} <= seen
+    for kwargs in ({"graph_dropout": 1.0}, {"graph_dropout": -0.1},
+                   {"image_dropout": 0.5, "graph_dropout": 0.5}):
+        with pytest.raises(ValueError, match="dropout"):
+            small_org(**kwargs)
+
+
 def test_graph_branch_state_moves_from_orgonly_to_orgposenet():
     from org_pyg.pose.models import graph_branch_of, load_graph_branch_state
 
