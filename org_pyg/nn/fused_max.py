@@ -131,7 +131,7 @@ def _packed_max(values: Tensor, columns: Tensor, want_sum: bool, pad_weight,
     k = columns.size(0)
     low = (1 << setting.free_bits) - 1
     bits = values.view(torch.int32)
-    tags = ([c.to(torch.int32)[:, None] for c in columns] if ids else
+    tags = (columns.to(torch.int32).unsqueeze(-1).unbind(0) if ids else
             [k - 1 - s for s in range(k)])
     best, total = None, None
     for s in range(k):
@@ -324,9 +324,10 @@ def relation_max(both: Tensor, table: NeighborTable, bn: torch.nn.BatchNorm1d,
     deg = deg.to(dtype)
     batch_stats = training and num_edges > 1
     if num_edges == mask.numel():
-        in_deg = torch.bincount(table.index.flatten(), minlength=both.size(0))
-    else:
-        in_deg = torch.bincount(table.index[mask], minlength=both.size(0))
+        in_deg = torch.bincount(table.index.flatten(), minlength=both.size(0)).to(dtype)
+    else:  # the real slots only
+        in_deg = deg.new_zeros(both.size(0)).index_add_(0, table.index.flatten(),
+                                                        mask.flatten().to(dtype))
     free_bits = FREE_BITS.get(source_dtype or both.dtype, 0)
     setting = _Setting(eps=float(bn.eps), slope=float(slope), batch_stats=batch_stats,
                        num_edges=num_edges, padded=num_edges < mask.numel(),
@@ -337,7 +338,7 @@ def relation_max(both: Tensor, table: NeighborTable, bn: torch.nn.BatchNorm1d,
                        self_first=torch.equal(table.index[:, 0], torch.arange(
                            both.size(0), device=both.device)))
     out = _apply(_RelationMax, both, bn.weight, bn.bias, table.index, mask, deg,
-                 in_deg.to(dtype), bn.running_mean, bn.running_var, setting)
+                 in_deg, bn.running_mean, bn.running_var, setting)
     if not batch_stats:
         return out
     out, mean, var = out
