@@ -554,10 +554,12 @@ class ORGPoseNet(PoseRegressor):
             # one draw per frame: below image_dropout the image feature is zeroed,
             # in the next graph_dropout the graph feature
             u = torch.rand(x_c.size(0), 1, device=x_c.device)
-            x_c = x_c * (u >= self.image_dropout).to(x_c.dtype)
-            lost = (u >= self.image_dropout) & (u < self.image_dropout + self.graph_dropout)
+            if self.image_dropout > 0:
+                x_c = x_c * (u >= self.image_dropout).to(x_c.dtype)
+            if self.graph_dropout > 0:
+                lost = (u >= self.image_dropout) & (u < self.image_dropout + self.graph_dropout)
         x_g = self.graph_branch(_as_batch(graphs, images.size(0), images.device))
-        if lost is not None and self.graph_dropout > 0:
+        if lost is not None:
             x_g = x_g * (~lost).to(x_g.dtype)
         return self.head(torch.cat([x_g, x_c], dim=-1))
 
