@@ -109,7 +109,8 @@ def test_tiny_fcos_threshold_and_batching():
         assert len(d) == int(named.sum()) > 0
         assert d.image_size == (64, 48)
         assert ((d.boxes >= 0) & (d.boxes <= 1)).all()
-        np.testing.assert_allclose(d.scores, r["scores"][named].numpy(), rtol=1e-6)
+        # a batch of two and one of three run different conv kernels: equal to rounding
+        np.testing.assert_allclose(d.scores, r["scores"][named].numpy(), rtol=1e-5)
     t = float(np.median(det[0].scores))
     high = FCOSDetector(model=model, class_names=NAMES, score_threshold=t)(images[:1])[0]
     assert len(high) == int((det[0].scores >= t).sum()) and (high.scores >= t).all()
@@ -132,7 +133,7 @@ def test_detect_folder_round_trip_and_resume(tmp_path):
         back = load_npz(detection_path(p))
         assert back.image_size == expected.image_size and len(back) == len(expected) > 0
         np.testing.assert_allclose(back.boxes, expected.boxes, atol=1e-5)
-        np.testing.assert_allclose(back.scores, expected.scores, rtol=1e-6)
+        np.testing.assert_allclose(back.scores, expected.scores, rtol=1e-5)
         assert back.class_ids.tolist() == expected.class_ids.tolist()
         assert back.class_names == expected.class_names
     # a separate output root mirrors the image tree
