@@ -465,7 +465,7 @@ def main(argv=None) -> int:
         words[words.index("--note") + 1] = '"(the paragraph at the end)"'
     argv_text = " ".join(words)
     if args.amp_only:
-        rates = matmul_rates()
+        rates = matmul_rates(reps=min(10, max(3, args.reps)))
         amp_sizes = args.sizes if args.amp_sizes is None else args.amp_sizes
         table = format_amp_table(run_amp(amp_sizes, args.graphs, args.reps), args.graphs, rates)
         if args.note:
@@ -475,11 +475,11 @@ def main(argv=None) -> int:
             write_amp_subsection(args.write, table, argv_text)
         return 0
 
-    peak = matmul_gflops()
+    peak = matmul_gflops(reps=min(10, max(3, args.reps)))
     rows = run(args.sizes, args.graphs, args.reps)
     table = format_table(rows, args.graphs, peak)
     if not args.no_amp:
-        rates = matmul_rates()
+        rates = matmul_rates(reps=min(10, max(3, args.reps)))
         amp_sizes = args.sizes if args.amp_sizes is None else args.amp_sizes
         table += "\n\n" + format_amp_table(run_amp(amp_sizes, args.graphs, args.reps),
                                               args.graphs, rates)

@@ -30,7 +30,8 @@ def test_layer_speed_benchmark_smoke(tmp_path, capsys, monkeypatch):
     text = doc.read_text()
     assert "kept text" in text and "| 4 |" in text and "org_pyg" in text
     # a second run replaces its section instead of appending another
-    layer_speed.main(["--sizes", "4", "--graphs", "3", "--reps", "1", "--write", str(doc)])
+    layer_speed.main(["--sizes", "4", "--graphs", "3", "--reps", "1", "--no-amp",
+                      "--write", str(doc)])
     assert doc.read_text().count(layer_speed.MARK_BEGIN) == 1
     sys.modules.pop("layer_speed", None)
 

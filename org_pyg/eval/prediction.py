@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from .._amp import autocast, resolve_amp
 from .._io import atomic_write
 from ..data.datasets import collate
 from ..geometry import matrix_to_tq, qexp
@@ -82,19 +83,14 @@ def predict(model: torch.nn.Module, dataset, device: torch.device,
         device: where to run.
         batch_size, num_workers: of the :class:`~torch.utils.data.DataLoader`.
         progress: show a tqdm bar.
-        amp: ``"off"`` (float32), ``"bf16"`` or ``"fp16"`` (CUDA only): the forward
+        amp: ``"off"`` (float32), ``"auto"`` (see :func:`~org_pyg._amp.resolve_amp`),
+            ``"bf16"`` or ``"fp16"`` (CUDA only): the forward
             pass under :func:`torch.autocast` of that dtype; outputs are float32.
     """
-    dtypes = {"off": None, "bf16": torch.bfloat16, "fp16": torch.float16}
-    if amp not in dtypes:
-        raise ValueError(f"amp: expected one of {list(dtypes)}, got {amp!r}")
+    amp = resolve_amp(amp, device)
     if amp == "fp16" and torch.device(device).type != "cuda":
         raise ValueError(f"amp: fp16 runs on CUDA only, the device is {device}; evaluate "
                          f"with --set amp=bf16 or --set amp=off")
-
-    def cast():
-        return torch.autocast(torch.device(device).type, dtype=dtypes[amp] or torch.bfloat16,
-                              enabled=dtypes[amp] is not None)
 
     net = frame_network(model)
     was_training = net.training
@@ -113,12 +109,12 @@ def predict(model: torch.nn.Module, dataset, device: torch.device,
         for batch in it:
             images, graphs, _ = batch.to(device, non_blocking=True)
             if not warm:  # first call: allocations, kernel selection; not timed
-                with cast():
+                with autocast(device, amp):
                     net(images, graphs)
                 warm = True
             _sync(device)
             t0 = time.perf_counter()
-            with cast():
+            with autocast(device, amp):
                 out = net(images, graphs)
             _sync(device)
             fwd += time.perf_counter() - t0

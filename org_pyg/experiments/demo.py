@@ -57,7 +57,8 @@ RECIPE = {
     "optim.decay_groups=[backbone, head, loss]": "every learning rate / 10 at half the "
                                                  "epochs (paper: the head's at epoch 300 "
                                                  "of 600)",
-    "amp=bf16": "bf16 autocast on the CPU (paper: float32 on a GPU)",
+    "amp=auto": "bf16 autocast where the CPU computes bf16 natively (AMX / AVX-512 "
+                "BF16), float32 elsewhere (paper: float32 on a GPU)",
 }
 #: The graph branch of ORGPoseNet and ORGOnly: one-hot classes and box
 #: augmentation, the changes the ORGOnly study found to matter.
@@ -130,6 +131,11 @@ def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str
     weights = (f"{args.backbone} from {args.backbone_weights}" if args.backbone_weights
                else f"{args.backbone}, random initialisation (no ImageNet weights offline)")
     lr = "1e-4" if args.backbone_weights else "1e-3 (random init needs it)"
+    precision = "float32"
+    if not args.paper_recipe:
+        from .._amp import resolve_amp
+
+        precision = {"bf16": "bf16 autocast", "off": "float32"}[resolve_amp("auto", "cpu")]
     lines = [
         f"scene      : synthetic '{args.preset}' preset, {frames['train']} training / "
         f"{frames['in_distribution']} in-distribution / {frames['shifted']} "
@@ -141,7 +147,7 @@ def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str
         f"backbone lr: {lr} (paper: 1e-4); head 1e-3, weight decay 5e-4",
         "ORG widths : as in the paper (4 layers 64-64-128-256, k = 5, 1024-d x_g); "
         f"detections of {'/'.join(DYNAMIC)} dropped",
-        f"device     : CPU, {args.jobs} model(s) trained at a time",
+        f"device     : CPU, {args.jobs} model(s) trained at a time, in {precision}",
     ]
     if args.paper_recipe:
         return lines + ["recipe     : the paper's (gamma -3, no augmentation, the head's lr "

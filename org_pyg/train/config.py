@@ -63,8 +63,8 @@ MOVED_MODEL_KEYS: Dict[str, str] = {
     "fuse_channels": "fuse_channels", "graph_channels": "out_channels", "k": "k",
     "aggr": "aggr", "dynamic": "dynamic",
 }
-#: Values of ``amp`` (mixed precision).
-AMP_MODES = ("off", "bf16", "fp16")
+#: Values of ``amp`` (mixed precision; ``auto``: see :func:`org_pyg._amp.resolve_amp`).
+AMP_MODES = ("off", "auto", "bf16", "fp16")
 #: Values of ``dataset.detections`` every dataset accepts
 #: (:data:`org_pyg.data.datasets.common.DETECTION_MODES`), and those only some accept
 #: (their classes' ``extra_detection_modes``); kept here so a configuration is checked
@@ -271,8 +271,11 @@ class TrainConfig:
     num_workers: int = _f(0, "DataLoader worker processes per training process")
     device: str = _f("auto", "auto (cuda when available, else cpu) | cpu | cuda | cuda:N")
     amp: str = _f("off", "mixed precision of forward and loss (training and evaluation): "
-                         "off (float32) | bf16 (CPU and CUDA) | fp16 (CUDA only, with a "
-                         "GradScaler); parameters and BatchNorm statistics stay float32")
+                         "off (float32) | auto (bf16 where the device computes it "
+                         "natively: AMX / AVX-512 BF16 CPUs and bf16 GPUs; else fp16 on "
+                         "CUDA, float32 on other CPUs) | bf16 (CPU and CUDA) | fp16 (CUDA "
+                         "only, with a GradScaler); parameters and BatchNorm statistics "
+                         "stay float32")
     drop_last: bool = _f(True, "drop each epoch's incomplete last batch (a batch of one "
                                "breaks BatchNorm)")
     sync_batchnorm: bool = _f(False, "multi-process: convert BatchNorm to SyncBatchNorm "

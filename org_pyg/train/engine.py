@@ -33,6 +33,7 @@ Only rank 0 logs and writes checkpoints.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -54,22 +55,11 @@ from .builders import (build_criterion, build_dataset, build_model_from_config,
                        build_optimizer, build_train_dataset, collate_fn)
 from .checkpoint import LAST, CheckpointError, find_checkpoint, load_checkpoint, save_checkpoint
 from .runs import architecture, check_resume, prepare_new_run
+from .._amp import AMP_DTYPES, autocast, resolve_amp
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
 
 __all__ = ["Trainer", "train", "rng_state", "set_rng_state", "seed_everything",
            "TrainingInterrupted", "TrainingAborted", "AMP_DTYPES", "autocast"]
-
-#: ``amp`` config value → autocast dtype (``None``: float32, no autocast).
-AMP_DTYPES = {"off": None, "bf16": torch.bfloat16, "fp16": torch.float16}
-
-
-def autocast(device: torch.device, amp: str):
-    """The :func:`torch.autocast` context of ``amp`` (``"off"``, ``"bf16"``,
-    ``"fp16"``) on ``device``; a disabled one for ``"off"``."""
-    if amp not in AMP_DTYPES:
-        raise ConfigError(f"amp: expected one of {list(AMP_DTYPES)}, got {amp!r}")
-    dtype = AMP_DTYPES[amp]
-    return torch.autocast(device.type, dtype=dtype, enabled=dtype is not None)
 
 StepHook = Callable[[int, int], None]
 
@@ -221,10 +211,12 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, resume=None, on_step: Optional[StepHook] = None,
                  overwrite: bool = False):
-        self.cfg = cfg
         self.on_step = on_step
         self.dist = ddp.init_distributed(cfg.device)
         self.device = self.dist.device
+        # the run records the precision it trains in, never "auto"
+        cfg = dataclasses.replace(cfg, amp=resolve_amp(cfg.amp, self.device))
+        self.cfg = cfg
         self.run_dir = Path(cfg.output)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.resumed = bool(resume)

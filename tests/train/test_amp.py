@@ -1,7 +1,10 @@
 """Mixed precision in training and evaluation: the ``amp`` field, autocast in the
 Trainer and in ``predict``, the GradScaler in checkpoints, exact resumption."""
+from pathlib import Path
+
 import pytest
 import torch
+import yaml
 
 from org_pyg.eval.prediction import predict
 from org_pyg.train.builders import build_dataset
@@ -28,7 +31,7 @@ def test_amp_defaults_to_off_and_is_in_the_config_dict():
 
 
 def test_amp_rejects_unknown_values_naming_the_field():
-    with pytest.raises(ConfigError, match=r"amp: expected one of \['off', 'bf16', 'fp16'\]"):
+    with pytest.raises(ConfigError, match=r"amp: expected one of \['off', 'auto', 'bf16', 'fp16'\]"):
         load_config(None, ["amp=fp8"])
 
 
@@ -48,8 +51,58 @@ def test_autocast_helper():
         assert (torch.ones(2, 2) @ torch.ones(2, 2)).dtype == torch.bfloat16
     with autocast(cpu, "off"):
         assert not torch.is_autocast_enabled("cpu")
-    with pytest.raises(ConfigError, match="amp"):
+    with pytest.raises(ValueError, match="amp"):
         autocast(cpu, "half")
+
+
+# --------------------------------------------------------------------------- auto
+def _cpu_bf16(monkeypatch, native: bool):
+    """Makes the CPU look as if it had (or lacked) AMX / AVX-512 BF16."""
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: native)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+
+
+@pytest.mark.parametrize("native, expected", [(True, "bf16"), (False, "off")])
+def test_auto_picks_bf16_only_where_the_cpu_computes_it(monkeypatch, native, expected):
+    from org_pyg._amp import native_bf16, resolve_amp
+
+    _cpu_bf16(monkeypatch, native)
+    assert native_bf16("cpu") is native
+    assert resolve_amp("auto", "cpu") == expected
+    for amp in ("off", "bf16"):  # explicit values are kept whatever the machine
+        assert resolve_amp(amp, torch.device("cpu")) == amp
+    with autocast(torch.device("cpu"), "auto"):
+        assert torch.is_autocast_enabled("cpu") is native
+    with pytest.raises(ValueError, match="amp: expected one of"):
+        resolve_amp("half", "cpu")
+
+
+def test_this_machine_is_read_from_its_cpu_flags():
+    from org_pyg._amp import native_bf16
+
+    info = Path("/proc/cpuinfo")
+    if not info.exists():
+        pytest.skip("no /proc/cpuinfo to compare with (not Linux)")
+    flags = info.read_text().split()
+    assert native_bf16("cpu") == ("amx_tile" in flags or "avx512_bf16" in flags)
+
+
+@pytest.mark.parametrize("native, expected", [(True, "bf16"), (False, "off")])
+def test_an_auto_run_records_the_precision_it_trained_in(scene, tmp_path, monkeypatch,
+                                                         native, expected):
+    _cpu_bf16(monkeypatch, native)
+    cfg = tiny_config(scene, tmp_path / "run", "orgonly", ["amp=auto", "val_every=0",
+                                                           "epochs=1"])
+    trainer = Trainer(cfg)
+    assert trainer.cfg.amp == expected and cfg.amp == "auto"  # the caller's config is kept
+    result = trainer.fit()
+    assert load_checkpoint(result["checkpoint"])["config"]["amp"] == expected
+    assert yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())["amp"] == expected
+    # resuming with amp: auto on the same machine changes nothing
+    more = tiny_config(scene, tmp_path / "run", "orgonly", ["amp=auto", "val_every=0",
+                                                            "epochs=2"])
+    resumed = Trainer(more, resume=True)
+    assert resumed.changes.get("amp") is None and "epochs" in resumed.changes
 
 
 # --------------------------------------------------------------------------- training
