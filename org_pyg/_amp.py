@@ -30,13 +30,13 @@ def resolve_amp(amp: str, device: torch.device | str) -> str:
     """``amp`` with ``"auto"`` replaced by what ``device`` runs fastest: ``"bf16"``
     where bf16 is native (:func:`native_bf16`), else ``"fp16"`` on CUDA and
     ``"off"`` (float32) elsewhere. Other values are returned unchanged."""
-    if amp != "auto" and amp not in AMP_DTYPES:
+    if amp == "auto":
+        if native_bf16(device):
+            return "bf16"
+        return "fp16" if torch.device(device).type == "cuda" else "off"
+    if amp not in AMP_DTYPES:
         raise ValueError(f"amp: expected one of {['auto', *AMP_DTYPES]}, got {amp!r}")
-    if amp != "auto":
-        return amp
-    if native_bf16(device):
-        return "bf16"
-    return "fp16" if torch.device(device).type == "cuda" else "off"
+    return amp
 
 
 def autocast(device: torch.device | str, amp: str):
