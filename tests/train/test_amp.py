@@ -77,6 +77,13 @@ def test_auto_picks_bf16_only_where_the_cpu_computes_it(monkeypatch, native, exp
         resolve_amp("half", "cpu")
 
 
+def test_the_config_accepts_exactly_the_modes_autocast_knows():
+    from org_pyg._amp import AMP_DTYPES
+    from org_pyg.train.config import AMP_MODES  # kept apart: the config imports no torch
+
+    assert set(AMP_MODES) == {"auto", *AMP_DTYPES}
+
+
 def test_this_machine_is_read_from_its_cpu_flags():
     from org_pyg._amp import native_bf16
 
