@@ -464,8 +464,9 @@ def main(argv=None) -> int:
     if "--note" in words[:-1]:  # the paragraph itself is printed below the tables
         words[words.index("--note") + 1] = '"(the paragraph at the end)"'
     argv_text = " ".join(words)
+    matmul_reps = min(10, max(3, args.reps))  # a bf16 matmul takes seconds without AMX
     if args.amp_only:
-        rates = matmul_rates(reps=min(10, max(3, args.reps)))
+        rates = matmul_rates(reps=matmul_reps)
         amp_sizes = args.sizes if args.amp_sizes is None else args.amp_sizes
         table = format_amp_table(run_amp(amp_sizes, args.graphs, args.reps), args.graphs, rates)
         if args.note:
@@ -475,11 +476,11 @@ def main(argv=None) -> int:
             write_amp_subsection(args.write, table, argv_text)
         return 0
 
-    peak = matmul_gflops(reps=min(10, max(3, args.reps)))
+    peak = matmul_gflops(reps=matmul_reps)
     rows = run(args.sizes, args.graphs, args.reps)
     table = format_table(rows, args.graphs, peak)
     if not args.no_amp:
-        rates = matmul_rates(reps=min(10, max(3, args.reps)))
+        rates = matmul_rates(reps=matmul_reps)
         amp_sizes = args.sizes if args.amp_sizes is None else args.amp_sizes
         table += "\n\n" + format_amp_table(run_amp(amp_sizes, args.graphs, args.reps),
                                               args.graphs, rates)
