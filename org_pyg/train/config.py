@@ -246,6 +246,15 @@ class EvalConfig:
 
 
 @dataclass
+class LogConfig:
+    """What a run logs besides ``metrics.jsonl``."""
+
+    tensorboard: bool = _f(False, "also write the metrics as TensorBoard scalars to "
+                                  "<output>/tb; needs the tensorboard package (without it "
+                                  "true is an error naming this key)")
+
+
+@dataclass
 class TrainConfig:
     """A full training / evaluation run."""
 
@@ -260,6 +269,7 @@ class TrainConfig:
     augment: AugmentConfig = field(default_factory=AugmentConfig,
                                    metadata={"help": "training augmentation"})
     eval: EvalConfig = field(default_factory=EvalConfig, metadata={"help": "evaluation"})
+    log: LogConfig = field(default_factory=LogConfig, metadata={"help": "logging"})
     epochs: int = _f(600, "training epochs (paper: 600)")
     batch_size: int = _f(64, "frames (or tuples) per optimiser step, summed over all processes "
                              "(paper: 64 for ORGPoseNet, 20 tuples for ORGMapNet)")

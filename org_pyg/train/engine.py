@@ -28,7 +28,7 @@ Validation runs under the same autocast.
 Logging goes to ``<output>/metrics.jsonl``, one JSON object per line, with an
 ``event`` of ``start``, ``step`` (every ``log_every`` steps), ``epoch``, ``val``,
 ``checkpoint``, ``interrupted`` or ``end``; to TensorBoard under ``<output>/tb``
-when ``torch.utils.tensorboard`` can be imported; and to a tqdm bar per epoch.
+with ``log.tensorboard: true``; and to a tqdm bar per epoch.
 Only rank 0 logs and writes checkpoints.
 """
 from __future__ import annotations
@@ -109,19 +109,28 @@ def set_rng_state(state: Dict[str, Any]) -> None:
 
 # --------------------------------------------------------------------------- logging
 class MetricsLog:
-    """JSON-lines metrics (and TensorBoard scalars when available), rank 0 only."""
+    """JSON-lines metrics, rank 0 only; also TensorBoard scalars under ``run_dir/tb``
+    with ``tensorboard=True`` (the config's ``log.tensorboard``).
 
-    def __init__(self, run_dir: Path, enabled: bool):
+    Raises:
+        ConfigError: ``tensorboard=True`` and ``torch.utils.tensorboard`` does not
+            import (the tensorboard package is not installed), on every rank.
+    """
+
+    def __init__(self, run_dir: Path, enabled: bool, tensorboard: bool = False):
         self.enabled = enabled
         self.path = run_dir / "metrics.jsonl"
         self.tb = None
-        if enabled:
-            run_dir.mkdir(parents=True, exist_ok=True)
+        if tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter
-            except Exception:  # tensorboard is optional
-                SummaryWriter = None
-            if SummaryWriter is not None:
+            except Exception as e:  # ImportError, or a tensorboard that fails to load
+                raise ConfigError(f"log.tensorboard: true needs the tensorboard package, "
+                                  f"which does not import here ({e}); `pip install "
+                                  f"tensorboard`, or set log.tensorboard: false") from e
+        if enabled:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            if tensorboard:
                 self.tb = SummaryWriter(str(run_dir / "tb"))
 
     def write(self, event: str, step: Optional[int] = None, **values) -> None:
@@ -224,7 +233,7 @@ class Trainer:
         if not resume:  # every process checks; rank 0 clears with overwrite
             prepare_new_run(self.run_dir, overwrite=overwrite and self.dist.is_main)
             ddp.barrier()
-        self.log = MetricsLog(self.run_dir, self.dist.is_main)
+        self.log = MetricsLog(self.run_dir, self.dist.is_main, cfg.log.tensorboard)
         self.tuples = model_kind(cfg.model.name).takes_tuples
         if cfg.batch_size % self.dist.world_size:
             raise ConfigError(f"batch_size: {cfg.batch_size} is not divisible by the "
