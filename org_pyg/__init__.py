@@ -13,8 +13,12 @@ Layers, lowest first (a module imports only its own layer or lower ones; see
    commands) and :mod:`org_pyg.cli`.
 
 Every subpackage loads on first use: ``import org_pyg`` imports neither torch nor
-torch_geometric.
+torch_geometric, unless ``ORG_PYG_PYG_BACKEND=1`` is set: then it applies
+:func:`org_pyg.nn.use_as_pyg_backend` for the life of the process (the patch sets it
+for its child processes, such as spawned DataLoader workers).
 """
+import os as _os
+
 from ._lazy import attach
 
 __version__ = "0.1.0"
@@ -22,3 +26,8 @@ __version__ = "0.1.0"
 __getattr__, __dir__, _PUBLIC = attach(
     __name__, ("geometry", "nn", "data", "detect", "pose", "eval", "train", "experiments"))
 __all__ = ["__version__", *_PUBLIC]
+
+if _os.environ.get("ORG_PYG_PYG_BACKEND") == "1":
+    from .nn.pyg_backend import _apply_for_process
+
+    _apply_for_process()

@@ -8,7 +8,8 @@ from .conv import DynamicEdgeConv, ObjectRelationConv
 from .encoder import DetectionEncoder
 from .knn import NeighborTable, knn, knn_graph, knn_table
 from .org import ObjectRelationGraph
-from .pyg_backend import PyGBackend, use_as_pyg_backend
+from .pyg_backend import (PyGBackend, PyGBackendRemovedError, pyg_backend_worker_init,
+                          use_as_pyg_backend)
 from .pyg_backend import restore as restore_pyg_backend
 from .radius import radius, radius_graph
 
@@ -16,4 +17,5 @@ __all__ = [
     "knn", "knn_graph", "knn_table", "NeighborTable", "ObjectRelationConv",
     "DynamicEdgeConv", "DetectionEncoder", "ObjectRelationGraph", "ORGConfig", "LinearBlock",
     "radius", "radius_graph", "use_as_pyg_backend", "restore_pyg_backend", "PyGBackend",
+    "PyGBackendRemovedError", "pyg_backend_worker_init",
 ]

@@ -39,10 +39,28 @@ in PyG's modules is replaced. A kernel that pyg-lib provides is left alone.
 Results follow this package's conventions: neighbours nearest first with ties by the
 lower index, radius boundaries excluded and, past ``max_num_neighbors``, the nearest
 points kept (pyg-lib keeps an arbitrary subset).
+
+**Worker processes.** A forked ``DataLoader`` worker (Linux's default) inherits the
+patch. A spawned one (``multiprocessing_context="spawn"``, the default on macOS and
+Windows) starts a fresh interpreter without it, so a ``KNNGraph`` transform in its
+dataset would raise pyg-lib's ``ImportError``. Two ways reach it:
+
+* ``worker_init_fn=pyg_backend_worker_init`` patches each worker as it starts;
+* while a patch is on, :data:`ENV_VAR` (``ORG_PYG_PYG_BACKEND=1``) is set in
+  ``os.environ``, which child processes inherit, and ``import org_pyg`` in a process
+  that has it applies the patch for that process's life. A spawned worker imports
+  ``org_pyg`` when the main script (re-imported by spawn) or the dataset's module
+  does; ``pyg_backend_worker_init`` does not depend on that.
+
+**After the patch.** A layer built while the patch was on (``DynamicEdgeConv``,
+``GravNetConv``, ``XConv``) calls ``torch.ops.pyg.knn`` in ``forward``. Once the
+patch is removed, that call raises a ``RuntimeError`` saying so, instead of
+``torch``'s bare ``AttributeError``.
 """
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from typing import Optional
 
@@ -61,6 +79,14 @@ _saved: dict[str, bool] = {}
 # restore() bumps so that handles from before it can no longer undo a later patch.
 _users = 0
 _generation = 0
+
+#: Set to ``"1"`` in ``os.environ`` while the patch is on, so that child processes
+#: (spawned DataLoader workers) apply it when they import ``org_pyg``.
+ENV_VAR = "ORG_PYG_PYG_BACKEND"
+# While the patch has set the variable: (its value before, None when unset).
+_env_saved: Optional[tuple] = None
+# The handle of a patch applied for the life of the process (environment, worker init).
+_process_handle: Optional["PyGBackend"] = None
 
 
 def _ptr_to_batch(ptr: Optional[Tensor], num_nodes: int, device) -> tuple[Tensor, int]:
@@ -119,6 +145,30 @@ def _radius_kernel(x: Tensor, y: Tensor, ptr_x: Optional[Tensor], ptr_y: Optiona
 _IMPLEMENTATIONS = {"knn": _knn_kernel, "radius": _radius_kernel}
 
 
+class PyGBackendRemovedError(RuntimeError):
+    """A PyG layer called ``torch.ops.pyg.knn`` / ``radius`` after the patch that
+    provided it was removed."""
+
+
+def _removed_kernel(name: str):
+    def kernel(*args, **kwargs):
+        raise PyGBackendRemovedError(
+            f"torch.ops.pyg.{name} is gone: org_pyg.nn.use_as_pyg_backend() provided it, "
+            f"and the patch was removed when its `with` block ended (or restore() was "
+            f"called). A PyG layer built while the patch was on (DynamicEdgeConv, "
+            f"GravNetConv, XConv) calls this kernel in forward: call the layer inside the "
+            f"block (or keep the handle until you are done with it), or use "
+            f"org_pyg.nn.DynamicEdgeConv, which needs no patch.")
+
+    kernel.__name__ = f"removed_{name}"
+    return kernel
+
+
+# What a patched kernel's attribute becomes when the patch is removed: it tells the
+# layers that looked for the kernel while it was there what happened.
+_REMOVED = {name: _removed_kernel(name) for name in _KERNELS}
+
+
 def _namespace():
     return torch.ops.pyg
 
@@ -131,6 +181,8 @@ def _pyg_provides(name: str) -> bool:
         return False
     if getattr(pyg_typing, _KERNELS[name], False):
         return True
+    if _namespace().__dict__.get(name) is _REMOVED[name]:
+        return False
     try:
         getattr(_namespace(), name)
     except (AttributeError, RuntimeError):
@@ -152,7 +204,23 @@ def _apply() -> tuple[str, ...]:
         setattr(_namespace(), name, _IMPLEMENTATIONS[name])
         setattr(pyg_typing, flag, True)
         patched.append(name)
+    if patched:
+        _set_env(True)
     return tuple(patched)
+
+
+def _set_env(on: bool) -> None:
+    global _env_saved
+    if on and _env_saved is None:
+        _env_saved = (os.environ.get(ENV_VAR),)
+        os.environ[ENV_VAR] = "1"
+    elif not on and _env_saved is not None:
+        (before,) = _env_saved
+        if before is None:
+            os.environ.pop(ENV_VAR, None)
+        else:
+            os.environ[ENV_VAR] = before
+        _env_saved = None
 
 
 def _undo() -> None:
@@ -161,9 +229,10 @@ def _undo() -> None:
     ns = _namespace()
     for name, before in list(_saved.items()):
         if ns.__dict__.get(name) is _IMPLEMENTATIONS[name]:
-            delattr(ns, name)
+            setattr(ns, name, _REMOVED[name])
         setattr(pyg_typing, _KERNELS[name], before)
         del _saved[name]
+    _set_env(False)
 
 
 class PyGBackend:
@@ -233,6 +302,10 @@ def use_as_pyg_backend() -> PyGBackend:
     kernel it is left in place; the handle's ``skipped`` lists it and an INFO record
     is logged on ``org_pyg.nn.pyg_backend``.
 
+    While the patch is on, :data:`ENV_VAR` is set in ``os.environ`` so that spawned
+    child processes apply it when they import ``org_pyg``; for DataLoader workers
+    :func:`pyg_backend_worker_init` does it without relying on that import.
+
     Returns:
         :class:`PyGBackend`, also a context manager.
     """
@@ -254,6 +327,33 @@ def restore() -> None:
         _users = 0
         _generation += 1
         _undo()
+
+
+def pyg_backend_worker_init(worker_id: int) -> None:
+    r"""A ``DataLoader`` ``worker_init_fn`` that applies :func:`use_as_pyg_backend`
+    in the worker for its whole life, for PyG transforms (``KNNGraph``,
+    ``RadiusGraph``) in the dataset of spawned workers
+    (``multiprocessing_context="spawn"``).
+
+    .. code-block:: python
+
+        loader = DataLoader(dataset, num_workers=2, multiprocessing_context="spawn",
+                            worker_init_fn=pyg_backend_worker_init)
+
+    To combine it with your own initialisation, call it from your function.
+
+    Args:
+        worker_id: the worker's index (unused; the signature DataLoader calls).
+    """
+    _apply_for_process()
+
+
+def _apply_for_process() -> None:
+    """Applies the patch until the process ends (idempotent)."""
+    global _process_handle
+    with _lock:
+        if _process_handle is None or not _process_handle.active:
+            _process_handle = use_as_pyg_backend()
 
 
 def patched_kernels() -> tuple[str, ...]:

@@ -1,6 +1,7 @@
 """PyG's own kNN / radius code on this package's kernels (org_pyg.nn.use_as_pyg_backend),
 each checked against a brute-force reference."""
 import logging
+import os
 
 import pytest
 import torch
@@ -11,7 +12,8 @@ from torch_geometric.nn import DynamicEdgeConv, GravNetConv, XConv
 from torch_geometric.nn.unpool import knn_interpolate
 from torch_geometric.transforms import KNNGraph, RadiusGraph
 
-from org_pyg.nn import PyGBackend, restore_pyg_backend, use_as_pyg_backend
+from org_pyg.nn import (PyGBackend, PyGBackendRemovedError, pyg_backend_worker_init,
+                        restore_pyg_backend, use_as_pyg_backend)
 from org_pyg.nn import knn as org_knn
 from org_pyg.nn import pyg_backend
 
@@ -197,15 +199,15 @@ def test_restore_brings_back_the_import_errors(_backend):
     restore_pyg_backend()
     assert not _backend.active
     assert pyg_typing.WITH_KNN is False and pyg_typing.WITH_RADIUS is False
-    assert "knn" not in torch.ops.pyg.__dict__ and "radius" not in torch.ops.pyg.__dict__
     with pytest.raises(ImportError, match="requires 'pyg-lib"):
         torch_geometric.nn.knn_graph(x, 2)
     with pytest.raises(ImportError, match="requires 'pyg-lib"):
         torch_geometric.nn.radius_graph(x, 0.5)
     with pytest.raises(ImportError, match="requires 'pyg-lib"):
         DynamicEdgeConv(torch.nn.Linear(6, 2), k=2)
-    with pytest.raises(AttributeError):
-        torch.ops.pyg.knn  # noqa: B018
+    for name in ("knn", "radius"):  # what a layer built before would call
+        with pytest.raises(PyGBackendRemovedError, match=f"torch.ops.pyg.{name} is gone"):
+            getattr(torch.ops.pyg, name)(x, x, None, None, 2)
     _backend.restore()  # a released handle: harmless
 
 
@@ -243,8 +245,57 @@ def test_context_manager(_backend):
     with pytest.raises(ImportError):
         torch_geometric.nn.radius_graph(x, 2.0)
     # a layer built inside calls the kernel in forward, which is gone again
-    with pytest.raises(AttributeError, match="no attribute 'knn'"):
+    with pytest.raises(PyGBackendRemovedError, match="removed when its `with` block ended"):
         conv(x)
+
+
+@needs_no_pyg_lib
+def test_a_layer_called_after_the_block_says_what_happened(_backend):
+    restore_pyg_backend()
+    mlp = torch.nn.Sequential(torch.nn.Linear(6, 4))
+    with use_as_pyg_backend():
+        conv = DynamicEdgeConv(mlp, k=2)
+    x, batch = torch.rand(6, 3), torch.zeros(6, dtype=torch.long)
+    with pytest.raises(RuntimeError) as info:
+        conv(x, batch)
+    message = str(info.value)
+    assert "removed when its `with` block ended" in message
+    assert "call the layer inside the block" in message
+    assert "org_pyg.nn.DynamicEdgeConv" in message
+    with use_as_pyg_backend():  # a new patch replaces the message with the kernel
+        assert conv(x, batch).shape == (6, 4)
+    from org_pyg.nn import DynamicEdgeConv as OwnDynamicEdgeConv
+
+    own = OwnDynamicEdgeConv(mlp, k=2)  # the drop-in needs no patch
+    assert own(x, batch).shape == (6, 4)
+
+
+@needs_no_pyg_lib
+def test_the_patch_sets_the_environment_for_child_processes(_backend, monkeypatch):
+    restore_pyg_backend()
+    monkeypatch.delenv(pyg_backend.ENV_VAR, raising=False)
+    with use_as_pyg_backend():
+        assert os.environ[pyg_backend.ENV_VAR] == "1"
+        with use_as_pyg_backend():
+            pass
+        assert os.environ[pyg_backend.ENV_VAR] == "1"  # the outer block still holds it
+    assert pyg_backend.ENV_VAR not in os.environ
+    # a value set before (e.g. in the shell) comes back as it was
+    monkeypatch.setenv(pyg_backend.ENV_VAR, "0")
+    with use_as_pyg_backend():
+        assert os.environ[pyg_backend.ENV_VAR] == "1"
+    assert os.environ[pyg_backend.ENV_VAR] == "0"
+
+
+@needs_no_pyg_lib
+def test_worker_init_patches_for_the_life_of_the_process(_backend):
+    restore_pyg_backend()
+    pyg_backend_worker_init(0)
+    pyg_backend_worker_init(1)  # idempotent
+    with use_as_pyg_backend():
+        pass  # a block ending does not take the worker's patch away
+    assert pyg_backend.patched_kernels() == ("knn", "radius")
+    assert torch_geometric.nn.knn_graph(torch.rand(5, 2), 2).size(1) == 10
 
 
 @needs_no_pyg_lib
