@@ -25,6 +25,7 @@ COMMANDS = {
     "configs": "org_pyg.experiments.commands.configs",
     "train": "org_pyg.experiments.commands.train",
     "eval": "org_pyg.experiments.commands.evaluate",
+    "plot": "org_pyg.experiments.commands.plot",
     "demo": "org_pyg.experiments.demo",
     "ablate": "org_pyg.experiments.ablate",
 }

@@ -11,7 +11,8 @@ from .._lazy import attach
 _METRICS = ("DCRE_THRESHOLDS", "INVALID_DEPTH", "OUTLIER_THRESHOLD", "THRESHOLDS", "dcre",
             "dcre_batch", "dcre_summary", "pose_errors", "summarize", "threshold_key",
             "constant_pose_errors")
-_PLOTS = ("plot_trajectory", "plot_object_graph", "plot_error_cdf", "save_figure")
+_PLOTS = ("plot_trajectory", "shared_error_range", "plot_object_graph", "plot_error_cdf",
+          "plot_training_curves", "read_metrics_log", "save_figure")
 _PREDICT = ("Predictions", "predict", "errors_report", "write_report")
 
 __getattr__, __dir__, __all__ = attach(

@@ -18,7 +18,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["plot_trajectory", "plot_object_graph", "plot_error_cdf", "save_figure"]
+__all__ = ["plot_trajectory", "shared_error_range", "plot_object_graph", "plot_error_cdf",
+           "plot_training_curves", "read_metrics_log", "save_figure"]
 
 PathLike = Union[str, os.PathLike]
 _AXIS_NAMES = ("x", "y", "z")
@@ -63,6 +64,44 @@ def _error_values(errors, n: int) -> Optional[np.ndarray]:
     return e
 
 
+def _colour_range(err: np.ndarray, error_range) -> Tuple[float, float]:
+    if error_range is not None:
+        lo, hi = (float(v) for v in error_range)
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise ValueError(f"error_range must be (low, high) with low < high, got "
+                             f"{tuple(error_range)}")
+        return lo, hi
+    e = err[np.isfinite(err)]
+    if not e.size:
+        return 0.0, 1.0
+    lo, hi = float(e.min()), float(e.max())
+    return (lo, hi) if hi > lo else (lo, lo + 1.0)
+
+
+def shared_error_range(errors: Sequence, quantile: float = 0.95) -> Tuple[float, float]:
+    r"""One colour scale for the trajectory plots of several models (pass it to each
+    :func:`plot_trajectory` as ``error_range``): from 0 to the ``quantile`` of all
+    their finite errors together, so that a few far-off frames do not wash out the
+    rest (larger errors take the top colour).
+
+    Args:
+        errors: one per model, each ``[N_m]`` errors or a
+            :func:`~org_pyg.eval.metrics.pose_errors` dict.
+        quantile: where the top of the scale lies, in ``(0, 1]``.
+
+    Returns:
+        ``(0.0, high)``.
+    """
+    if not 0.0 < quantile <= 1.0:
+        raise ValueError(f"quantile must be in (0, 1], got {quantile}")
+    values = [_numpy(e["translation"] if isinstance(e, Mapping) else e, "errors").reshape(-1)
+              for e in errors]
+    e = np.concatenate(values) if values else np.zeros(0)
+    e = e[np.isfinite(e)]
+    high = float(np.quantile(e, quantile)) if e.size else 0.0
+    return 0.0, high if high > 0.0 else 1.0
+
+
 def _top_view_axes(gt_t: np.ndarray) -> Tuple[int, int]:
     finite = gt_t[np.all(np.isfinite(gt_t), axis=1)]
     spread = finite.std(axis=0) if len(finite) else np.zeros(3)
@@ -73,13 +112,21 @@ def _top_view_axes(gt_t: np.ndarray) -> Tuple[int, int]:
 def plot_trajectory(gt_t, pred_t, errors=None, path: Optional[PathLike] = None,
                     title: Optional[str] = None, three_d: bool = False,
                     axes: Optional[Tuple[int, int]] = None, error_label: str = "error (m)",
+                    error_range: Optional[Tuple[float, float]] = None,
                     figsize: Tuple[float, float] = (6.0, 5.0), dpi: int = 100) -> Figure:
     r"""Predicted against ground-truth camera positions, as in the paper's Fig. 4.
 
-    The ground truth is drawn as a black line. Without ``errors`` the prediction is
-    a red line; with ``errors`` each predicted position is a dot coloured by its
-    error (``viridis``, colour bar on the side). Frames whose prediction is not
-    finite (missing) are left out.
+    The ground truth is drawn as a black line, and a thin segment joins each
+    prediction to its ground-truth position (the error itself). Without ``errors``
+    the prediction is a red line; with ``errors`` each predicted position is a dot,
+    it and its segment coloured by its error (``viridis``, colour bar on the side).
+    Frames whose prediction is not finite (missing) are left out.
+
+    **Comparing models.** By default the colour scale spans this plot's errors, so
+    the same colour means different errors in two plots. Give several plots the
+    same ``error_range`` to compare them side by side: then one error has one colour
+    in all of them (errors outside the range take the end colours; the colour bar's
+    arrows say so).
 
     **Top view** (default): the two world axes along which the ground truth spreads
     most (largest standard deviation), in increasing axis order, unless ``axes``
@@ -98,6 +145,8 @@ def plot_trajectory(gt_t, pred_t, errors=None, path: Optional[PathLike] = None,
         three_d: 3D axes instead of the top view.
         axes: ``(i, j)`` world axes of the top view, e.g. ``(0, 1)`` for x–y.
         error_label: colour bar label.
+        error_range: ``(low, high)`` error of the colour scale's ends (default: the
+            smallest and largest error of this plot).
         figsize, dpi: figure size in inches and resolution.
 
     Returns:
@@ -118,17 +167,38 @@ def plot_trajectory(gt_t, pred_t, errors=None, path: Optional[PathLike] = None,
         if len(axes) != 2 or not all(0 <= a < 3 for a in axes) or axes[0] == axes[1]:
             raise ValueError(f"axes must be two different indices out of 0, 1, 2; got {axes}")
 
+    norm, extend = None, "neither"
+    if err is not None:
+        from matplotlib.colors import Normalize
+
+        lo, hi = _colour_range(err[ok], error_range)
+        norm = Normalize(lo, hi)
+        e = err[ok][np.isfinite(err[ok])]
+        below, above = bool(e.size and e.min() < lo), bool(e.size and e.max() > hi)
+        extend = {(False, False): "neither", (True, False): "min", (False, True): "max",
+                  (True, True): "both"}[(below, above)]
+    dims = (0, 1, 2) if three_d else axes
+    segments = np.stack([pred[ok][:, dims], gt[ok][:, dims]], axis=1)  # [n, 2, d]
+    seg_style = dict(lw=0.6, alpha=0.5, label="error (to ground truth)")
+    if err is None:
+        seg_style["colors"] = "red"
+    else:
+        seg_style.update(cmap="viridis", norm=norm, array=err[ok])
+
     fig = _new_figure(figsize, dpi)
     if three_d:
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
         ax = fig.add_subplot(1, 1, 1, projection="3d")
         ax.plot(gt[:, 0], gt[:, 1], gt[:, 2], color="black", lw=1.2, label="ground truth")
+        ax.add_collection(Line3DCollection(segments, **seg_style))
         if err is None:
             ax.plot(pred[ok, 0], pred[ok, 1], pred[ok, 2], color="red", lw=1.0,
                     label="prediction")
         else:
             sc = ax.scatter(pred[ok, 0], pred[ok, 1], pred[ok, 2], c=err[ok], cmap="viridis",
-                            s=6, label="prediction")
-            fig.colorbar(sc, ax=ax, label=error_label, shrink=0.7, pad=0.12)
+                            norm=norm, s=6, label="prediction")
+            fig.colorbar(sc, ax=ax, label=error_label, shrink=0.7, pad=0.12, extend=extend)
         pts = np.concatenate([gt, pred[ok]])
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts):
@@ -138,15 +208,18 @@ def plot_trajectory(gt_t, pred_t, errors=None, path: Optional[PathLike] = None,
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
     else:
+        from matplotlib.collections import LineCollection
+
         i, j = axes
         ax = fig.add_subplot(1, 1, 1)
         ax.plot(gt[:, i], gt[:, j], color="black", lw=1.2, label="ground truth")
+        ax.add_collection(LineCollection(segments, zorder=2, **seg_style))
         if err is None:
             ax.plot(pred[ok, i], pred[ok, j], color="red", lw=1.0, label="prediction")
         else:
-            sc = ax.scatter(pred[ok, i], pred[ok, j], c=err[ok], cmap="viridis", s=6,
-                            label="prediction", zorder=3)
-            fig.colorbar(sc, ax=ax, label=error_label)
+            sc = ax.scatter(pred[ok, i], pred[ok, j], c=err[ok], cmap="viridis", norm=norm,
+                            s=6, label="prediction", zorder=3)
+            fig.colorbar(sc, ax=ax, label=error_label, extend=extend)
         ax.set_xlabel(f"{_AXIS_NAMES[i]} (m)")
         ax.set_ylabel(f"{_AXIS_NAMES[j]} (m)")
         ax.set_aspect("equal", adjustable="datalim")
@@ -264,10 +337,16 @@ def plot_object_graph(image, boxes, edges, node: Optional[int] = None,
                       labels: Optional[Sequence[str]] = None, distances=None,
                       flow: str = "source_to_target", edge_layout: Optional[str] = None,
                       image_size=None,
-                      title: Optional[str] = None, cmap: str = "Reds",
+                      title: Optional[str] = None, caption: Optional[str] = None,
+                      legend: bool = True, cmap: str = "Reds",
                       dpi: int = 100) -> Figure:
     r"""Detections drawn on the image with the kNN edges of one node, darker (and
     thicker) for nearer neighbours, as in the paper's Fig. 5.
+
+    The image keeps its pixel size; the title goes in a band above it, the legend
+    (the highlighted node, the other detections, the nearest and farthest edge) and
+    the caption in a band below, each as tall as its text (with a legend or caption
+    the figure is at least 360 px wide, the image centred).
 
     Args:
         image: the frame, ``[H, W, 3]`` RGB (uint8 or float in ``[0, 1]``),
@@ -298,9 +377,12 @@ def plot_object_graph(image, boxes, edges, node: Optional[int] = None,
             ``[2, E]`` an edge_index (a ``[2, 2]`` array with 2 boxes is read as
             an edge_index).
         image_size: ``(width, height)`` when ``image`` is ``None``.
-        title: axes title.
+        title: title above the image (wrapped to its width).
+        caption: text under the legend, e.g. the space the kNN was built in.
+        legend: draw the legend.
         cmap: colour map for the edges; nearest uses its dark end.
-        dpi: resolution; the figure has the image's pixel size at ``dpi=100``.
+        dpi: resolution (the image is drawn at its pixel size at any ``dpi``; text
+            sizes scale with it).
 
     Returns:
         the :class:`~matplotlib.figure.Figure`.
@@ -323,14 +405,17 @@ def plot_object_graph(image, boxes, edges, node: Optional[int] = None,
     if n and not (isinstance(node, (int, np.integer)) and 0 <= node < n):
         raise ValueError(f"node must be an index in 0..{n - 1}, got {node!r}")
 
-    scale = 100.0 / dpi
-    fig = _new_figure((max(w, 64) / 100.0 * scale, max(h, 64) / 100.0 * scale), dpi)
+    px_per_pt = dpi / 72.0
+    framed = n > 0 and (legend or caption)
+    fig_w = max(w, 64, _MIN_FRAMED_WIDTH if framed else 0)  # pixels
+    fig = _new_figure((fig_w / dpi, max(h, 64) / dpi), dpi)
     ax = fig.add_axes((0, 0, 1, 1))
     ax.imshow(img, cmap="gray" if img.ndim == 2 else None, interpolation="nearest")
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.axis("off")
     from matplotlib import colormaps
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Rectangle
 
     lw = max(1.0, min(w, h) / 200.0)
@@ -342,11 +427,12 @@ def plot_object_graph(image, boxes, edges, node: Optional[int] = None,
             ax.text(x0, y0, str(labels[i]), color="white", fontsize=max(6, min(w, h) / 50),
                     va="bottom", ha="left",
                     bbox=dict(facecolor="black", alpha=0.5, pad=1, lw=0))
+    colours = colormaps[cmap]
+    nb = np.zeros(0, dtype=np.int64)
     if n:
         nb, d = _neighbours_of(node, n, edges, flow, distances, edge_layout)
         if d is None:
             d = np.linalg.norm(centres[nb] - centres[node], axis=1)
-        colours = colormaps[cmap]
         order = np.argsort(np.argsort(d, kind="stable"), kind="stable")  # 0 = nearest
         m = max(len(nb) - 1, 1)
         for j, rank in zip(nb, order):
@@ -357,8 +443,54 @@ def plot_object_graph(image, boxes, edges, node: Optional[int] = None,
         ax.scatter(centres[:, 0], centres[:, 1], s=(4 * lw) ** 2, c="deepskyblue", zorder=4)
         ax.scatter(centres[node:node + 1, 0], centres[node:node + 1, 1], s=(6 * lw) ** 2,
                    c="yellow", edgecolors="black", zorder=5)
+
+    # Title above and legend / caption below the image, in bands of their measured
+    # height, so that the image keeps its pixel size and no text is cut off.
+    fs = max(7.0, min(fig_w, h) / 45.0)  # points
+    pad = 0.5 * fs * px_per_pt  # pixels
+    renderer = fig.canvas.get_renderer()
+    top = 0.0
     if title:
-        ax.set_title(title)
+        ax.set_title(_wrap(title, fig_w, fs, px_per_pt), fontsize=fs, pad=pad / px_per_pt)
+        top = ax.title.get_window_extent(renderer).height + 2 * pad
+    leg = cap = None
+    leg_h = cap_h = 0.0
+    if n and legend:
+        name = f"{labels[node]} (box {node})" if labels is not None else f"box {node}"
+        handles = [Line2D([], [], ls="none", marker="o", markersize=1.5 * fs,
+                          markerfacecolor="yellow", markeredgecolor="black",
+                          label=f"{name}: the node whose edges are drawn"),
+                   Line2D([], [], ls="none", marker="s", markersize=1.2 * fs,
+                          markerfacecolor="none", markeredgecolor="deepskyblue",
+                          label="the other detections")]
+        if len(nb):
+            how = "" if distances is not None else " (box centres, in pixels)"
+            handles += [Line2D([], [], color=colours(1.0), lw=3 * lw,
+                               label=f"edge to its nearest neighbour{how}: dark, thick")]
+        if len(nb) > 1:
+            handles += [Line2D([], [], color=colours(0.35), lw=1.7 * lw,
+                               label="edge to its farthest neighbour: light, thin")]
+        for ncol in (2, 1):
+            if leg is not None:
+                leg.remove()
+            leg = fig.legend(handles=handles, loc="upper center", ncol=ncol, fontsize=fs,
+                             frameon=False, handlelength=2.0, columnspacing=1.2)
+            if leg.get_window_extent(renderer).width <= fig_w - 2 * pad:
+                break
+        leg_h = leg.get_window_extent(renderer).height
+    if n and caption:
+        cap = fig.text(0.5, 0.0, _wrap(caption, fig_w - 2 * pad, 0.9 * fs, px_per_pt),
+                       ha="center", va="top", fontsize=0.9 * fs)
+        cap_h = cap.get_window_extent(renderer).height + pad
+    bottom = leg_h + cap_h + (2 * pad if leg is not None or cap is not None else 0.0)
+    fig_h = max(h, 64) + top + bottom
+    fig.set_size_inches(fig_w / dpi, fig_h / dpi)
+    ax.set_position(((fig_w - w) / 2 / fig_w, bottom / fig_h, w / fig_w, h / fig_h))
+    if leg is not None:
+        leg.set_bbox_to_anchor((0.5, (bottom - pad) / fig_h), transform=fig.transFigure)
+    if cap is not None:
+        cap.set_position((0.5, (bottom - pad - leg_h - (pad if leg is not None else 0.0))
+                          / fig_h))
     if path is not None:
         path = Path(path)
         if not path.suffix:
@@ -366,6 +498,19 @@ def plot_object_graph(image, boxes, edges, node: Optional[int] = None,
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=dpi)  # no tight bbox: keep the image's pixel size
     return fig
+
+
+#: Width in pixels of an object graph figure with a legend or caption, at least.
+_MIN_FRAMED_WIDTH = 360
+
+
+def _wrap(text: str, width_px: float, fontsize: float, px_per_pt: float) -> str:
+    """``text`` broken into lines that fit ``width_px`` (an average glyph is about
+    0.55 em wide)."""
+    import textwrap
+
+    chars = max(12, int(width_px / (0.55 * fontsize * px_per_pt)))
+    return "\n".join(textwrap.fill(part, chars) for part in str(text).split("\n"))
 
 
 # ---------------------------------------------------------------------------
@@ -442,3 +587,130 @@ def plot_error_cdf(errors: Mapping[str, object], kind: str = "translation",
     if path is not None:
         save_figure(fig, path)
     return fig
+
+
+# ---------------------------------------------------------------------------
+# Training curves
+# ---------------------------------------------------------------------------
+def read_metrics_log(path: PathLike) -> list:
+    r"""The records of a run's ``metrics.jsonl`` (written by the training loop: one
+    JSON object per line with an ``event`` of ``start``, ``step``, ``epoch``,
+    ``val``, ``checkpoint``, ``resume``, ``interrupted``, ``end`` ...), in order.
+
+    After a ``resume`` at step ``s``, the records of steps after ``s`` written
+    before it are dropped: the resumed run trained those steps again. A last line
+    cut short (a run killed while writing) is left out.
+
+    Args:
+        path: the file, or the run folder holding it.
+
+    Raises:
+        DataFileError: a line other than the last is not a JSON object.
+    """
+    import json
+
+    from .._errors import DataFileError
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "metrics.jsonl"
+    lines = path.read_text(encoding="utf-8").splitlines()
+    records = []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            if not isinstance(rec, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as e:
+            if i == len(lines) - 1:
+                break
+            raise DataFileError(f"{path}: line {i + 1} is not a metrics record ({e})") from None
+        if rec.get("event") == "resume" and "step" in rec:
+            records = [r for r in records if r.get("step", -1) <= rec["step"]]
+        records.append(rec)
+    return records
+
+
+def plot_training_curves(records, path: Optional[PathLike] = None, *,
+                         title: Optional[str] = None,
+                         figsize: Tuple[float, float] = (10.0, 4.0), dpi: int = 100) -> Figure:
+    r"""Training loss and validation error of a run against the optimiser step.
+
+    Left: the loss of the logged steps (``step`` records, every ``log_every``
+    steps; thin) and each epoch's mean (``epoch`` records; dots). Right: the
+    validation split's median translation error (m, left axis) and median rotation
+    error (°, right axis) of the ``val`` records; a run without validation
+    (``val_every: 0``) says so there.
+
+    Args:
+        records: the run folder, its ``metrics.jsonl``, or the records
+            (:func:`read_metrics_log`).
+        path: where to write the figure (PNG unless the extension says otherwise).
+        title: figure title.
+        figsize, dpi: figure size in inches and resolution.
+
+    Returns:
+        the :class:`~matplotlib.figure.Figure`.
+
+    Raises:
+        ValueError: there is no ``step``, ``epoch`` or ``val`` record.
+    """
+    source = None
+    if isinstance(records, (str, os.PathLike)):
+        source = records
+        records = read_metrics_log(records)
+
+    def series(event, key):
+        pts = [(r["step"], r[key]) for r in records
+               if r.get("event") == event and "step" in r and isinstance(r.get(key), (int, float))]
+        return np.array(pts, dtype=np.float64).reshape(-1, 2)
+
+    steps, epochs = series("step", "loss"), series("epoch", "loss")
+    val_t, val_r = series("val", "median_translation"), series("val", "median_rotation")
+    if not (len(steps) or len(epochs) or len(val_t) or len(val_r)):
+        where = f"{source}: " if source is not None else ""
+        raise ValueError(f"{where}no step, epoch or val records to plot")
+
+    fig = _new_figure(figsize, dpi)
+    loss_ax, val_ax = fig.subplots(1, 2)
+    if len(steps):
+        loss_ax.plot(steps[:, 0], steps[:, 1], color="C0", lw=0.8, alpha=0.6,
+                     label="logged steps")
+    if len(epochs):
+        loss_ax.plot(epochs[:, 0], epochs[:, 1], color="C0", marker="o", ms=3, lw=1.5,
+                     label="epoch mean")
+    loss_ax.set_title("training loss")
+    loss_ax.set_xlabel("optimiser step")
+    loss_ax.set_ylabel("loss")
+    loss_ax.grid(True, lw=0.3, alpha=0.5)
+    if len(steps) or len(epochs):
+        loss_ax.legend(loc="upper right", fontsize="small")
+
+    val_ax.set_title("validation error (median)")
+    val_ax.set_xlabel("optimiser step")
+    val_ax.grid(True, lw=0.3, alpha=0.5)
+    if len(val_t) or len(val_r):
+        lines = []
+        if len(val_t):
+            lines += val_ax.plot(val_t[:, 0], val_t[:, 1], color="C2", marker="o", ms=3,
+                                 label="translation (m)")
+        val_ax.set_ylabel("translation (m)")
+        if len(val_r):
+            rot_ax = val_ax.twinx()
+            lines += rot_ax.plot(val_r[:, 0], val_r[:, 1], color="C3", marker="s", ms=3,
+                                 label="rotation (°)")
+            rot_ax.set_ylabel("rotation (°)")
+        val_ax.legend(handles=lines, loc="upper right", fontsize="small")
+    else:
+        val_ax.text(0.5, 0.5, "no validation records\n(val_every: 0)", ha="center",
+                    va="center", transform=val_ax.transAxes, color="gray")
+        val_ax.set_yticks([])
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+

@@ -1,5 +1,6 @@
 """``org-pyg train``: train a pose network from a YAML configuration
-(:func:`org_pyg.train.engine.train`; ``torchrun`` for several processes)."""
+(:func:`org_pyg.train.engine.train`; ``torchrun`` for several processes), then draw
+its training curves into ``<output>/curves.png`` (as ``org-pyg plot`` does)."""
 from __future__ import annotations
 
 import os
@@ -28,6 +29,8 @@ def run(args) -> int:
     from org_pyg.train import ddp
     from org_pyg.train.config import dump_config, load_config
     from org_pyg.train.engine import TrainingAborted, TrainingInterrupted, train
+
+    from .plot import write_curves
 
     if args.resume and args.overwrite:
         print("org-pyg train: error: --resume continues a run and --overwrite starts it over; "
@@ -59,5 +62,9 @@ def run(args) -> int:
     else:
         print(f"trained {result['epochs']} epochs, {result['steps']} steps; checkpoint "
               f"{result['checkpoint']}")
+    try:
+        print(f"training curves: {write_curves(cfg.output)}")
+    except ValueError:  # nothing trained yet (epochs: 0): no curves to draw
+        pass
     return 0
 
