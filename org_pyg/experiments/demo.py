@@ -9,9 +9,12 @@ relocalization more robust to appearance change, in a few minutes on a CPU?
    same augmentation, epochs, image size and schedule for every model; the graph
    models add the graph), in parallel processes;
 3. evaluates each model on both test splits, beside the constant pose (the mean
-   of the training poses), and checks the demo's targets (:func:`target_lines`);
-4. writes ``table.md`` / ``table.json``, error CDFs with the constant baseline per
-   split, a trajectory plot per model and split, and one frame's object graph
+   of the training poses), and checks the demo's targets (:func:`target_lines`;
+   what each measures and what a miss means: :data:`TARGET_NOTES`);
+4. writes ``table.md`` / ``table.json`` (the targets with their explanations and
+   how many were met), error CDFs with the constant baseline per split, each
+   model's training curves (``curves.png``), a trajectory plot per model and split
+   (one colour scale per split, shared by the models) and one frame's object graph
    (the paper's Fig. 5) to ``runs/demo/``.
 
 Everything is deterministic for ``--seed`` (on the CPU, with the same thread count).
@@ -181,6 +184,66 @@ def format_table(rows: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
+#: What each kind of target measures, and what missing it means (written with the
+#: targets in ``table.md``).
+TARGET_NOTES = {
+    "posenet_vs_constant": (
+        "whether PoseNet learned the pose from the images at all, under the training "
+        "appearance.",
+        "it barely beats answering the mean training pose: it is undertrained for this "
+        "scene (more epochs or a larger image help), and the comparisons on the shifted "
+        "split say little."),
+    "org_vs_posenet_shifted": (
+        "the claim under test: with the object graph, the translation error under "
+        "appearance change (other lighting, fog, blur, noise, more people and cars) is at "
+        "least 30 % below the image-only PoseNet's.",
+        "on this run the graph did not make relocalization that much more robust to "
+        "appearance change."),
+    "org_vs_constant_shifted": (
+        "whether ORGPoseNet's predictions on the shifted frames still carry information "
+        "about the pose.",
+        "under appearance change it does no better than answering the mean training pose."),
+    "org_vs_posenet_in_distribution": (
+        "what the graph costs where the appearance does not change: ORGPoseNet's "
+        "in-distribution translation error at most 15 % above PoseNet's.",
+        "on this run the robustness was bought with in-distribution accuracy; a ratio just "
+        "above 1.15 lies within the spread that rounding alone causes "
+        "(docs/reproducing.md)."),
+}
+
+
+def _targets(rows: Sequence[dict]) -> List[tuple]:
+    """``(line, met, kind)`` per target, ``kind`` a key of :data:`TARGET_NOTES`."""
+    med = {r["model"]: {s: r["splits"][s]["overall"] for s in SPLITS} for r in rows}
+    out = []
+
+    def add(kind: str, text: str, value: float, limit: float, strict: bool = False):
+        ok = value < limit if strict else value <= limit
+        line = (f"{'met    ' if ok else 'NOT MET'}  {text}: {value:.2f} "
+                f"(target {'<' if strict else '<='} {limit:g})")
+        out.append((line, ok, kind))
+
+    c = med.get(CONSTANT)
+    p, g = med.get("posenet"), med.get("orgposenet")
+    if p and c:
+        for key, what in (("median_translation", "translation"), ("median_rotation", "rotation")):
+            add("posenet_vs_constant", f"posenet in_distribution median {what} / constant "
+                f"pose's", p["in_distribution"][key] / c["in_distribution"][key], 0.5)
+    if g and p:
+        add("org_vs_posenet_shifted", "orgposenet shifted median translation / posenet's",
+            g["shifted"]["median_translation"] / p["shifted"]["median_translation"], 0.7)
+    if g and c:
+        for key, what in (("median_translation", "translation"), ("median_rotation", "rotation")):
+            add("org_vs_constant_shifted", f"orgposenet shifted median {what} / constant "
+                f"pose's", g["shifted"][key] / c["shifted"][key], 1.0, strict=True)
+    if g and p:
+        add("org_vs_posenet_in_distribution",
+            "orgposenet in_distribution median translation / posenet's",
+            g["in_distribution"]["median_translation"]
+            / p["in_distribution"]["median_translation"], 1.15)
+    return out
+
+
 def target_lines(rows: Sequence[dict]) -> List[str]:
     """One line per demo target, with its ratio and whether it is met:
 
@@ -192,32 +255,25 @@ def target_lines(rows: Sequence[dict]) -> List[str]:
 
     Targets whose models were not run are left out.
     """
-    med = {r["model"]: {s: r["splits"][s]["overall"] for s in SPLITS} for r in rows}
+    return [line for line, _, _ in _targets(rows)]
 
-    def line(text: str, value: float, limit: float, strict: bool = False) -> str:
-        ok = value < limit if strict else value <= limit
-        return f"{'met    ' if ok else 'NOT MET'}  {text}: {value:.2f} (target {'<' if strict else '<='} {limit:g})"
 
-    out = []
-    c = med.get(CONSTANT)
-    p, g = med.get("posenet"), med.get("orgposenet")
-    if p and c:
-        for key, what in (("median_translation", "translation"), ("median_rotation", "rotation")):
-            out.append(line(f"posenet in_distribution median {what} / constant pose's",
-                            p["in_distribution"][key] / c["in_distribution"][key], 0.5))
-    if g and p:
-        out.append(line("orgposenet shifted median translation / posenet's",
-                        g["shifted"]["median_translation"] / p["shifted"]["median_translation"],
-                        0.7))
-    if g and c:
-        for key, what in (("median_translation", "translation"), ("median_rotation", "rotation")):
-            out.append(line(f"orgposenet shifted median {what} / constant pose's",
-                            g["shifted"][key] / c["shifted"][key], 1.0, strict=True))
-    if g and p:
-        out.append(line("orgposenet in_distribution median translation / posenet's",
-                        g["in_distribution"]["median_translation"]
-                        / p["in_distribution"]["median_translation"], 1.15))
-    return out
+def target_summary(rows: Sequence[dict]) -> str:
+    """How many targets were met, e.g. ``"5 of 6 targets met"``."""
+    targets = _targets(rows)
+    return f"{sum(ok for _, ok, _ in targets)} of {len(targets)} targets met"
+
+
+def format_targets(rows: Sequence[dict]) -> str:
+    """The targets section of ``table.md``: the summary, then each target's line and
+    what it measures; a missed target also says what the miss means."""
+    lines = [target_summary(rows) + ".", ""]
+    for line, ok, kind in _targets(rows):
+        measures, miss = TARGET_NOTES[kind]
+        lines.append(f"- {line}")
+        lines.append(f"  - measures {measures}")
+        lines.append(f"  - {'if missed' if ok else 'missed'}: {miss}")
+    return "\n".join(lines)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -315,19 +371,26 @@ def run(args: argparse.Namespace) -> int:
 
     table = format_table(rows)
     targets = target_lines(rows)
+    summary = target_summary(rows)
     total = time.perf_counter() - t_start
     header = (f"Synthetic '{args.preset}' scene, seed {args.seed}: in-distribution test split "
               f"({frames['in_distribution']} frames, held-out walks under the training "
               f"appearance) and appearance-shifted test split ({frames['shifted']} frames); "
               f"median errors of the camera centre (m) and orientation (°); time per frame = "
               f"network forward on the CPU, batch 32, {rows[0]['threads']} thread(s).")
-    text = (header + "\n\n" + table + "\n\nTargets:\n\n" + "\n".join(f"- {t}" for t in targets)
+    scales = _plot_trajectories([r for r in rows if r["model"] != CONSTANT], out)
+    text = (header + "\n\n" + table + "\n\n## Targets\n\n" + format_targets(rows)
+            + "\n\nThe trajectory plots of one split share one colour scale (error in m): "
+            + ", ".join(f"{s} 0 to {hi:.2f}" for s, (_, hi) in scales.items())
+            + "; the same colour is the same error in every model's plot."
             + "\n\nReduced from the paper:\n\n" + "\n".join(f"- {n}" for n in notes)
             + f"\n\nTotal wall time: {total:.0f} s\n")
     atomic_write(out / "table.md", text)
     atomic_write_json(out / "table.json",
                       {"seed": args.seed, "preset": args.preset, "rows": rows,
-                       "targets": targets, "reductions": notes, "wall_seconds": total},
+                       "targets": targets, "target_summary": summary,
+                       "trajectory_error_range": scales, "reductions": notes,
+                       "wall_seconds": total},
                       indent=2, default=float)
     _plot_cdfs(errors, out)
     if "orgonly" in models or "orgposenet" in models:
@@ -335,12 +398,13 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(header)
     print(table)
-    print("\nTargets:")
+    print(f"\nTargets: {summary}")
     for t in targets:
         print("   " + t)
+    print(f"   (what each measures, and what a miss means: {out / 'table.md'})")
     print(f"\n[demo] wrote {out / 'table.md'}, {out / 'table.json'}, error CDFs per split, "
-          f"object_graph.png and each model's eval-<split>/ (metrics.json, errors.json, "
-          f"trajectory.png) under {out}")
+          f"object_graph.png and each model's curves.png and eval-<split>/ (metrics.json, "
+          f"errors.json, trajectory.png, one colour scale per split) under {out}")
     print(f"[demo] total wall time {total:.0f} s")
     return 0
 
@@ -422,6 +486,8 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
     from org_pyg.experiments.evaluate import evaluate
     from org_pyg.train.engine import Trainer
 
+    from .commands.plot import write_curves
+
     if threads:
         torch.set_num_threads(threads)
     lines = common["progress"] and quiet
@@ -433,6 +499,7 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
         trainer.on_step = _ProgressLine(name, trainer, PROGRESS_EVERY)
     result = trainer.fit()
     train_s = time.perf_counter() - t0
+    write_curves(cfg.output)
     params = sum(p.numel() for p in trainer.model.parameters())
     row = {"model": name, "params": params, "epochs": epochs, "steps": result["steps"],
            "train_seconds": train_s, "final_train_loss": result["train"].get("loss"),
@@ -470,6 +537,39 @@ def _plot_cdfs(errors: Dict[str, Dict[str, dict]], out: Path) -> None:
                            title=f"{split.replace('_', '-')} test split: {kind} error")
 
 
+def _plot_trajectories(rows: Sequence[dict], out: Path) -> Dict[str, tuple]:
+    """Redraws each model's ``eval-<split>/trajectory.png`` with one colour scale per
+    split, shared by the models (:func:`~org_pyg.eval.plots.shared_error_range`), so
+    that the plots compare side by side; returns ``{split: (low, high)}``."""
+    import numpy as np
+
+    from org_pyg.eval.plots import plot_trajectory, shared_error_range
+
+    def column(frames, key):
+        return np.array([[np.nan] * 3 if f[key] is None else f[key] for f in frames],
+                        dtype=float)
+
+    scales = {}
+    for split in SPLITS:
+        frames = {r["model"]: json.loads((Path(r["run"]) / f"eval-{split}" / "errors.json")
+                                         .read_text())["frames"] for r in rows}
+        errors = {m: np.array([np.nan if f["translation_error_m"] is None
+                               else f["translation_error_m"] for f in fr], dtype=float)
+                  for m, fr in frames.items()}
+        scales[split] = shared_error_range(errors.values())
+        for r in rows:
+            name, fr = r["model"], frames[r["model"]]
+            o = r["splits"][split]["overall"]
+            plot_trajectory(column(fr, "t_gt"), column(fr, "t_pred"), errors=errors[name],
+                            error_range=scales[split],
+                            error_label="error (m), one scale for every model",
+                            path=Path(r["run"]) / f"eval-{split}" / "trajectory.png",
+                            title=f"{name}, synthetic {split.replace('_', '-')} — median "
+                                  f"{_fmt(o['median_translation'], 2)} m, "
+                                  f"{_fmt(o['median_rotation'], 1)}°")
+    return scales
+
+
 def _plot_graph(cfg, out: Path) -> None:
     """The paper's Fig. 5 for the first in-distribution frame with the most
     detections among its first ten: boxes on the image and the input kNN edges of
@@ -487,12 +587,19 @@ def _plot_graph(cfg, out: Path) -> None:
     graph = ds[pick].graph
     if graph.num_nodes < 2:
         return
-    edges = knn_graph(graph.x, k=min(5, graph.num_nodes - 1))
+    k = min(5, graph.num_nodes - 1)
+    edges = knn_graph(graph.x, k=k)
+    # shade the edges by the distance the kNN chose them by, not by pixels
+    distances = (graph.x[edges[0]] - graph.x[edges[1]]).norm(dim=1)
     image = ds.read_image(pick)
     scale = max(1, round(640 / image.shape[1]))  # readable labels on a small frame
     image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
     plot_object_graph(image, graph.x[:, BOX_COLUMNS], edges, path=out / "object_graph.png",
-                      labels=list(graph.class_names),
+                      labels=list(graph.class_names), distances=distances,
                       title=f"{Path(ds.image_paths[pick]).parent.name} frame {pick}: "
-                            f"the kNN edges of the largest box")
+                            f"the kNN edges of the largest box",
+                      caption=f"Its k = {k} neighbours are chosen in feature space (box "
+                              f"and class: centre, width, height, class id), not in the "
+                              f"image, so a neighbour can lie across the frame while a box "
+                              f"beside it is not linked.")
 

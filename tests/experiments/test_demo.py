@@ -4,7 +4,8 @@ import json
 import pytest
 
 from org_pyg.cli import main
-from org_pyg.experiments.demo import CONSTANT, CONSTANT_LABEL, SPLITS, target_lines
+from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, SPLITS, format_targets,
+                                     target_lines, target_summary)
 
 
 @pytest.mark.slow
@@ -38,6 +39,17 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     # ORGPoseNet's graph branch starts from ORGOnly's, which is trained first
     assert data["rows"][1]["graph_weights"].endswith("orgonly")
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
+    met = sum(t.startswith("met") for t in data["targets"])
+    assert data["target_summary"] == f"{met} of 6 targets met"
+    assert f"{met} of 6 targets met." in table and f"Targets: {met} of 6 targets met" in printed
+    assert table.count("  - measures ") == 6
+    # one colour scale per split, shared by the models' trajectory plots
+    for split in SPLITS:
+        low, high = data["trajectory_error_range"][split]
+        assert low == 0.0 and high > 0.0
+        assert f"{split} 0 to {high:.2f}" in table
+    for model in ("posenet", "orgposenet", "orgonly"):
+        assert (out / model / "curves.png").read_bytes()[:4] == b"\x89PNG"
     for split in SPLITS:
         for kind in ("translation", "rotation"):
             assert (out / f"cdf_{kind}_{split}.png").read_bytes()[:4] == b"\x89PNG"
@@ -64,6 +76,28 @@ def test_target_lines_report_ratios_and_verdicts():
     verdicts = [line.split()[0] for line in target_lines(worse)]
     assert verdicts == ["NOT", "met", "NOT", "met", "NOT", "NOT"]
     assert len(target_lines([_row("posenet", 1, 1, 1, 1), _row(CONSTANT, 1, 1, 1, 1)])) == 2
+
+
+def test_targets_say_what_they_measure_and_what_a_miss_means():
+    rows = [_row("posenet", 0.4, 10.0, 1.0, 40.0), _row("orgposenet", 0.5, 9.0, 0.8, 20.0),
+            _row(CONSTANT, 1.0, 100.0, 1.5, 90.0)]
+    # shifted t ratio 0.8 (> 0.7) and in-distribution ratio 1.25 (> 1.15) miss
+    assert target_summary(rows) == "4 of 6 targets met"
+    text = format_targets(rows)
+    assert text.startswith("4 of 6 targets met.\n")
+    lines = text.splitlines()
+    for line in target_lines(rows):
+        i = lines.index(f"- {line}")
+        assert lines[i + 1].startswith("  - measures ")
+        verdict = lines[i + 2]
+        assert verdict.startswith("  - missed: " if line.startswith("NOT MET")
+                                  else "  - if missed: ")
+    shifted = lines.index(f"- {target_lines(rows)[2]}")
+    assert "at least 30 % below the image-only PoseNet's" in lines[shifted + 1]
+    assert "did not make relocalization that much more robust" in lines[shifted + 2]
+    # a partial run: only the targets of its models
+    assert target_summary([_row("posenet", 1, 1, 1, 1), _row(CONSTANT, 2, 2, 2, 2)]) == \
+        "2 of 2 targets met"
 
 
 def test_demo_rejects_unknown_models(tmp_path, capsys):
