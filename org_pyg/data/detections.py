@@ -29,14 +29,16 @@ import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass, field
-from typing import Optional, Sequence, Tuple, Union
+from typing import Optional, Sequence, Tuple, Type, Union
 
 import numpy as np
 import torch
 from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Data
 
+from .._errors import DataFileError
 from .._io import atomic_open
+from ._files import one_line
 from .records import BOX_COLUMNS, CLASS_COLUMN
 
 PathLike = Union[str, os.PathLike]
@@ -53,92 +55,99 @@ class DetectionsWarning(UserWarning):
     """Something in a detection file was repaired on reading (e.g. boxes dropped)."""
 
 
-def _image_size(value, where: str, name: str = "image_size") -> Tuple[int, int]:
+def _image_size(value, where: str, name: str = "image_size",
+                err: Type[Exception] = ValueError) -> Tuple[int, int]:
     arr = np.asarray(value)
+    shown = " ".join(repr(value).split())  # an array's repr may span lines
     if arr.shape != (2,) or arr.dtype.kind not in "iuf":
-        raise ValueError(f"{where}: field {name!r} must be (width, height), two "
-                         f"positive numbers; got {value!r}")
+        raise err(f"{where}: field {name!r} must be (width, height), two "
+                  f"positive numbers; got {shown}")
     if arr.dtype.kind == "f" and not (np.all(np.isfinite(arr)) and np.all(arr == np.round(arr))):
-        raise ValueError(f"{where}: field {name!r} must hold whole pixel counts; got {value!r}")
+        raise err(f"{where}: field {name!r} must hold whole pixel counts; got {shown}")
     w, h = int(arr[0]), int(arr[1])
     if w <= 0 or h <= 0:
-        raise ValueError(f"{where}: field {name!r} must be positive (width, height); "
-                         f"got {(w, h)}")
+        raise err(f"{where}: field {name!r} must be positive (width, height); "
+                  f"got {(w, h)}")
     return w, h
 
 
-def _names(value, where: str, name: str) -> list:
+def _names(value, where: str, name: str, err: Type[Exception] = ValueError) -> list:
     if isinstance(value, np.ndarray):
         if value.ndim != 1:
-            raise ValueError(f"{where}: field {name!r} must be a 1-d array of class "
-                             f"names; got shape {value.shape}")
+            raise err(f"{where}: field {name!r} must be a 1-d array of class "
+                      f"names; got shape {value.shape}")
         if value.dtype.kind == "S":
-            return [v.decode("utf-8") for v in value.tolist()]
+            try:
+                return [v.decode("utf-8") for v in value.tolist()]
+            except UnicodeDecodeError:
+                raise err(f"{where}: field {name!r} holds bytes that are not UTF-8 "
+                          f"class names") from None
         if value.dtype.kind == "U" or (value.dtype.kind == "O" and value.size == 0):
             return [str(v) for v in value.tolist()]
         if value.dtype.kind == "O" and all(isinstance(v, str) for v in value.tolist()):
             return list(value.tolist())
-        raise ValueError(f"{where}: field {name!r} must hold strings; got dtype {value.dtype}")
+        raise err(f"{where}: field {name!r} must hold strings; got dtype {value.dtype}")
     names = list(value)
     for v in names:
         if not isinstance(v, str):
-            raise ValueError(f"{where}: field {name!r} must hold strings; got {type(v).__name__} "
-                             f"{v!r}")
+            raise err(f"{where}: field {name!r} must hold strings; got {type(v).__name__} "
+                      f"{v!r}")
     return names
 
 
 def _validate(boxes, class_ids, scores, class_names, where: str,
               box_field: str = "boxes", id_field: str = "class_ids",
-              score_field: str = "scores", name_field: str = "class_names"):
-    """Coerce the four per-detection fields and check them; errors name ``where``
-    and the field."""
+              score_field: str = "scores", name_field: str = "class_names",
+              err: Type[Exception] = ValueError):
+    """Coerce the four per-detection fields and check them; errors (``err``) name
+    ``where`` and the field."""
     boxes = np.asarray(boxes)
     if boxes.ndim != 2 or boxes.shape[1] != 4:
         if boxes.size == 0:
             boxes = boxes.reshape(0, 4)
         else:
-            raise ValueError(f"{where}: field {box_field!r} must have shape (n, 4); "
-                             f"got {boxes.shape}")
+            raise err(f"{where}: field {box_field!r} must have shape (n, 4); "
+                      f"got {boxes.shape}")
     if boxes.dtype.kind not in "iuf":
-        raise ValueError(f"{where}: field {box_field!r} must be numeric; got dtype {boxes.dtype}")
+        raise err(f"{where}: field {box_field!r} must be numeric; got dtype {boxes.dtype}")
     boxes = boxes.astype(np.float32)
     n = boxes.shape[0]
     if not np.all(np.isfinite(boxes)):
-        raise ValueError(f"{where}: field {box_field!r} holds NaN or infinite values")
+        raise err(f"{where}: field {box_field!r} holds NaN or infinite values")
     if np.any(boxes[:, 2:] < 0):
-        raise ValueError(f"{where}: field {box_field!r} holds negative box sizes")
+        raise err(f"{where}: field {box_field!r} holds negative box sizes")
 
     class_ids = np.asarray(class_ids)
     if class_ids.size == 0:
         class_ids = class_ids.reshape(0)
     if class_ids.ndim != 1:
-        raise ValueError(f"{where}: field {id_field!r} must have shape (n,); got {class_ids.shape}")
+        raise err(f"{where}: field {id_field!r} must have shape (n,); got {class_ids.shape}")
     if class_ids.dtype.kind == "f":
         if not (np.all(np.isfinite(class_ids)) and np.all(class_ids == np.round(class_ids))):
-            raise ValueError(f"{where}: field {id_field!r} must hold integer class ids")
+            raise err(f"{where}: field {id_field!r} must hold integer class ids")
     elif class_ids.dtype.kind not in "iu":
-        raise ValueError(f"{where}: field {id_field!r} must hold integer class ids; "
-                         f"got dtype {class_ids.dtype}")
+        raise err(f"{where}: field {id_field!r} must hold integer class ids; "
+                  f"got dtype {class_ids.dtype}")
     class_ids = class_ids.astype(np.int64)
     if np.any(class_ids < 0):
-        raise ValueError(f"{where}: field {id_field!r} holds negative class ids")
+        raise err(f"{where}: field {id_field!r} holds negative class ids")
 
     scores = np.asarray(scores)
     if scores.size == 0:
         scores = scores.reshape(0)
     if scores.ndim != 1 or scores.dtype.kind not in "iuf":
-        raise ValueError(f"{where}: field {score_field!r} must be numeric of shape (n,); "
-                         f"got {scores.dtype} {scores.shape}")
+        raise err(f"{where}: field {score_field!r} must be numeric of shape (n,); "
+                  f"got {scores.dtype} {scores.shape}")
     scores = scores.astype(np.float32)
     if not np.all(np.isfinite(scores)):
-        raise ValueError(f"{where}: field {score_field!r} holds NaN or infinite values")
+        raise err(f"{where}: field {score_field!r} holds NaN or infinite values")
 
-    class_names = _names(class_names, where, name_field)
+    class_names = _names(class_names, where, name_field, err)
     for fname, length in ((id_field, class_ids.shape[0]), (score_field, scores.shape[0]),
                           (name_field, len(class_names))):
         if length != n:
-            raise ValueError(f"{where}: field {fname!r} has {length} entries but "
-                             f"{box_field!r} has {n} boxes (every box needs one)")
+            raise err(f"{where}: field {fname!r} has {length} entries but "
+                      f"{box_field!r} has {n} boxes (every box needs one)")
     return boxes, class_ids, scores, class_names
 
 
@@ -265,6 +274,26 @@ def _clip(boxes: np.ndarray, where: str):
     return out.astype(np.float32), keep
 
 
+def _member(npz, key: str, where: str) -> np.ndarray:
+    """The array ``key`` of an open archive; DataFileError naming the file and the
+    field for a corrupt, pickled or unreadable member."""
+    try:
+        return npz[key]
+    except ValueError as exc:  # object arrays need pickle; a bad .npy header
+        if "pickle" not in str(exc):
+            raise DataFileError(f"{where}: not an npz archive (a corrupt member, field "
+                                f"{key!r}: {one_line(exc)})") from exc
+        raise DataFileError(f"{where}: field {key!r} is a pickled object array, which is "
+                            f"not read; store class names as a str array "
+                            f"({one_line(exc)})") from exc
+    # zipfile raises NotImplementedError for an unknown compression method and
+    # RuntimeError for a member flagged as encrypted; a damaged shape may not fit
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError,
+            RuntimeError, MemoryError, OverflowError) as exc:
+        raise DataFileError(f"{where}: not an npz archive (a truncated or corrupt zip, "
+                            f"field {key!r}: {one_line(exc)})") from exc
+
+
 def load_npz(path: PathLike, image_size: Optional[Sequence[int]] = None) -> Detections:
     """Read a detection file in the authors' format (see the module docstring).
 
@@ -281,7 +310,8 @@ def load_npz(path: PathLike, image_size: Optional[Sequence[int]] = None) -> Dete
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: naming the file and the field, for missing or unknown keys,
+        DataFileError: (a ValueError) naming the file and the field, for a file
+            that is not an npz archive or is corrupt, missing or unknown keys,
             wrong shapes or dtypes, NaN / infinite values, negative sizes, or
             class ids and names whose lengths differ from the boxes'.
     """
@@ -293,57 +323,50 @@ def load_npz(path: PathLike, image_size: Optional[Sequence[int]] = None) -> Dete
     with open(path, "rb") as f:
         head = f.read(6)
     if head.startswith(b"\x93NUMPY"):
-        raise ValueError(f"{where}: not an npz archive (a single array was stored, "
-                         f"as np.save writes)")
+        raise DataFileError(f"{where}: not an npz archive (a single array was stored, "
+                            f"as np.save writes)")
     if not head.startswith(b"PK"):
         what = "the file is empty" if not head else "no zip header; a text or other file?"
-        raise ValueError(f"{where}: not an npz archive ({what})")
+        raise DataFileError(f"{where}: not an npz archive ({what})")
     try:
         npz = np.load(path, allow_pickle=False)
     except Exception as exc:
-        raise ValueError(f"{where}: not an npz archive (a truncated or corrupt zip: "
-                         f"{exc})") from exc
+        raise DataFileError(f"{where}: not an npz archive (a truncated or corrupt zip: "
+                            f"{one_line(exc)})") from exc
     if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise ValueError(f"{where}: not an npz archive (a single array was stored)")
+        raise DataFileError(f"{where}: not an npz archive (a single array was stored)")
     with npz:
         keys = list(npz.files)
         unknown = sorted(set(keys) - set(NPZ_KEYS))
         if unknown:
-            raise ValueError(f"{where}: unknown field(s) {unknown}; a detection file holds "
-                             f"{', '.join(NPZ_KEYS)}")
+            raise DataFileError(f"{where}: unknown field(s) {unknown}; a detection file "
+                                f"holds {', '.join(NPZ_KEYS)}")
         missing = [k for k in _REQUIRED_KEYS if k not in keys]
         if missing:
-            raise ValueError(f"{where}: missing field(s) {missing}; a detection file holds "
-                             f"{', '.join(_REQUIRED_KEYS)} (and optionally image_size)")
-        try:
-            arrays = {k: npz[k] for k in keys}
-        except ValueError as exc:  # object arrays need pickle
-            if "pickle" not in str(exc):
-                raise ValueError(f"{where}: not an npz archive (a corrupt member: "
-                                 f"{exc})") from exc
-            raise ValueError(f"{where}: a field is a pickled object array, which is not "
-                             f"read; store class names as a str array ({exc})") from exc
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
-            raise ValueError(f"{where}: not an npz archive (a truncated or corrupt zip: "
-                             f"{exc})") from exc
+            raise DataFileError(f"{where}: missing field(s) {missing}; a detection file "
+                                f"holds {', '.join(_REQUIRED_KEYS)} (and optionally "
+                                f"image_size)")
+        arrays = {k: _member(npz, k, where) for k in keys}
 
-    frame = _image_size(arrays["image_size"], where) if "image_size" in arrays else AUTHORS_FRAME
+    frame = (_image_size(arrays["image_size"], where, err=DataFileError)
+             if "image_size" in arrays else AUTHORS_FRAME)
     bbox = arrays["bbox"]
     if bbox.ndim != 2 or bbox.shape[1] != 5:
-        raise ValueError(f"{where}: field 'bbox' must have shape (n, 5) = [cy, cx, h, w, "
-                         f"score]; got {bbox.shape}")
+        raise DataFileError(f"{where}: field 'bbox' must have shape (n, 5) = [cy, cx, h, w, "
+                            f"score]; got {bbox.shape}")
     if bbox.dtype.kind not in "iuf":
-        raise ValueError(f"{where}: field 'bbox' must be numeric; got dtype {bbox.dtype}")
+        raise DataFileError(f"{where}: field 'bbox' must be numeric; got dtype {bbox.dtype}")
     bbox = bbox.astype(np.float64)
     if not np.all(np.isfinite(bbox)):
-        raise ValueError(f"{where}: field 'bbox' holds NaN or infinite values")
+        raise DataFileError(f"{where}: field 'bbox' holds NaN or infinite values")
     if np.any(bbox[:, 2:4] < 0):
-        raise ValueError(f"{where}: field 'bbox' holds negative box sizes (columns h, w)")
+        raise DataFileError(f"{where}: field 'bbox' holds negative box sizes (columns h, w)")
     fw, fh = frame
     boxes = np.stack([bbox[:, 1] / fw, bbox[:, 0] / fh, bbox[:, 3] / fw, bbox[:, 2] / fh], axis=1)
     boxes, class_ids, scores, class_names = _validate(
         boxes, arrays["idx"], bbox[:, 4], arrays["label_nm"], where,
-        box_field="bbox", id_field="idx", score_field="bbox", name_field="label_nm")
+        box_field="bbox", id_field="idx", score_field="bbox", name_field="label_nm",
+        err=DataFileError)
 
     boxes, keep = _clip(boxes, where)
     if not keep.all():

@@ -29,7 +29,9 @@ from typing import Iterable, Optional, Sequence, Union
 import numpy as np
 import torch
 
+from .._errors import DataFileError
 from .._io import atomic_write
+from ._files import one_line, read_text
 
 PathLike = Union[str, os.PathLike]
 
@@ -183,37 +185,49 @@ def _read_two_rows(path: PathLike, what: str) -> np.ndarray:
         raise FileNotFoundError(f"{what} file not found: {path} (expected two rows of "
                                 f"three numbers)")
     rows = []
-    for line in path.read_text().splitlines():
+    for line in read_text(path, f"two rows of three numbers ({what})").splitlines():
         line = line.replace(",", " ").strip()
         if not line or line.startswith("#"):
             continue
         try:
             rows.append([float(v) for v in line.split()])
         except ValueError:
-            raise ValueError(f"{path}: could not parse {line!r} as numbers "
-                             f"(expected two rows of three numbers)") from None
+            raise DataFileError(f"{path}: could not parse {line!r} as numbers "
+                                f"(expected two rows of three numbers)") from None
     if len(rows) != 2 or any(len(r) != 3 for r in rows):
-        raise ValueError(f"{path}: expected two rows of three numbers ({what}), got rows of "
-                         f"lengths {[len(r) for r in rows]}")
+        raise DataFileError(f"{path}: expected two rows of three numbers ({what}), got rows "
+                            f"of lengths {[len(r) for r in rows]}")
     return np.asarray(rows, dtype=np.float64)
 
 
 def read_pose_stats(path: PathLike) -> PoseStats:
-    """Read ``pose_stats.txt``: row 1 translation mean, row 2 std (metres)."""
+    """Read ``pose_stats.txt``: row 1 translation mean, row 2 std (metres).
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file, for text that is not UTF-8, not two rows
+            of three numbers, or values that are not finite or a std ``<= 0``.
+    """
     rows = _read_two_rows(path, "pose stats (translation mean row, std row)")
     try:
         return PoseStats(rows[0], rows[1])
     except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+        raise DataFileError(f"{path}: {one_line(e)}") from None
 
 
 def read_pixel_stats(path: PathLike) -> PixelStats:
-    """Read ``stats.txt``: row 1 per-channel mean, row 2 per-channel variance."""
+    """Read ``stats.txt``: row 1 per-channel mean, row 2 per-channel variance.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file, for text that is not UTF-8, not two rows
+            of three numbers, or values that are not finite or a variance ``<= 0``.
+    """
     rows = _read_two_rows(path, "pixel stats (RGB mean row, RGB variance row)")
     try:
         return PixelStats(rows[0], rows[1])
     except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+        raise DataFileError(f"{path}: {one_line(e)}") from None
 
 
 def write_text_atomic(path: PathLike, text: str, overwrite: bool = False) -> Path:

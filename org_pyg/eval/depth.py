@@ -41,12 +41,15 @@ from typing import Any, Dict, Optional, Sequence
 import cv2
 import numpy as np
 
+from .._errors import DataFileError
+from ..data._files import reading
 from ..data.datasets.synthetic import read_metadata
 from ..geometry import tq_to_matrix
 from .metrics import dcre, dcre_summary
 from .prediction import Predictions
 
-__all__ = ["depth_intrinsics", "frame_dcre", "dcre_report", "SEVEN_SCENES_DEPTH_INTRINSICS"]
+__all__ = ["depth_intrinsics", "frame_dcre", "dcre_report", "read_depth",
+           "SEVEN_SCENES_DEPTH_INTRINSICS"]
 
 #: 7-Scenes' depth camera ``(fx, fy, cx, cy)`` at 640×480 (the RGB camera's focal is
 #: ≈ 525; the depth images are not registered to the RGB ones).
@@ -66,10 +69,11 @@ def _base_dataset(dataset):
 
 def _image_size(path: str) -> tuple:
     """``(width, height)`` of an image file."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    with reading(path, "an image", cv2.error):
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise ValueError(f"DCRE: cannot read the image {path} to learn its size (needed to "
-                         f"rescale the intrinsics to the depth resolution)")
+        raise DataFileError(f"DCRE: cannot read the image {path} to learn its size (needed "
+                            f"to rescale the intrinsics to the depth resolution)")
     return img.shape[1], img.shape[0]
 
 
@@ -132,17 +136,23 @@ def depth_intrinsics(dataset, name: str, given: Optional[Sequence[float]] = None
     return K, f"{type(base).__name__}.intrinsics (colour-image pixels, rescaled to the depth)"
 
 
-def _read_depth(path: str):
-    """The depth image at ``path`` (which exists); ValueError naming it when it
-    cannot be decoded or is not single-channel."""
-    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+def read_depth(path) -> np.ndarray:
+    """The depth image at ``path`` (which exists), ``[H, W]`` as stored (uint16
+    millimetres for the supported datasets).
+
+    Raises:
+        DataFileError: naming the file, when it cannot be decoded (not a PNG,
+            truncated, corrupt) or is not single-channel.
+    """
+    with reading(path, "a depth image", cv2.error):
+        d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if d is None:
-        raise ValueError(f"{path}: unreadable depth image (not a PNG, truncated or "
-                         f"corrupt); replace the file, or delete it to evaluate the frame "
-                         f"without depth")
+        raise DataFileError(f"{path}: unreadable depth image (not a PNG, truncated or "
+                            f"corrupt); replace the file, or delete it to evaluate the frame "
+                            f"without depth")
     if d.ndim != 2:
-        raise ValueError(f"{path}: not a depth image: {d.shape[2]} channels, expected one "
-                         f"(uint16 depth in millimetres)")
+        raise DataFileError(f"{path}: not a depth image: {d.shape[2]} channels, expected "
+                            f"one (uint16 depth in millimetres)")
     return d
 
 
@@ -158,8 +168,9 @@ def frame_dcre(dataset, pred: Predictions, name: str, stride: int = 1,
         ``{"skipped": reason}`` when no frame has depth.
 
     Raises:
-        ValueError: naming the file, for a depth file that exists but cannot be
-            read (corrupt, truncated, not an image) or is not single-channel.
+        DataFileError: (a ValueError) naming the file, for a depth file that exists
+            but cannot be read (corrupt, truncated, not an image) or is not
+            single-channel.
     """
     paths = getattr(dataset, "depth_paths", None)
     n = len(pred)
@@ -181,7 +192,7 @@ def frame_dcre(dataset, pred: Predictions, name: str, stride: int = 1,
     t0 = time.perf_counter()
     S = np.diag([1.0 / stride, 1.0 / stride, 1.0])
     for i in range(n):
-        depth = _read_depth(paths[i]) if have[i] else None
+        depth = read_depth(paths[i]) if have[i] else None
         if depth is None:
             missing.append(paths[i])
             continue

@@ -10,10 +10,12 @@ One frame a line, seven numbers after the frame name, separated by whitespace::
 ``seq01_02``. The same format holds ground truth and predictions.
 
 Reading skips blank lines and lines starting with ``#``; anything else that does
-not parse raises :class:`ValueError` naming the file and line number.
+not parse raises :class:`~org_pyg._errors.DataFileError` (a ``ValueError``) naming
+the file and line number.
 """
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
@@ -22,7 +24,9 @@ from typing import List, Sequence, Tuple, Union
 
 import numpy as np
 
+from .._errors import DataFileError
 from .._io import atomic_write
+from ..data._files import read_text
 from ..geometry import matrix_to_tq, normalize_quaternion, tq_to_matrix
 
 __all__ = ["FRAME_NAME", "frame_name", "parse_frame_name", "read_poses", "write_poses"]
@@ -76,9 +80,10 @@ def read_poses(path: PathLike, as_matrix: bool = True, check_names: bool = True,
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: naming ``path`` and the line number, for a line without
-            exactly 8 fields, a bad frame name, a number that does not parse or is
-            not finite, a zero quaternion, or a frame listed twice.
+        DataFileError: (a ValueError) naming ``path`` and the line number, for
+            text that is not UTF-8, a line without exactly 8 fields, a bad frame
+            name, a number that does not parse or is not finite, a zero quaternion
+            (norm below 1e-6), or a frame listed twice.
     """
     path = Path(path)
     if not path.is_file():
@@ -87,38 +92,45 @@ def read_poses(path: PathLike, as_matrix: bool = True, check_names: bool = True,
     names: List[str] = []
     rows: List[List[float]] = []
     seen = {}
-    with open(path, "r", encoding="utf-8") as fh:
-        for lineno, line in enumerate(fh, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            where = f"{path}, line {lineno}"
-            parts = text.split()
-            if len(parts) != 8:
-                raise ValueError(f"{where}: expected 8 fields 'seqXX_YY/frame-NNNNNN qw qx qy "
-                                 f"qz tx ty tz', got {len(parts)}: {text!r}")
-            name = parts[0]
-            if check_names and FRAME_NAME.match(name) is None:
-                raise ValueError(f"{where}: frame name must look like "
-                                 f"'seqXX_YY/frame-NNNNNN', got {name!r}")
-            try:
-                values = [float(p) for p in parts[1:]]
-            except ValueError:
-                raise ValueError(f"{where}: could not parse the numbers of {text!r}") from None
-            if not all(math.isfinite(x) for x in values):
-                raise ValueError(f"{where}: non-finite value in {text!r}")
-            if math.fsum(x * x for x in values[:4]) < 1e-12:
-                raise ValueError(f"{where}: quaternion qw qx qy qz is zero in {text!r}")
-            if name in seen:
-                raise ValueError(f"{where}: frame {name!r} already given on line {seen[name]}")
-            seen[name] = lineno
-            names.append(name)
-            rows.append(values)
+    content = read_text(path, "lines 'seqXX_YY/frame-NNNNNN qw qx qy qz tx ty tz'")
+    for lineno, line in enumerate(io.StringIO(content, newline=None), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        where = f"{path}, line {lineno}"
+        parts = text.split()
+        if len(parts) != 8:
+            raise DataFileError(f"{where}: expected 8 fields 'seqXX_YY/frame-NNNNNN qw qx qy "
+                                f"qz tx ty tz', got {len(parts)}: {text!r}")
+        name = parts[0]
+        if check_names and FRAME_NAME.match(name) is None:
+            raise DataFileError(f"{where}: frame name must look like "
+                                f"'seqXX_YY/frame-NNNNNN', got {name!r}")
+        try:
+            values = [float(p) for p in parts[1:]]
+        except ValueError:
+            raise DataFileError(f"{where}: could not parse the numbers of {text!r}") from None
+        if not all(math.isfinite(x) for x in values):
+            raise DataFileError(f"{where}: non-finite value in {text!r}")
+        if _norm(values[:4]) < 1e-6:
+            raise DataFileError(f"{where}: quaternion qw qx qy qz is zero in {text!r}")
+        if name in seen:
+            raise DataFileError(f"{where}: frame {name!r} already given on line {seen[name]}")
+        seen[name] = lineno
+        names.append(name)
+        rows.append(values)
     data = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
     q, t = data[:, :4], data[:, 4:]
     if as_matrix:
-        return names, tq_to_matrix(t, q)
+        # scaled to a largest component of 1 first: a norm of huge components overflows
+        return names, tq_to_matrix(t, q / np.abs(q).max(axis=1, keepdims=True))
     return names, (t, q)
+
+
+def _norm(v: Sequence[float]) -> float:
+    """The Euclidean norm of finite ``v`` without overflow or underflow."""
+    m = max(abs(x) for x in v)
+    return 0.0 if m == 0 else m * math.sqrt(math.fsum((x / m) ** 2 for x in v))
 
 
 def _format(x: float) -> str:

@@ -32,21 +32,23 @@ import dataclasses
 import os
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Type, Union
 
 import yaml
 
 from .._configs import find_config
 from .._org_config import AUTO_CLASSES, ORGConfig
 from ..data.datasets import NAMES
-from .._errors import InputError
+from .._errors import DataFileError, InputError
+from ..data._files import one_line, read_text
 
 __all__ = [
     "ConfigError", "ModelConfig", "DatasetConfig", "TupleConfig", "OptimConfig",
     "LossConfig", "AugmentConfig", "EvalConfig", "TrainConfig", "load_config",
     "config_from_dict", "config_to_dict", "apply_overrides", "dump_config",
     "DATASET_NAMES", "BOX_UNITS", "AMP_MODES", "AUTO", "MOVED_MODEL_KEYS",
-    "DETECTION_MODES", "EXTRA_DETECTION_MODES", "detection_modes",
+    "DETECTION_MODES", "EXTRA_DETECTION_MODES", "detection_modes", "parse_yaml",
+    "read_yaml", "YAML_MAX_VALUES",
 ]
 
 #: Dataset names a configuration may use.
@@ -92,6 +94,67 @@ def _on_cuda(device: str) -> bool:
 class ConfigError(InputError, ValueError):
     """A configuration file or override is malformed; the message names the file,
     the key and what was expected."""
+
+
+# --------------------------------------------------------------------------- YAML
+#: The most values a YAML document may hold, an alias counted again at each use
+#: (aliases of aliases would otherwise expand to billions when the config is copied).
+YAML_MAX_VALUES = 100_000
+
+
+def parse_yaml(text: str, where: str, error: Type[InputError] = ConfigError) -> Any:
+    """``text`` as YAML, read with ``yaml.safe_load``: tags that would build Python
+    objects (``!!python/object/apply:...``) are refused and nothing is run.
+
+    Raises:
+        ``error``: naming ``where``, for text that is not YAML (the parser's message
+        on one line), is nested too deeply, or holds an alias that refers to
+        itself or expands to more than :data:`YAML_MAX_VALUES` values.
+    """
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        note = ("; Python tags are refused, nothing was run"
+                if "tag:yaml.org,2002:python/" in str(e) else "")
+        raise error(f"{where}: not valid YAML ({one_line(e)}{note})") from None
+    except RecursionError:
+        raise error(f"{where}: not valid YAML (nested too deeply)") from None
+    _count_values(data, where, error, {}, set())
+    return data
+
+
+def _count_values(node, where: str, error, counted: Dict[int, int], open_: set) -> int:
+    """How many values ``node`` expands to (``counted`` memoises shared ones)."""
+    if not isinstance(node, (list, dict)):
+        return 1
+    key = id(node)
+    if key in counted:
+        return counted[key]
+    if key in open_:
+        raise error(f"{where}: a YAML alias refers to itself (a recursive structure, "
+                    f"which a configuration cannot hold)")
+    open_.add(key)
+    items = node.values() if isinstance(node, dict) else node
+    n = 1 + sum(_count_values(v, where, error, counted, open_) for v in items)
+    open_.discard(key)
+    if n > YAML_MAX_VALUES:
+        raise error(f"{where}: the YAML expands to more than {YAML_MAX_VALUES} values "
+                    f"(aliases of aliases?)")
+    counted[key] = n
+    return n
+
+
+def read_yaml(path: Union[str, os.PathLike], error: Type[InputError] = ConfigError) -> Any:
+    """The YAML document of the file at ``path`` (see :func:`parse_yaml`).
+
+    Raises:
+        ``error``: naming the file, for text that is not UTF-8 or not YAML.
+    """
+    try:
+        text = read_text(path, "a YAML file")
+    except DataFileError as e:
+        raise error(str(e)) from None
+    return parse_yaml(text, str(path), error)
 
 
 def _f(default: Any, help: str):
@@ -330,7 +393,7 @@ def _coerce(value: Any, tp, where: str, from_string: bool = False) -> Any:
     """Checks ``value`` against ``tp`` (converting strings when ``from_string``)."""
     origin = typing.get_origin(tp)
     if tp is Any:
-        return yaml.safe_load(value) if from_string else value
+        return parse_yaml(value, where) if from_string else value
     if origin is Union:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None or (from_string and str(value).strip().lower() in ("null", "none",
@@ -346,7 +409,7 @@ def _coerce(value: Any, tp, where: str, from_string: bool = False) -> Any:
         raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
     if origin in (list, List, Sequence):
         if from_string and isinstance(value, str):
-            value = yaml.safe_load(value)
+            value = parse_yaml(value, where)
             from_string = False
         if isinstance(value, tuple):
             value = list(value)
@@ -356,7 +419,7 @@ def _coerce(value: Any, tp, where: str, from_string: bool = False) -> Any:
         return [_coerce(v, item, f"{where}[{i}]", from_string) for i, v in enumerate(value)]
     if origin in (dict, Dict, Mapping):
         if from_string and isinstance(value, str):
-            value = yaml.safe_load(value)
+            value = parse_yaml(value, where)
         if value is None:
             value = {}
         if not isinstance(value, dict):
@@ -609,7 +672,7 @@ def _set_path(obj, path: List[str], raw: str, full: str) -> None:
     where = f"--set {full}"
     if dataclasses.is_dataclass(tp):
         if len(path) == 1:
-            value = yaml.safe_load(raw) if raw.strip() else None
+            value = parse_yaml(raw, where) if raw.strip() else None
             if isinstance(value, dict):  # the whole section: the keys given, defaults else
                 setattr(obj, name, _build(tp, value, where))
                 return
@@ -627,7 +690,7 @@ def _set_path(obj, path: List[str], raw: str, full: str) -> None:
             d = d.setdefault(part, {})
             if not isinstance(d, dict):
                 raise ConfigError(f"{where}: {part!r} is not a mapping")
-        d[path[-1]] = yaml.safe_load(raw) if raw.strip() else None
+        d[path[-1]] = parse_yaml(raw, where) if raw.strip() else None
         return
     setattr(obj, name, _coerce(raw, tp, where, from_string=True))
 
@@ -680,17 +743,15 @@ def load_config(path: Optional[Union[str, os.PathLike]] = None,
 
     Raises:
         FileNotFoundError: when ``path`` is neither a file nor a built-in name.
-        ConfigError: naming the file and key for unknown keys or wrong types.
+        ConfigError: naming the file, for a file that is not UTF-8 YAML (see
+            :func:`parse_yaml`), and the key for unknown keys or wrong types.
     """
     if path is None:
         cfg = TrainConfig()
         validate(cfg)
     else:
         path = find_config(path)  # a file, else a built-in name (synthetic/orgonly)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        data = read_yaml(path)
         cfg = config_from_dict(data or {}, str(path))
         cfg._set_keys = frozenset(_dotted_keys(data or {}))
     return apply_overrides(cfg, overrides, str(path) if path else "")

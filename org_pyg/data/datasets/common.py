@@ -36,7 +36,9 @@ from torch.utils.data import Dataset
 from ... import _pyg  # noqa: F401  (quiets torch_geometric's import first)
 from torch_geometric.data import Batch, Data
 
+from ..._errors import DataFileError
 from ...geometry import matrix_to_pose6
+from .._files import one_line, read_text, reading
 from ..records import Frame, FrameBatch
 from ..detections import Detections, detection_path, load_npz
 from ..stats import (PIXEL_STATS_FILE, POSE_STATS_FILE, PixelStats, PoseStats,
@@ -65,8 +67,9 @@ def read_pose_file(path: PathLike) -> np.ndarray:
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: naming the file, for a token that is not a number, not 16
-            numbers, or a finite matrix that is not rigid.
+        DataFileError: (a ValueError) naming the file, for text that is not
+            UTF-8, a token that is not a number, not 16 numbers, or a finite matrix
+            that is not rigid.
 
     Returns:
         float64 ``[4, 4]``.
@@ -75,15 +78,15 @@ def read_pose_file(path: PathLike) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"pose file not found: {path} (expected a 4x4 camera-to-world "
                                 f"matrix, 16 whitespace-separated numbers)")
-    tokens = path.read_text().replace(",", " ").split()
+    tokens = read_text(path, "a 4x4 matrix of numbers").replace(",", " ").split()
     try:
         values = [float(v) for v in tokens]
     except ValueError:
         bad = next(v for v in tokens if not _is_float(v))
-        raise ValueError(f"{path}: {bad!r} is not a number (expected a 4x4 matrix of "
-                         f"numbers)") from None
+        raise DataFileError(f"{path}: {bad!r} is not a number (expected a 4x4 matrix of "
+                            f"numbers)") from None
     if len(values) != 16:
-        raise ValueError(f"{path}: expected 16 numbers (a 4x4 matrix), got {len(values)}")
+        raise DataFileError(f"{path}: expected 16 numbers (a 4x4 matrix), got {len(values)}")
     pose = np.asarray(values, dtype=np.float64).reshape(4, 4)
     if np.all(np.isfinite(pose)):
         _check_rigid(pose, path)
@@ -96,24 +99,24 @@ RIGID_TOLERANCE = 1e-3
 
 
 def _check_rigid(pose: np.ndarray, path: PathLike) -> None:
-    """Raise ValueError naming ``path`` unless the finite 4×4 ``pose`` is a rigid
+    """Raise DataFileError naming ``path`` unless the finite 4×4 ``pose`` is a rigid
     transform within :data:`RIGID_TOLERANCE`."""
     tol = RIGID_TOLERANCE
     last = pose[3]
     if np.max(np.abs(last - np.array([0.0, 0.0, 0.0, 1.0]))) > tol:
         shown = " ".join(f"{v:.6g}" for v in last)
-        raise ValueError(f"{path}: not a rigid pose: the last row is [{shown}], not "
-                         f"[0 0 0 1] (expected a 4x4 camera-to-world matrix [R t; 0 0 0 1])")
+        raise DataFileError(f"{path}: not a rigid pose: the last row is [{shown}], not "
+                            f"[0 0 0 1] (expected a 4x4 camera-to-world matrix [R t; 0 0 0 1])")
     rot = pose[:3, :3]
     err = float(np.max(np.abs(rot @ rot.T - np.eye(3))))
     if err > tol:
-        raise ValueError(f"{path}: not a rigid pose: the rotation is not orthonormal "
-                         f"(max |R R^T - I| = {err:.3g} > {tol:g}; a scaled or sheared "
-                         f"matrix?)")
+        raise DataFileError(f"{path}: not a rigid pose: the rotation is not orthonormal "
+                            f"(max |R R^T - I| = {err:.3g} > {tol:g}; a scaled or sheared "
+                            f"matrix?)")
     det = float(np.linalg.det(rot))
     if abs(det - 1.0) > tol:
-        raise ValueError(f"{path}: not a rigid pose: det R = {det:.6g}, not +1 (a "
-                         f"reflection)")
+        raise DataFileError(f"{path}: not a rigid pose: det R = {det:.6g}, not +1 (a "
+                            f"reflection)")
 
 
 def _is_float(v: str) -> bool:
@@ -147,15 +150,44 @@ def resize_short_side(img: np.ndarray, size: Optional[int]) -> np.ndarray:
 
 def read_rgb(path: PathLike, what: str = "colour image", expected: str = "") -> np.ndarray:
     """Read an 8-bit colour image as RGB ``uint8 [H, W, 3]``; ``what`` and
-    ``expected`` describe it in the error for a missing file."""
+    ``expected`` describe it in the error for a missing file.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file, when it cannot be decoded as an image.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}"
                                 + (f" (expected {expected})" if expected else ""))
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    with reading(path, f"an image ({what})", cv2.error):
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise ValueError(f"{path}: could not be decoded as an image ({what})")
+        raise DataFileError(f"{path}: could not be decoded as an image ({what})")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_image_size(path: PathLike, what: str = "image") -> Tuple[int, int]:
+    """``(width, height)`` of an image file, from its header (nothing is decoded).
+
+    Raises:
+        FileNotFoundError: no such file (``what`` describes it).
+        DataFileError: naming the file, when the header is not an image's.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    try:
+        with Image.open(path) as im:
+            return im.size
+    # a damaged header may claim billions of pixels (DecompressionBombError) or hold
+    # values the plugin cannot parse (ValueError, SyntaxError)
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError,
+            Image.DecompressionBombError) as e:
+        raise DataFileError(f"{path}: could not be read as an image "
+                            f"({one_line(e)})") from None
 
 
 # --------------------------------------------------------------------------- base class
@@ -385,17 +417,8 @@ class RelocDataset(Dataset):
         """``(width, height)`` of frame ``index``'s stored image, from the file's
         header (nothing is decoded). EXIF orientation is not applied, as none of
         the supported datasets stores rotated images."""
-        from PIL import Image, UnidentifiedImageError
-
-        path = Path(self.image_paths[index])
-        if not path.is_file():
-            raise FileNotFoundError(f"{self.name} colour image of frame {index} not found: "
-                                    f"{path}")
-        try:
-            with Image.open(path) as im:
-                return im.size
-        except (UnidentifiedImageError, OSError) as e:
-            raise ValueError(f"{path}: could not be read as an image ({e})") from None
+        return read_image_size(self.image_paths[index],
+                               f"{self.name} colour image of frame {index}")
 
     def load_graph(self, index: int, image_size: Tuple[int, int]) -> Data:
         """The detection graph of frame ``index`` (before ``transform``)."""
@@ -515,4 +538,4 @@ def collate(items: Sequence[Frame]) -> FrameBatch:
 
 
 __all__ = ["RelocDataset", "FrameIndex", "StatsWarning", "collate", "read_pose_file",
-           "read_rgb", "resize_short_side", "resized_shape", "DETECTION_MODES"]
+           "read_rgb", "read_image_size", "resize_short_side", "resized_shape", "DETECTION_MODES"]

@@ -38,6 +38,8 @@ from typing import ClassVar, Dict, Iterable, List, Mapping, Optional, Sequence, 
 import cv2
 import numpy as np
 
+from ..._errors import DataFileError
+from .._files import read_text, reading
 from ..detections import Detections, save_npz
 from .common import FrameIndex, PathLike, RelocDataset, read_pose_file
 
@@ -68,6 +70,12 @@ def read_intrinsics(path: PathLike) -> Dict[str, Tuple[float, float, float, floa
 
     Returns:
         ``{sequence name: (fx, fy, cx, cy)}`` in pixels of the colour image.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file and line, for text that is not UTF-8, a line
+            without five fields or with numbers that do not parse, are not finite
+            or give a focal length ``<= 0``.
     """
     path = Path(path)
     if not path.is_file():
@@ -75,7 +83,8 @@ def read_intrinsics(path: PathLike) -> Dict[str, Tuple[float, float, float, floa
                                 f"'seqXX_YY fx fy cx cy'; it is published with the "
                                 f"benchmark's code, pass its path as intrinsics=...)")
     out: Dict[str, Tuple[float, float, float, float]] = {}
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    text = read_text(path, "lines 'seqXX_YY fx fy cx cy'")
+    for lineno, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].replace(",", " ").strip()
         if not line:
             continue
@@ -83,10 +92,14 @@ def read_intrinsics(path: PathLike) -> Dict[str, Tuple[float, float, float, floa
         try:
             if len(parts) != 5:
                 raise ValueError
-            out[parts[0]] = tuple(float(v) for v in parts[1:])  # type: ignore[assignment]
+            fx, fy, cx, cy = (float(v) for v in parts[1:])
         except ValueError:
-            raise ValueError(f"{path}, line {lineno}: expected 'seqXX_YY fx fy cx cy', got "
-                             f"{line!r}") from None
+            raise DataFileError(f"{path}, line {lineno}: expected 'seqXX_YY fx fy cx cy', "
+                                f"got {line!r}") from None
+        if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
+            raise DataFileError(f"{path}, line {lineno}: expected finite intrinsics with "
+                                f"fx, fy > 0, got {line!r}")
+        out[parts[0]] = (fx, fy, cx, cy)
     return out
 
 
@@ -95,6 +108,11 @@ def read_instance_labels(path: PathLike) -> Dict[int, str]:
 
     Returns:
         ``{instance id: label}``, labels stripped and lower-cased.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file and line, for text that is not UTF-8, an id
+            that is not an integer or an instance without a label.
     """
     path = Path(path)
     if not path.is_file():
@@ -102,7 +120,8 @@ def read_instance_labels(path: PathLike) -> Dict[int, str]:
                                 f"'<instance id> <label>', from semanticsXX.zip)")
     out: Dict[int, str] = {}
     first = True
-    for lineno, raw in enumerate(path.read_text().splitlines(), 1):
+    text = read_text(path, "lines '<instance id> <label>'")
+    for lineno, raw in enumerate(text.splitlines(), 1):
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
@@ -118,12 +137,12 @@ def read_instance_labels(path: PathLike) -> Dict[int, str]:
             if first:  # a header line
                 first = False
                 continue
-            raise ValueError(f"{path}, line {lineno}: expected '<instance id> <label>' with an "
-                             f"integer id, got {raw!r}") from None
+            raise DataFileError(f"{path}, line {lineno}: expected '<instance id> <label>' with an "
+                                f"integer id, got {raw!r}") from None
         first = False
         if len(fields) < 2 or not fields[1].strip():
-            raise ValueError(f"{path}, line {lineno}: instance {iid} has no label (expected "
-                             f"'<instance id> <label>')")
+            raise DataFileError(f"{path}, line {lineno}: instance {iid} has no label (expected "
+                                f"'<instance id> <label>')")
         out[iid] = fields[1].strip().lower()
     return out
 
@@ -179,21 +198,28 @@ def boxes_from_instances(mask: np.ndarray, labels: Mapping[int, str],
 
 
 def read_instance_mask(path: PathLike) -> np.ndarray:
-    """Read a ``frame-*.instances.png`` as an integer ``[H, W]`` array."""
+    """Read a ``frame-*.instances.png`` as an integer ``[H, W]`` array.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file, when it cannot be decoded or holds several
+            channels that differ.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"RIO10 instance mask not found: {path} (expected a "
                                 f"single-channel PNG of instance ids, from semanticsXX.zip)")
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    with reading(path, "an image (instance mask)", cv2.error):
+        m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if m is None:
-        raise ValueError(f"{path}: could not be decoded as an image (instance mask)")
+        raise DataFileError(f"{path}: could not be decoded as an image (instance mask)")
     if m.ndim == 3:
         if m.shape[2] >= 3 and np.array_equal(m[..., 0], m[..., 1]) and \
                 np.array_equal(m[..., 1], m[..., 2]):
             m = m[..., 0]
         else:
-            raise ValueError(f"{path}: expected a single-channel instance-id mask, got "
-                             f"{m.shape[2]} channels with different values")
+            raise DataFileError(f"{path}: expected a single-channel instance-id mask, got "
+                                f"{m.shape[2]} channels with different values")
     return m
 
 

@@ -26,6 +26,8 @@ side to 256 and write ``stereo/centre_processed/<ts>.png``.
 from __future__ import annotations
 
 import csv
+import io
+import math
 import warnings
 from pathlib import Path
 from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
@@ -33,11 +35,13 @@ from typing import ClassVar, Dict, List, Optional, Sequence, Tuple, Union
 import cv2
 import numpy as np
 
+from ..._errors import DataFileError
 from ..._io import atomic_write
 from ...geometry import (quaternion_slerp, quaternion_to_rotation_matrix,
                               rotation_matrix_to_quaternion)
+from .._files import read_text, reading
 from ..stats import PoseStats
-from .common import (FrameIndex, PathLike, RelocDataset, StatsWarning, _is_float, read_rgb,
+from .common import (FrameIndex, PathLike, RelocDataset, StatsWarning, read_rgb,
                      resize_short_side)
 
 #: Named test traversals of the "full" route.
@@ -75,28 +79,46 @@ INS_COLUMNS = ("timestamp", "ins_status", "northing", "easting", "altitude", "ro
 
 
 # --------------------------------------------------------------------------- files
+#: The range of a timestamp (µs since the epoch, int64).
+_TIMESTAMP_MAX = np.iinfo(np.int64).max
+
+
+def _timestamp(text: str, where: str, what: str) -> int:
+    """An int64 µs timestamp ``>= 0`` parsed from ``text``; DataFileError naming
+    ``where`` (the file and line) and ``what`` it should be otherwise."""
+    text = text.strip()
+    # int() also reads "1_000", "+5" and other scripts' digits; a timestamp is ASCII
+    if not (text.isascii() and text.isdigit()) or int(text) > _TIMESTAMP_MAX:
+        raise DataFileError(f"{where}: {what}")
+    return int(text)
+
+
 def read_timestamps(path: PathLike) -> np.ndarray:
     """Image timestamps of a ``stereo.timestamps`` file (``<µs> <chunk>`` per line).
 
     Returns:
         int64 ``[N]`` microseconds, in file order.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file and line, for text that is not UTF-8, a
+            line whose first field is not a timestamp (an integer in
+            ``0 .. 2^63 - 1``), or no timestamp at all.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"RobotCar timestamps file not found: {path} (expected lines "
                                 f"'<timestamp in µs> <chunk>')")
     out = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    text = read_text(path, "lines '<timestamp in µs> <chunk>'")
+    for lineno, line in enumerate(text.splitlines(), 1):
         parts = line.split()
         if not parts:
             continue
-        try:
-            out.append(int(parts[0]))
-        except ValueError:
-            raise ValueError(f"{path}, line {lineno}: expected '<timestamp in µs> <chunk>', got "
-                             f"{line!r}") from None
+        out.append(_timestamp(parts[0], f"{path}, line {lineno}",
+                              f"expected '<timestamp in µs> <chunk>', got {line!r}"))
     if not out:
-        raise ValueError(f"{path}: no timestamps")
+        raise DataFileError(f"{path}: no timestamps")
     return np.asarray(out, dtype=np.int64)
 
 
@@ -107,42 +129,54 @@ def read_ins(path: PathLike) -> Dict[str, np.ndarray]:
         ``{"timestamp": int64 [M] µs, "ins_status": str [M], "northing", "easting",
         "altitude": float64 [M] metres, "roll", "pitch", "yaw": float64 [M]
         radians}``, in file order.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file (and line and field), for text that is not
+            UTF-8 CSV, a header without the needed columns, a short row, a
+            timestamp that is not an integer in ``0 .. 2^63 - 1`` or a value that
+            is not a finite number.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"RobotCar INS file not found: {path} (expected gps/ins.csv "
                                 f"with header timestamp,ins_status,...,roll,pitch,yaw)")
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
+    text = read_text(path, "the INS CSV of the gps download")
+    with reading(path, "CSV", csv.Error):
+        reader = csv.reader(io.StringIO(text, newline=""))
         try:
             header = [h.strip() for h in next(reader)]
         except StopIteration:
-            raise ValueError(f"{path}: empty file (expected a header line)") from None
+            raise DataFileError(f"{path}: empty file (expected a header line)") from None
         missing = [c for c in INS_COLUMNS if c not in header]
         if missing:
-            raise ValueError(f"{path}: missing column(s) {missing} in the header {header}")
+            raise DataFileError(f"{path}: missing column(s) {missing} in the header {header}")
         col = {c: header.index(c) for c in INS_COLUMNS}
         rows = []
         for lineno, row in enumerate(reader, 2):
             if not row or not "".join(row).strip():
                 continue
             if len(row) < len(header):
-                raise ValueError(f"{path}, line {lineno}: {len(row)} fields, expected "
-                                 f"{len(header)}")
+                raise DataFileError(f"{path}, line {lineno}: {len(row)} fields, expected "
+                                    f"{len(header)}")
             rows.append((lineno, row))
     out: Dict[str, np.ndarray] = {}
-    try:
-        out["timestamp"] = np.array([int(r[col["timestamp"]]) for _, r in rows], np.int64)
-    except ValueError:
-        bad = next(n for n, r in rows if not r[col["timestamp"]].strip().isdigit())
-        raise ValueError(f"{path}, line {bad}: field 'timestamp' is not an integer") from None
+    out["timestamp"] = np.array([
+        _timestamp(r[col["timestamp"]], f"{path}, line {n}",
+                   "field 'timestamp' is not an integer in 0 .. 2^63 - 1 (µs)")
+        for n, r in rows], np.int64)
     out["ins_status"] = np.array([r[col["ins_status"]].strip() for _, r in rows], dtype=str)
     for c in INS_COLUMNS[2:]:
-        try:
-            out[c] = np.array([float(r[col[c]]) for _, r in rows], np.float64)
-        except ValueError:
-            bad = next(n for n, r in rows if not _is_float(r[col[c]]))
-            raise ValueError(f"{path}, line {bad}: field {c!r} is not a number") from None
+        values = []
+        for n, r in rows:
+            try:
+                values.append(float(r[col[c]]))
+            except ValueError:
+                raise DataFileError(f"{path}, line {n}: field {c!r} is not a number") from None
+            if not math.isfinite(values[-1]):
+                raise DataFileError(f"{path}, line {n}: field {c!r} is not a finite number, "
+                                    f"got {r[col[c]]!r}")
+        out[c] = np.array(values, np.float64)
     return out
 
 
@@ -246,8 +280,8 @@ class Undistorter:
                                     f"SDK's models folder or its {model}_distortion_lut.bin)")
         lut = np.fromfile(path, dtype=np.float64)
         if lut.size == 0 or lut.size % 2:
-            raise ValueError(f"{path}: expected an even number of float64 values (x then y "
-                             f"source coordinates), got {lut.size}")
+            raise DataFileError(f"{path}: expected an even number of float64 values (x then y "
+                                f"source coordinates), got {lut.size}")
         self.path = path
         self.lut = lut.reshape(2, -1)
 
@@ -275,16 +309,24 @@ def process_raw(raw: np.ndarray, size: Optional[int] = 256,
 
 
 def read_raw(path: PathLike) -> np.ndarray:
+    """A raw Bayer centre image as stored, ``[H, W]`` uint8 or uint16.
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file, when it cannot be decoded or has several
+            channels.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"RobotCar raw image not found: {path} (expected a Bayer GBRG "
                                 f"PNG from the stereo_centre download)")
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    with reading(path, "an image (raw Bayer)", cv2.error):
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
-        raise ValueError(f"{path}: could not be decoded as an image (raw Bayer)")
+        raise DataFileError(f"{path}: could not be decoded as an image (raw Bayer)")
     if raw.ndim == 3:
-        raise ValueError(f"{path}: expected a single-channel raw Bayer image, got "
-                         f"{raw.shape[2]} channels (already demosaiced?)")
+        raise DataFileError(f"{path}: expected a single-channel raw Bayer image, got "
+                            f"{raw.shape[2]} channels (already demosaiced?)")
     return raw
 
 

@@ -19,6 +19,8 @@ from typing import ClassVar, Dict, List, Tuple
 
 import numpy as np
 
+from ..._errors import DataFileError
+from .._files import read_text
 from ..stats import PoseStats
 from .common import FrameIndex, RelocDataset, read_pose_file
 
@@ -52,21 +54,27 @@ def read_split_file(path: Path) -> List[str]:
 
     Each non-empty line is ``sequenceN``; it names the folder ``seq-0N``
     (two digits at least).
+
+    Raises:
+        FileNotFoundError: no such file.
+        DataFileError: naming the file (and line), for text that is not UTF-8, a
+            line that is not ``sequenceN`` or no line at all.
     """
     if not path.is_file():
         raise FileNotFoundError(f"7-Scenes split file not found: {path} (expected lines "
                                 f"'sequence1', 'sequence2', ... naming the seq-XX folders)")
     seqs = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    text = read_text(path, "lines 'sequence1', 'sequence2', ...")
+    for lineno, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line:
             continue
         m = _SEQ_LINE.match(line)
         if m is None:
-            raise ValueError(f"{path}, line {lineno}: expected 'sequenceN', got {line!r}")
+            raise DataFileError(f"{path}, line {lineno}: expected 'sequenceN', got {line!r}")
         seqs.append(f"seq-{int(m.group(1)):02d}")
     if not seqs:
-        raise ValueError(f"{path}: no sequences listed (expected lines 'sequenceN')")
+        raise DataFileError(f"{path}: no sequences listed (expected lines 'sequenceN')")
     return seqs
 
 
@@ -123,8 +131,8 @@ class SevenScenes(RelocDataset):
                 stem = fname[: -len(".color.png")]
                 pose = read_pose_file(seq_dir / f"{stem}.pose.txt")
                 if not np.all(np.isfinite(pose)):
-                    raise ValueError(f"{seq_dir / (stem + '.pose.txt')}: pose holds "
-                                     f"non-finite values")
+                    raise DataFileError(f"{seq_dir / (stem + '.pose.txt')}: pose holds "
+                                        f"non-finite values")
                 images.append(str(seq_dir / fname))
                 depths.append(str(seq_dir / f"{stem}.depth.png"))
                 poses.append(pose)

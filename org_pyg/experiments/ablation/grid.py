@@ -15,7 +15,7 @@ import yaml
 from ..._configs import find_config
 from ..._errors import InputError
 from ...pose.models import PoseNet
-from ...train.config import ConfigError, load_config
+from ...train.config import ConfigError, load_config, read_yaml
 
 PathLike = Union[str, os.PathLike]
 
@@ -191,10 +191,11 @@ def load_grid(path: PathLike) -> List[Cell]:
     is a file or a built-in name (``ablation/keep_ratios``).
 
     Raises:
-        FileNotFoundError, AblationError: naming the file and the entry.
+        FileNotFoundError, AblationError: naming the file and the entry (also for a
+            file that is not UTF-8 YAML, see :func:`~org_pyg.train.config.parse_yaml`).
     """
     path = find_config(path, "grid")  # a file, else a built-in name (ablation/keep_ratios)
-    data = yaml.safe_load(path.read_text())
+    data = read_yaml(path, AblationError)
     if isinstance(data, dict):
         data = data.get("cells")
     if not isinstance(data, list):
@@ -204,7 +205,7 @@ def load_grid(path: PathLike) -> List[Cell]:
         where = f"{path}: cells[{i}]"
         if not isinstance(entry, dict) or "name" not in entry:
             raise AblationError(f"{where}: expected a mapping with a 'name'")
-        unknown = sorted(set(entry) - {"name", "group", "label", "set"})
+        unknown = sorted(map(str, set(entry) - {"name", "group", "label", "set"}))
         if unknown:
             raise AblationError(f"{where}: unknown key(s) {unknown}; expected name, group, "
                                 f"label, set")
