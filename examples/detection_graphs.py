@@ -11,10 +11,29 @@ pose" always predicts the training mean; "nearest set" takes the pose of the
 training frame whose detections (per static class: count, mean box centre and
 width) are nearest, a model-free measure of how much pose the boxes carry.
 
+On this scene the nearest set beats both learned models (see the benchmark table
+"Graph models on detection sets" in docs/benchmarks.md, where it beats every graph
+model tried), and the example prints why after its table:
+
+* the test walks follow the same three routes as the training walks, so nearly
+  every test view has a training frame close to it; the lookup returns that
+  frame's pose, and its error cannot be lower than the distance from the test pose
+  to the nearest training pose (printed as the lookup's floor);
+* the lookup describes the static classes only, so the extra people and cars of
+  the test split do not reach it, while the models see every detection unless
+  ``--drop-dynamic`` removes them;
+* trained long enough, the models fit the training split much better than the
+  test split (both medians are printed): they overfit the training walks.
+
+A lookup can only answer poses it has stored; a regressor can answer poses between
+them, which is where learning is needed (test views away from the training routes,
+and a map too large to store every view). This scene does not test that.
+
     python examples/detection_graphs.py                 # small scene, under a minute
     python examples/detection_graphs.py --preset tiny --epochs 2   # smoke run
 """
 import argparse
+import textwrap
 import time
 
 import numpy as np
@@ -82,6 +101,51 @@ def nearest_set(train, test):
     """Training targets of the nearest detection sets of the test frames."""
     j = torch.cdist(set_descriptor(test), set_descriptor(train)).argmin(1)
     return train.y[j]
+
+
+def lookup_floor(train, test):
+    """Median distance (m) and angle (deg) from each test pose to the nearest
+    training pose (each found separately): no lookup of training poses can do
+    better."""
+    t_train, q_train = train.to_poses(train.y)
+    t_test, q_test = test.to_poses(test.y)
+    t = torch.cdist(t_test.double(), t_train.double()).min(1).values
+    dots = (q_test.double() @ q_train.double().T).abs().clamp(max=1.0)
+    r = torch.rad2deg(2 * torch.acos(dots.max(1).values))
+    return float(t.median()), float(r.median())
+
+
+def explain(rows, fits, floor, drop_dynamic):
+    """Lines that say why the nearest set beats the learned models (or that it
+    does not), from the numbers of this run."""
+    nearest = rows[1]
+    learned = rows[2:]
+    best = min(learned, key=lambda r: r[3])
+    if best[3] < nearest[3]:
+        return [f"{best[0]} beats the nearest-set lookup on translation "
+                f"({best[3]:.3f} m against {nearest[3]:.3f} m)."]
+    lines = [f"The nearest-set lookup beats the learned models ({nearest[3]:.3f} m against "
+             f"{best[3]:.3f} m for {best[0]}, the best of them). Why, on this scene:",
+             f"- the test walks follow the training routes, so the lookup mostly finds a "
+             f"training frame near the test view; its floor (each test pose to the nearest "
+             f"training pose) is {floor[0]:.3f} m, {floor[1]:.2f} deg",
+             "- the lookup describes the static classes only; the models see every "
+             + ("detection too, as --drop-dynamic removed the people and cars"
+                if drop_dynamic else
+                "detection, and the test split has more people and cars "
+                "(--drop-dynamic removes them)")]
+    test = {r[0]: r[3] for r in learned}
+    gaps = ", ".join(f"{name} {fits[name]:.3f} m train / {test[name]:.3f} m test"
+                     for name in fits)
+    if all(fits[name] < test[name] for name in fits):
+        lines.append(f"- the models fit their training frames better than the test frames "
+                     f"({gaps}): they overfit the training walks")
+    else:
+        lines.append(f"- the models do not fit their training frames yet either ({gaps}): "
+                     f"they need more epochs (--epochs)")
+    lines.append("A lookup can only answer poses it has stored; learning is needed for views "
+                 "between them, which this scene's test split does not ask for.")
+    return lines
 
 
 def predict(model, dataset):
@@ -160,6 +224,7 @@ def main(argv=None):
     rows.append(("nearest set", 0, 0.0, *errors(data["test"], nearest_set(data["train"],
                                                                           data["test"]),
                                                  data["test"].y)))
+    fits = {}
     for name, model in models.items():
         t0 = time.perf_counter()
         losses = train(model, data["train"], args.epochs, seed=args.seed)
@@ -168,12 +233,17 @@ def main(argv=None):
         pred, target = predict(model, data["test"])
         params = sum(p.numel() for p in model.parameters())
         rows.append((name, params, seconds, *errors(data["test"], pred, target)))
+        fits[name] = fit[0]
         print(f"{name}: loss {losses[0]:.3f} -> {losses[-1]:.3f} in {args.epochs} epochs; "
               f"train split median {fit[0]:.3f} m, {fit[1]:.2f} deg")
     print(f"\n{'model':<15} {'params':>9} {'train s':>8} {'median t (m)':>13} "
           f"{'median r (deg)':>15}   (test split)")
     for name, params, seconds, t_err, r_err in rows:
         print(f"{name:<15} {params:>9} {seconds:>8.1f} {t_err:>13.3f} {r_err:>15.2f}")
+    print()
+    for line in explain(rows, fits, lookup_floor(data["train"], data["test"]),
+                        args.drop_dynamic):
+        print(textwrap.fill(line, 88, subsequent_indent="  " if line.startswith("-") else ""))
     return rows
 
 

@@ -424,8 +424,10 @@ def plot_object_graph(image, boxes, edges, node: Optional[int] = None,
                                edgecolor="yellow" if i == node else "deepskyblue",
                                lw=2 * lw if i == node else lw))
         if labels is not None:
-            ax.text(x0, y0, str(labels[i]), color="white", fontsize=max(6, min(w, h) / 50),
-                    va="bottom", ha="left",
+            size = max(6, min(w, h) / 50)
+            inside = y0 < 1.6 * size * px_per_pt  # no room above: inside the box's top
+            ax.text(x0, y0, str(labels[i]), color="white", fontsize=size,
+                    va="top" if inside else "bottom", ha="left", clip_on=True,
                     bbox=dict(facecolor="black", alpha=0.5, pad=1, lw=0))
     colours = colormaps[cmap]
     nb = np.zeros(0, dtype=np.int64)
@@ -706,6 +708,7 @@ def plot_training_curves(records, path: Optional[PathLike] = None, *,
     else:
         val_ax.text(0.5, 0.5, "no validation records\n(val_every: 0)", ha="center",
                     va="center", transform=val_ax.transAxes, color="gray")
+        val_ax.set_xticks([])
         val_ax.set_yticks([])
     if title:
         fig.suptitle(title)

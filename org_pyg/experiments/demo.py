@@ -190,9 +190,10 @@ TARGET_NOTES = {
     "posenet_vs_constant": (
         "whether PoseNet learned the pose from the images at all, under the training "
         "appearance.",
-        "it barely beats answering the mean training pose: it is undertrained for this "
-        "scene (more epochs or a larger image help), and the comparisons on the shifted "
-        "split say little."),
+        "PoseNet learned little from the images (its error is more than half of what "
+        "answering the mean training pose gives), most often from too few epochs or too "
+        "small an image for the scene; the comparisons on the shifted split then say "
+        "little."),
     "org_vs_posenet_shifted": (
         "the claim under test: with the object graph, the translation error under "
         "appearance change (other lighting, fog, blur, noise, more people and cars) is at "
@@ -398,7 +399,7 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(header)
     print(table)
-    print(f"\nTargets: {summary}")
+    print(f"\nTargets ({summary}):")
     for t in targets:
         print("   " + t)
     print(f"   (what each measures, and what a miss means: {out / 'table.md'})")

@@ -41,7 +41,7 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
     met = sum(t.startswith("met") for t in data["targets"])
     assert data["target_summary"] == f"{met} of 6 targets met"
-    assert f"{met} of 6 targets met." in table and f"Targets: {met} of 6 targets met" in printed
+    assert f"{met} of 6 targets met." in table and f"Targets ({met} of 6 targets met):" in printed
     assert table.count("  - measures ") == 6
     # one colour scale per split, shared by the models' trajectory plots
     for split in SPLITS:
