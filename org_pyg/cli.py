@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from typing import Optional, Sequence
 
@@ -28,6 +29,7 @@ COMMANDS = {
     "plot": "org_pyg.experiments.commands.plot",
     "demo": "org_pyg.experiments.demo",
     "ablate": "org_pyg.experiments.ablate",
+    "checkpoint": "org_pyg.experiments.commands.checkpoint",
 }
 
 
@@ -47,6 +49,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The last line of a traceback: ``package.module.SomeError: the message``.
+_EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt)\w*: (.*)$")
+
+
+def error_message(e: BaseException) -> str:
+    """The message of ``e``; for an error raised in a DataLoader worker, which
+    PyTorch re-raises with the worker's traceback folded into the message, the
+    original message alone."""
+    text = str(e)
+    if "DataLoader worker" not in text or "Original Traceback" not in text:
+        return text
+    lines = text.rstrip().splitlines()
+    for i in range(len(lines) - 1, -1, -1):
+        found = _EXCEPTION_LINE.match(lines[i])
+        if found:
+            return "\n".join([found.group(2)] + lines[i + 1:])
+    return text
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -57,7 +78,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return int(args._run(args) or 0)
     except INPUT_ERRORS as e:
         # bad input (a config, a data file, a checkpoint), named by the message
-        print(f"org-pyg {args.command}: error: {e}", file=sys.stderr)
+        print(f"org-pyg {args.command}: error: {error_message(e)}", file=sys.stderr)
         return 1
 
 

@@ -30,8 +30,9 @@ import torch
 
 from ..eval.depth import dcre_report, frame_dcre
 from ..eval.prediction import errors_report, predict, write_report
-from ..train.builders import build_dataset, build_model_from_config, model_kwargs
-from ..train.checkpoint import PREV, CheckpointError, find_checkpoint, load_checkpoint
+from ..train.builders import build_dataset, build_model_from_config
+from ..train.checkpoint import (PREV, CheckpointError, check_training_state, find_checkpoint,
+                                load_checkpoint, load_weights)
 from ..train.runs import config_for_checkpoint
 from ..train.ddp import resolve_device
 
@@ -59,7 +60,7 @@ def read_checkpoint(cfg, checkpoint: PathLike):
     """
     path = Path(checkpoint)
     try:
-        state = load_checkpoint(path)
+        state = check_training_state(load_checkpoint(path), path)
     except CheckpointError as e:
         prev = path.with_name(PREV)
         if prev.exists() and prev != path:
@@ -76,13 +77,8 @@ def load_trained_model(cfg, checkpoint: PathLike, device: torch.device,
     if state is None:
         cfg, state = read_checkpoint(cfg, checkpoint)
     model = build_model_from_config(cfg)
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as e:
-        org = model_kwargs(cfg).get("org")  # num_classes: auto resolved
-        settings = "" if org is None else f" and model.org {org}"
-        raise ValueError(f"checkpoint {checkpoint} does not fit model {cfg.model.name!r} "
-                           f"with kwargs {cfg.model.kwargs}{settings}: {e}") from e
+    load_weights(model, state["model"], checkpoint, "model", f"model {cfg.model.name!r} "
+                 f"with kwargs {cfg.model.kwargs}")
     return model.to(device).eval(), state
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
 from dataclasses import dataclass
 from typing import Callable, Dict, Iterator, List, Optional, Sequence, Union
 
@@ -73,9 +74,14 @@ def load_backbone_weights(net: torch.nn.Module, path: Union[str, os.PathLike],
         raise FileNotFoundError(f"backbone_weights: no such file {path!r}")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # unpickling errors come in many types
+    except pickle.UnpicklingError:  # the weights-only unpickler refused an object
+        raise ValueError(f"backbone_weights {path!r}: the file holds objects other than "
+                         f"tensors, which are not loaded (nothing in it was run); save the "
+                         f"network's state_dict() with torch.save") from None
+    except Exception as exc:  # a file that is not a torch archive fails in many ways
+        detail = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
         raise ValueError(f"backbone_weights {path!r}: not a readable torch state dict "
-                         f"({exc})") from exc
+                         f"({type(exc).__name__}: {detail})") from None
     if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
         state = state["state_dict"]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import random
 import signal
 import sys
@@ -53,8 +54,9 @@ from ..pose.models import model_kind
 from . import ddp
 from .builders import (build_criterion, build_dataset, build_model_from_config,
                        build_optimizer, build_train_dataset, collate_fn)
-from .checkpoint import LAST, CheckpointError, find_checkpoint, load_checkpoint, save_checkpoint
-from .runs import architecture, check_resume, prepare_new_run
+from .checkpoint import (LAST, RESUME_KEYS, CheckpointError, check_training_state,
+                         find_checkpoint, load_checkpoint, load_weights, save_checkpoint)
+from .runs import architecture, check_resume, prepare_new_run, remove_stray_temporaries
 from .._amp import AMP_DTYPES, autocast, resolve_amp
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
 
@@ -90,8 +92,12 @@ def seed_everything(seed: int) -> None:
 
 
 def rng_state() -> Dict[str, Any]:
-    """The global generator states of this process (Python, NumPy, torch CPU and CUDA)."""
-    state = {"python": random.getstate(), "numpy": np.random.get_state(),
+    """The global generator states of this process (Python, NumPy, torch CPU and CUDA),
+    as tensors and plain containers (a checkpoint holds nothing else)."""
+    kind, key, pos, has_gauss, gauss = np.random.get_state()
+    state = {"python": random.getstate(),
+             "numpy": (kind, torch.from_numpy(key.astype(np.int64)), int(pos),
+                       int(has_gauss), float(gauss)),
              "torch": torch.get_rng_state()}
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         state["cuda"] = torch.cuda.get_rng_state_all()
@@ -101,7 +107,9 @@ def rng_state() -> Dict[str, Any]:
 def set_rng_state(state: Dict[str, Any]) -> None:
     """Restores what :func:`rng_state` returned."""
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    kind, key, pos, has_gauss, gauss = state["numpy"]
+    key = key.numpy() if isinstance(key, torch.Tensor) else np.asarray(key)
+    np.random.set_state((kind, key.astype(np.uint32), pos, has_gauss, gauss))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -146,6 +154,15 @@ class MetricsLog:
             for k, v in values.items():
                 if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "epoch":
                     self.tb.add_scalar(f"{event}/{k}", v, step)
+
+    def sync(self) -> None:
+        """Makes every line written so far durable (``fsync``), so that a power cut
+        after a checkpoint cannot cut the log short of it."""
+        if self.enabled and self.path.exists():
+            with open(self.path, "ab") as f:
+                os.fsync(f.fileno())  # syncs the file's data, whichever handle wrote it
+        if self.tb is not None:
+            self.tb.flush()
 
     def close(self) -> None:
         if self.tb is not None:
@@ -233,6 +250,8 @@ class Trainer:
         if not resume:  # every process checks; rank 0 clears with overwrite
             prepare_new_run(self.run_dir, overwrite=overwrite and self.dist.is_main)
             ddp.barrier()
+        if self.dist.is_main:  # what a kill inside a write of this run left behind
+            remove_stray_temporaries(self.run_dir)
         self.log = MetricsLog(self.run_dir, self.dist.is_main, cfg.log.tensorboard)
         self.tuples = model_kind(cfg.model.name).takes_tuples
         if cfg.batch_size % self.dist.world_size:
@@ -296,7 +315,7 @@ class Trainer:
 
         path = find_checkpoint(spec, Path(spec))
         try:
-            state = load_checkpoint(path)
+            state = check_training_state(load_checkpoint(path), path)
             start_from_graph_model(self.model, state["model"], str(path))
         except (CheckpointError, ValueError) as e:
             raise ConfigError(f"model.graph_weights: {e}") from e
@@ -352,6 +371,7 @@ class Trainer:
             path = save_checkpoint(self.state_dict(states), self.ckpt_dir / LAST)
             self.log.write("checkpoint", self.global_step, epoch=self.epoch,
                            step_in_epoch=self.step_in_epoch, reason=reason, path=str(path))
+            self.log.sync()
         ddp.barrier()
         return path
 
@@ -364,21 +384,26 @@ class Trainer:
             hint = (f"; the previous checkpoint {prev} is kept: resume from it with "
                     f"--resume {prev}" if prev.exists() and prev != path else "")
             raise CheckpointError(f"cannot resume: {e}{hint}") from e
+        check_training_state(state, path, RESUME_KEYS)
         self.changes = check_resume(self.cfg, state, path)
-        self.model.load_state_dict(state["model"])
-        self.criterion.load_state_dict(state["criterion"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.schedule.load_state_dict(state["schedule"])
+        load_weights(self.model, state["model"], path, "model", self.cfg.model.name)
+        load_weights(self.criterion, state["criterion"], path, "criterion")
+        load_weights(self.optimizer, state["optimizer"], path, "optimizer")
+        load_weights(self.schedule, state["schedule"], path, "schedule")
         if state.get("scaler"):  # written by an amp: fp16 run
             if self.scaler.is_enabled():
-                self.scaler.load_state_dict(state["scaler"])
-        self.epoch = int(state["epoch"])
-        self.step_in_epoch = int(state["step_in_epoch"])
-        self.global_step = int(state["global_step"])
+                load_weights(self.scaler, state["scaler"], path, "scaler")
+        self.epoch = state["epoch"]
+        self.step_in_epoch = state["step_in_epoch"]
+        self.global_step = state["global_step"]
         self.last_val = dict(state.get("val") or {})
         rngs = state["rng"]
         same = state.get("world_size") == self.dist.world_size and len(rngs) > self.dist.rank
-        set_rng_state(rngs[self.dist.rank] if same else rngs[0])
+        try:
+            set_rng_state(rngs[self.dist.rank] if same else rngs[0])
+        except (IndexError, KeyError, TypeError, ValueError, RuntimeError) as e:
+            raise CheckpointError(f"{path}: key 'rng' does not hold the generator states "
+                                  f"of a run ({type(e).__name__}: {e})") from None
         if self.step_in_epoch >= self.steps_per_epoch:
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
         self.log.write("resume", self.global_step, epoch=self.epoch,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 import shutil
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional
@@ -29,7 +30,7 @@ from .checkpoint import LAST, PREV
 from .config import (AUTO, ConfigError, TrainConfig, config_from_dict, config_to_dict, is_set,
                      set_keys)
 
-__all__ = ["RunExistsError", "prepare_new_run", "architecture", "architecture_of_checkpoint",
+__all__ = ["RunExistsError", "prepare_new_run", "remove_stray_temporaries", "architecture", "architecture_of_checkpoint",
            "config_for_checkpoint", "check_resume", "flat_differences"]
 
 #: Constructor arguments that do not change the weights' shapes or meaning.
@@ -68,6 +69,26 @@ def prepare_new_run(run_dir, overwrite: bool = False) -> None:
         (run_dir / name).unlink(missing_ok=True)
     for extra in run_dir.glob("config.resume-*.yaml"):
         extra.unlink()
+
+
+#: The temporary files of :func:`org_pyg._io.atomic_open` (``.<name>.<8 hex>.tmp``) and
+#: of the checkpoint rotation (``.prev.pt.link.tmp``): what a kill inside a write leaves.
+_STRAY = re.compile(r"^\..+\.([0-9a-f]{8}|link)\.tmp$")
+
+
+def remove_stray_temporaries(run_dir) -> List[Path]:
+    """Removes the temporary files that a kill inside a write left in ``run_dir`` and
+    its ``checkpoints/`` folder (no reader looks at them); returns those removed.
+    Called by the one process that writes the run, when it starts or resumes."""
+    removed = []
+    for folder in (Path(run_dir), Path(run_dir) / "checkpoints"):
+        if not folder.is_dir():
+            continue
+        for p in folder.iterdir():
+            if _STRAY.match(p.name) and p.is_file():
+                p.unlink(missing_ok=True)
+                removed.append(p)
+    return removed
 
 
 def architecture(cfg: TrainConfig, resolve: bool = False) -> Dict[str, Any]:

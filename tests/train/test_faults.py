@@ -253,7 +253,8 @@ def test_sigkill_at_random_moments_resumes_bit_for_bit(scene, tmp_path):
     assert sum(r["event"] == "resume" for r in recs) == len(plan)
     assert [r["event"] for r in recs].count("end") == 1 and recs[-1]["event"] == "end"
     assert {r["step"] for r in recs if r["event"] == "step"} == set(range(1, 161))
-    assert ".last.pt.0badc0de.tmp" in strays(ckpts)  # nothing reads or removes strays
+    # the final start removed what killed writes left; a file of another name is kept
+    assert strays(ckpts) == ["last.pt.tmp"]
 
 
 def find_resumable(ckpts: Path, resume) -> Path:
