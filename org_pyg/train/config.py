@@ -108,8 +108,9 @@ def parse_yaml(text: str, where: str, error: Type[InputError] = ConfigError) -> 
 
     Raises:
         ``error``: naming ``where``, for text that is not YAML (the parser's message
-        on one line), is nested too deeply, or holds an alias that refers to
-        itself or expands to more than :data:`YAML_MAX_VALUES` values.
+        on one line), a value the constructor refuses (a date such as 2001-13-45,
+        an int of more than 4300 digits), nesting too deep, or an alias that refers
+        to itself or expands to more than :data:`YAML_MAX_VALUES` values.
     """
     try:
         data = yaml.safe_load(text)
@@ -117,6 +118,8 @@ def parse_yaml(text: str, where: str, error: Type[InputError] = ConfigError) -> 
         note = ("; Python tags are refused, nothing was run"
                 if "tag:yaml.org,2002:python/" in str(e) else "")
         raise error(f"{where}: not valid YAML ({one_line(e)}{note})") from None
+    except ValueError as e:  # a value the constructor refuses: 2001-13-45, 5000 digits
+        raise error(f"{where}: not valid YAML ({one_line(e)})") from None
     except RecursionError:
         raise error(f"{where}: not valid YAML (nested too deeply)") from None
     _count_values(data, where, error, {}, set())

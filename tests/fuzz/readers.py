@@ -10,6 +10,7 @@ names the file (and the field, where the mutation broke one), within
 from __future__ import annotations
 
 import faulthandler
+import sys
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -395,7 +396,7 @@ def run_case(reader: Reader, folder: Path, data: bytes, field: Optional[str] = N
     path = folder / reader.filename
     path.write_bytes(data)
     marker = folder / MARKER
-    faulthandler.dump_traceback_later(HANG_SECONDS, exit=True)
+    faulthandler.dump_traceback_later(HANG_SECONDS, exit=True, file=sys.__stderr__)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

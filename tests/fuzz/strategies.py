@@ -31,7 +31,7 @@ NUMBERS = ("nan", "-nan", "NaN", "inf", "-inf", "INF", "Infinity", "1e308", "1e3
 JUNK_LINES = ("#", "# comment", ",", "\t", " ", "\x00", "\ufeff", "a b c", "1 2",
               "seq01_01 1 2 3", "0 ", "\u00b5s \u00e9t\u00e9", "---", "[", "{",
               "! tag", "& anchor", "* alias", "%YAML 1.1", "key: [unclosed",
-              "\x1b[31m", "\r", "\u2028")
+              "\x1b[31m", "\r", "\u2028", "when: 2001-13-45", "n: !!float x")
 _NUMBER = re.compile(rb"[-+]?(?:\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?|inf|nan)",
                      re.IGNORECASE)
 

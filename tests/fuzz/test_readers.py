@@ -31,3 +31,27 @@ def test_a_mutated_file_loads_or_raises_an_error_naming_it(reader, tmp_path, dat
     content, field = data.draw(strategy(reader, tmp_path), label="case")
     assert run_case(reader, tmp_path, content, field) in ("load", "error")
     assert not (tmp_path / MARKER).exists()
+
+
+def test_the_benchmark_script_runs_and_counts_every_case(capsys):
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "fuzz_readers.py"
+    names = ["pose .txt (read_pose_file)", "detections .npz (load_npz)"]
+    argv = sys.argv
+    sys.argv = [str(script), "--examples", "5", "--readers", *names]
+    try:
+        with pytest.raises(SystemExit) as e:
+            runpy.run_path(str(script), run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "| reader | cases | correct loads | project errors | other exceptions |" in out
+    rows = [line for line in out.splitlines() if line.startswith(("| pose", "| detections"))]
+    assert len(rows) == 2
+    for row in rows:
+        cases, load, error, other = (int(c) for c in row.split("|")[2:6])
+        assert 0 < cases <= 5 and cases == load + error and other == 0

@@ -87,8 +87,10 @@ def _timestamp(text: str, where: str, what: str) -> int:
     """An int64 µs timestamp ``>= 0`` parsed from ``text``; DataFileError naming
     ``where`` (the file and line) and ``what`` it should be otherwise."""
     text = text.strip()
-    # int() also reads "1_000", "+5" and other scripts' digits; a timestamp is ASCII
-    if not (text.isascii() and text.isdigit()) or int(text) > _TIMESTAMP_MAX:
+    # int() also reads "1_000", "+5" and other scripts' digits (a timestamp is ASCII),
+    # and refuses more than 4300 digits with a ValueError of its own
+    if not (text.isascii() and text.isdigit() and len(text) <= 19) \
+            or int(text) > _TIMESTAMP_MAX:
         raise DataFileError(f"{where}: {what}")
     return int(text)
 
