@@ -30,6 +30,9 @@ class FakeWriter:
     def add_scalar(self, tag, value, step):
         self.scalars.append((tag, value, step))
 
+    def flush(self):
+        pass
+
     def close(self):
         self.closed = True
 
