@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from .readers import MARKER, READERS, good_file, run_case, strategy
 
 #: Cases per reader in the test suite.
-EXAMPLES = 60
+EXAMPLES = 100
 
 FUZZ = settings(max_examples=EXAMPLES, derandomize=True, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow,
