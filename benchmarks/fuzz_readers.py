@@ -20,13 +20,14 @@ from __future__ import annotations
 import argparse
 import collections
 import datetime
+import os
 import platform
 import sys
 import tempfile
 import time
 import traceback
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the strategies live with the tests: tests/fuzz/
@@ -82,9 +83,8 @@ def machine() -> str:
         pass
     amx = "AMX" if any(f.startswith("amx") for f in flags) else "no AMX"
     bf16 = "AVX512-BF16" if "avx512_bf16" in flags else "no AVX512-BF16"
-    import os
-
     import hypothesis
+
     return (f"{model} ({amx}, {bf16}), {os.cpu_count()} cores, Python "
             f"{platform.python_version()}, hypothesis {hypothesis.__version__}")
 

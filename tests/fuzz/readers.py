@@ -198,10 +198,6 @@ def _check_rgb(img) -> None:
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and img.size > 0
 
 
-def _check_bayer(rgb) -> None:
-    _check_rgb(rgb)
-
-
 def _check_depth(d) -> None:
     assert d.ndim == 2 and d.dtype.kind in "uif" and d.size > 0
 
@@ -279,6 +275,16 @@ def _read_rgb(p):
     return read_rgb(p)
 
 
+def _read_image_size(p):
+    from org_pyg.data.datasets.common import read_image_size
+    return read_image_size(p)
+
+
+def _check_size(size) -> None:
+    w, h = size
+    assert isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0
+
+
 def _read_depth(p):
     from org_pyg.eval.depth import read_depth
     return read_depth(p)
@@ -347,9 +353,11 @@ READERS: Tuple[Reader, ...] = (
     Reader("RobotCar gps/ins.csv", "ins.csv", _file(f"{_CAR}/gps/ins.csv"), _text, _read_ins,
            _check_ins),
     Reader("RobotCar Bayer PNG", "raw.png", _png(_RNG.integers(0, 256, (12, 16), np.uint8)),
-           _png_cases, _read_bayer, _check_bayer),
+           _png_cases, _read_bayer, _check_rgb),
     Reader("colour PNG (read_rgb)", "frame.color.png", _file(f"{_SEVEN}.color.png"),
            _png_cases, _read_rgb, _check_rgb),
+    Reader("image header (read_image_size)", "frame.color.png", _file(f"{_SEVEN}.color.png"),
+           _png_cases, _read_image_size, _check_size),
     Reader("depth PNG (read_depth)", "frame.depth.png", _file(f"{_SEVEN}.depth.png"),
            _png_cases, _read_depth, _check_depth),
     Reader("pose_stats.txt", "pose_stats.txt", _pose_stats, _text, _read_pose_stats,

@@ -140,6 +140,24 @@ def test_npz_member_flagged_encrypted_or_of_unknown_compression_is_an_error(
     _raises(DataFileError, load_npz, path, "not an npz archive", needle)
 
 
+def test_an_image_header_claiming_400_million_pixels_is_an_error(tmp_path):
+    import struct
+    import zlib
+
+    from org_pyg.data.datasets.common import read_image_size
+
+    from .strategies import png_bytes
+
+    data = bytearray(png_bytes(np.zeros((4, 4), np.uint8)))
+    i = data.index(b"IHDR")
+    data[i + 4:i + 12] = struct.pack(">II", 20000, 20000)  # PIL's DecompressionBombError
+    data[i + 17:i + 21] = struct.pack(">I", zlib.crc32(bytes(data[i:i + 17])))
+    path = tmp_path / "frame.color.png"
+    path.write_bytes(bytes(data))
+    _raises(DataFileError, read_image_size, path, "could not be read as an image",
+            "decompression bomb")
+
+
 # --------------------------------------------------------------------------- YAML
 HOSTILE = {
     "deep": "model: {kwargs: {a: " + "[" * 1000 + "]" * 1000 + "}}\n",
