@@ -13,6 +13,7 @@ import argparse
 import importlib
 import re
 import sys
+import warnings
 from typing import Optional, Sequence
 
 from ._errors import INPUT_ERRORS
@@ -29,6 +30,7 @@ COMMANDS = {
     "plot": "org_pyg.experiments.commands.plot",
     "demo": "org_pyg.experiments.demo",
     "ablate": "org_pyg.experiments.ablate",
+    "predict": "org_pyg.experiments.commands.predict",
     "checkpoint": "org_pyg.experiments.commands.checkpoint",
 }
 
@@ -74,12 +76,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if getattr(args, "_run", None) is None:
         parser.print_help()
         return 2
+    def show(message, category, filename, lineno, file=None, line=None):
+        # a warning is one line that names what it is about, not the code that warned
+        print(f"org-pyg {args.command}: warning: {message}", file=sys.stderr)
+
+    shown = warnings.showwarning
+    warnings.showwarning = show
     try:
         return int(args._run(args) or 0)
     except INPUT_ERRORS as e:
         # bad input (a config, a data file, a checkpoint), named by the message
         print(f"org-pyg {args.command}: error: {error_message(e)}", file=sys.stderr)
         return 1
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

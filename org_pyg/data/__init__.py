@@ -15,5 +15,6 @@ __getattr__, __dir__, __all__ = attach(__name__, (
     "TupleDataset": "sequences", "collate_tuples": "sequences", "tuple_indices": "sequences",
     "RIO10": "datasets", "RobotCar": "datasets", "SevenScenes": "datasets",
     "SyntheticScene": "datasets", "build_synthetic": "datasets", "collate": "datasets",
+    "RelocDataset": "datasets", "register_dataset": "datasets",
     "DetectionPoseDataset": "graph_dataset",
 })

@@ -15,12 +15,13 @@ from __future__ import annotations
 import os
 import pathlib
 import pickle
-from typing import Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Callable, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from .._device import resolve_device
 from ..data.detections import Detections, detection_path, save_npz
 
 PathLike = Union[str, os.PathLike]
@@ -246,6 +247,8 @@ class FCOSDetector:
         if (weights is None) == (model is None):
             raise ValueError("FCOSDetector needs exactly one of weights= (a local file; nothing "
                              "is downloaded) and model=")
+        if device is not None:  # checked first: one line for a device this machine lacks
+            device = resolve_device(device)
         if model is None:
             fcos_kwargs.setdefault("score_thresh", float(score_threshold))
             model = build_fcos(weights, num_classes, **fcos_kwargs)
@@ -319,19 +322,34 @@ class FCOSDetector:
                        for o, i in zip(outputs, chunk)]
         return result
 
-    def detect_files(self, paths: Sequence[PathLike], progress: bool = True
+    def detect_files(self, paths: Sequence[PathLike], progress: bool = True,
+                     on_bad_image: Optional[Callable[[pathlib.Path, Exception], None]] = None
                      ) -> Iterator[Tuple[pathlib.Path, Detections]]:
         """``(path, detections)`` of each image file, read and run a batch at a time,
-        with a progress bar."""
+        with a progress bar.
+
+        Args:
+            on_bad_image: called with ``(path, error)`` for an image that cannot be
+                read, which is then left out; without it the error is raised.
+        """
         from tqdm.auto import tqdm
 
         paths = [pathlib.Path(p) for p in paths]
         with tqdm(total=len(paths), desc="detect", unit="img", disable=not progress) as bar:
             for start in range(0, len(paths), self.batch_size):
-                chunk = paths[start:start + self.batch_size]
-                for path, det in zip(chunk, self([read_image(p) for p in chunk])):
-                    yield path, det
-                bar.update(len(chunk))
+                chunk, images = [], []
+                for p in paths[start:start + self.batch_size]:
+                    try:
+                        images.append(read_image(p))
+                    except (OSError, ValueError) as e:
+                        if on_bad_image is None:
+                            raise
+                        on_bad_image(p, e)
+                        continue
+                    chunk.append(p)
+                if chunk:
+                    yield from zip(chunk, self(images))
+                bar.update(len(paths[start:start + self.batch_size]))
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}(model={type(self.model).__name__}, "
@@ -365,11 +383,15 @@ def output_path(image: PathLike, images_root: PathLike, out_root: PathLike) -> p
 
 def detect_folder(detector: FCOSDetector, images_root: PathLike,
                   out_root: Optional[PathLike] = None, pattern: Optional[str] = None,
-                  overwrite: bool = False, progress: bool = True) -> List[pathlib.Path]:
+                  overwrite: bool = False, progress: bool = True,
+                  on_bad_image: Optional[Callable[[pathlib.Path, Exception], None]] = None
+                  ) -> List[pathlib.Path]:
     """Detects objects in every image under ``images_root`` and writes one ``.npz``
     per image (see :func:`output_path`; ``out_root`` defaults to ``images_root``).
     Images whose file exists already are skipped unless ``overwrite``, so an
-    interrupted run resumes. Returns the files written."""
+    interrupted run resumes. An image that cannot be read raises an error naming it,
+    or with ``on_bad_image`` is reported to it and left out (``--skip-bad``).
+    Returns the files written."""
     images_root = pathlib.Path(images_root)
     out_root = images_root if out_root is None else pathlib.Path(out_root)
     images = find_images(images_root, pattern)
@@ -378,7 +400,7 @@ def detect_folder(detector: FCOSDetector, images_root: PathLike,
                                 + (f" matching {pattern!r}" if pattern else ""))
     todo = [p for p in images if overwrite or not output_path(p, images_root, out_root).exists()]
     written = []
-    for path, det in detector.detect_files(todo, progress=progress):
+    for path, det in detector.detect_files(todo, progress=progress, on_bad_image=on_bad_image):
         target = output_path(path, images_root, out_root)
         save_npz(target, det)
         written.append(target)

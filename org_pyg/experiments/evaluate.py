@@ -20,12 +20,14 @@ images (``eval.dcre``, on by default; ``--no-dcre`` turns it off).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import warnings
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
 
+import numpy as np
 import torch
 
 from ..eval.depth import dcre_report, frame_dcre
@@ -33,10 +35,12 @@ from ..eval.prediction import errors_report, predict, write_report
 from ..train.builders import build_dataset, build_model_from_config
 from ..train.checkpoint import (PREV, CheckpointError, check_training_state, find_checkpoint,
                                 load_checkpoint, load_weights)
+from ..train.config import set_keys
 from ..train.runs import config_for_checkpoint
 from ..train.ddp import resolve_device
 
-__all__ = ["evaluate", "load_trained_model", "read_checkpoint", "run_folder"]
+__all__ = ["evaluate", "load_trained_model", "read_checkpoint", "run_folder",
+           "dataset_as_trained", "stored_normalisation", "NormalisationWarning"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -82,6 +86,98 @@ def load_trained_model(cfg, checkpoint: PathLike, device: torch.device,
     return model.to(device).eval(), state
 
 
+class NormalisationWarning(UserWarning):
+    """A dataset's statistics or image size differ from those its checkpoint was
+    trained with (the checkpoint's are used)."""
+
+
+def stored_normalisation(state: Dict[str, Any], checkpoint: PathLike) -> Dict[str, Any]:
+    """What a checkpoint stores of its training normalisation: ``pose_stats``
+    (:class:`~org_pyg.data.PoseStats`), ``pixel_stats``
+    (:class:`~org_pyg.data.PixelStats`) and ``image_size`` (the short side, or
+    ``None`` for the stored size), each key only where the file has it (older
+    files have the pose statistics only).
+
+    Raises:
+        CheckpointError: naming the file and the key for values that are not
+            statistics.
+    """
+    from ..data.stats import PixelStats, PoseStats
+
+    out: Dict[str, Any] = {}
+    for key, make in (("pose_stats", PoseStats), ("pixel_stats", PixelStats.from_std)):
+        value = state.get(key)
+        if value is None:
+            continue
+        try:
+            out[key] = make(value["mean"], value["std"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"{checkpoint}: key {key!r} does not hold a mean and a "
+                                  f"std ({type(e).__name__}: {e})") from None
+    if "image_size" in state:
+        size = state["image_size"]
+        if size is not None and (isinstance(size, bool) or not isinstance(size, int)
+                                 or size < 1):
+            raise CheckpointError(f"{checkpoint}: key 'image_size' is {size!r}, expected a "
+                                  f"positive int or None")
+        out["image_size"] = size
+    return out
+
+
+def _fmt(values) -> str:
+    return "[" + " ".join(f"{v:.6g}" for v in values) + "]"
+
+
+def _stats_source(dataset, cfg, kind: str) -> str:
+    """Where a dataset's statistics came from, for a message."""
+    setting = getattr(cfg.dataset, kind)
+    while hasattr(dataset, "dataset"):  # a subset of every n-th frame
+        dataset = dataset.dataset
+    path = getattr(dataset, f"{kind}_path", None)
+    if setting == "auto" and path is not None and Path(path).is_file():
+        return str(path)
+    return f"dataset.{kind}: {setting}"
+
+
+def dataset_as_trained(cfg, state: Dict[str, Any], checkpoint: PathLike, split: str,
+                       warn: bool = True):
+    """``(cfg, dataset)``: the split's dataset normalised as the checkpoint was trained
+    (its pose and pixel statistics and image size), whatever the dataset's statistics
+    files say now. Where they differ, a :class:`NormalisationWarning` names the file
+    and both values, one line each."""
+    stored = stored_normalisation(state, checkpoint)
+    notes = []
+    if "image_size" in stored and stored["image_size"] != cfg.dataset.image_size:
+        notes.append(f"{checkpoint}: trained at dataset.image_size {stored['image_size']}, "
+                     f"the configuration says {cfg.dataset.image_size}; using the "
+                     f"checkpoint's")
+        keys = set_keys(cfg)
+        cfg = dataclasses.replace(cfg, dataset=dataclasses.replace(
+            cfg.dataset, image_size=stored["image_size"]))
+        cfg._set_keys = keys
+    dataset = build_dataset(cfg, split, train=False)
+    replace = {}
+    for kind, label in (("pose_stats", "pose statistics"), ("pixel_stats", "pixel statistics")):
+        want, have = stored.get(kind), getattr(dataset, kind, None)
+        if want is None:
+            continue
+        same = have is not None and np.allclose(want.mean, have.mean, rtol=1e-6, atol=1e-9) \
+            and np.allclose(want.std, have.std, rtol=1e-6, atol=1e-9)
+        if not same:
+            now = ("none" if have is None
+                   else f"mean {_fmt(have.mean)} std {_fmt(have.std)}")
+            notes.append(f"{checkpoint}: trained with {label} mean {_fmt(want.mean)} std "
+                         f"{_fmt(want.std)}; {_stats_source(dataset, cfg, kind)} gives {now}; "
+                         f"using the checkpoint's")
+            replace[kind] = want
+    if warn:
+        for note in notes:
+            warnings.warn(note, NormalisationWarning, stacklevel=2)
+    if replace:
+        dataset = build_dataset(cfg, split, train=False, **replace)
+    return cfg, dataset
+
+
 def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
              out_dir: Optional[PathLike] = None, device: Optional[str] = None,
              progress: bool = True, title: Optional[str] = None) -> Dict[str, Any]:
@@ -110,7 +206,7 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
     dev = resolve_device(device or cfg.device)
     cfg, state = read_checkpoint(cfg, ckpt)
     model, _ = load_trained_model(cfg, ckpt, dev, state=state)
-    dataset = build_dataset(cfg, split, train=False)
+    cfg, dataset = dataset_as_trained(cfg, state, ckpt, split)
     pred = predict(model, dataset, dev, batch_size=cfg.eval.batch_size,
                    num_workers=cfg.num_workers, progress=progress,
                    amp=getattr(cfg, "amp", "off"))  # as trained; --set amp=off for float32

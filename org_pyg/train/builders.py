@@ -39,7 +39,7 @@ from ..pose.models import ModelKind, model_kind
 from .config import ConfigError, DatasetConfig, TrainConfig
 
 __all__ = [
-    "FrameSubset", "build_dataset", "build_train_dataset", "build_model_from_config",
+    "FrameSubset", "build_dataset", "graph_transform", "build_train_dataset", "build_model_from_config",
     "build_criterion", "build_optimizer", "StepSchedule", "resolve_pose_stats", "count_classes",
     "model_kwargs", "org_config", "check_class_ids", "class_vocabulary", "AUTO_MAX_CLASSES",
 ]
@@ -158,7 +158,7 @@ def _root_scene(cfg: DatasetConfig) -> Tuple[Path, str]:
     return Path(cfg.root), cfg.scene
 
 
-def _graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
+def graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     """The graph transforms of a split: class filter, ``max_objects``, training
     augmentation (or the test-time keep ratio) and, last, :class:`PixelBoxes` for
     ``dataset.box_units: pixels`` (the others work in normalised units)."""
@@ -199,23 +199,31 @@ def _image_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     return None if augment.is_identity else augment
 
 
-def build_dataset(cfg: TrainConfig, split: str, train: bool = False):
+def build_dataset(cfg: TrainConfig, split: str, train: bool = False, *,
+                  pose_stats=None, pixel_stats=None):
     """The frame dataset of ``split`` (:class:`~org_pyg.data.records.Frame` items), with the
     graph transforms of the configuration, augmentation when ``train``, and every
-    ``train_every`` / ``test_every``-th frame."""
+    ``train_every`` / ``test_every``-th frame.
+
+    ``pose_stats`` / ``pixel_stats`` (a :class:`~org_pyg.data.PoseStats` /
+    :class:`~org_pyg.data.PixelStats`) replace the configuration's: a checkpoint's
+    normalisation, for evaluation."""
     d = cfg.dataset
     cls = _dataset_class(d.name)
     root, scene = _root_scene(d)
     pixel = None if d.pixel_stats == "none" else d.pixel_stats
+    if pixel_stats is not None:
+        pixel = pixel_stats
     detections = "none" if not _kind(cfg).takes_graphs and d.detections == "optional" \
         else d.detections
     with warnings.catch_warnings():
         if pixel == "auto":
             warnings.filterwarnings("once", category=UserWarning, message=".*pixel stats.*")
         ds = cls(root, scene, split, image_size=d.image_size, detections=detections,
-                 transform=_graph_transform(cfg, train),
+                 transform=graph_transform(cfg, train),
                  image_transform=_image_transform(cfg, train),
-                 pose_stats=resolve_pose_stats(d), pixel_stats=pixel,
+                 pose_stats=pose_stats if pose_stats is not None else resolve_pose_stats(d),
+                 pixel_stats=pixel,
                  load_images=_kind(cfg).takes_images, **_dataset_kwargs(d, split))
     if _kind(cfg).takes_graphs:
         check_class_ids(cfg, split)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Type, Union
@@ -38,7 +39,7 @@ import yaml
 
 from .._configs import find_config
 from .._org_config import AUTO_CLASSES, ORGConfig
-from ..data.datasets import NAMES
+from ..data.datasets import NAMES, dataset_names
 from .._errors import DataFileError, InputError
 from ..data._files import one_line, read_text
 
@@ -345,7 +346,7 @@ class TrainConfig:
     checkpoint_every: int = _f(1, "write checkpoints/last.pt every n epochs (and after the "
                                   "last)")
     num_workers: int = _f(0, "DataLoader worker processes per training process")
-    device: str = _f("auto", "auto (cuda when available, else cpu) | cpu | cuda | cuda:N")
+    device: str = _f("auto", "auto (cuda when available, else cpu) | cpu | cuda | cuda:N | mps")
     amp: str = _f("off", "mixed precision of forward and loss (training and evaluation): "
                          "off (float32) | auto (bf16 where the device computes it "
                          "natively: AMX / AVX-512 BF16 CPUs and bf16 GPUs; else fp16 on "
@@ -528,7 +529,7 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
     checks = [
         (cfg.model.name.lower() in MODELS, "model.name", f"one of {sorted(MODELS)}",
          cfg.model.name),
-        (cfg.dataset.name in DATASET_NAMES, "dataset.name", f"one of {list(DATASET_NAMES)}",
+        (cfg.dataset.name in dataset_names(), "dataset.name", f"one of {list(dataset_names())}",
          cfg.dataset.name),
         (cfg.epochs >= 0, "epochs", ">= 0", cfg.epochs),
         (cfg.batch_size >= 1, "batch_size", ">= 1", cfg.batch_size),
@@ -565,8 +566,8 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
          "difference or geometric", cfg.loss.relative),
         (cfg.loss.pairs in ("consecutive", "all"), "loss.pairs", "consecutive or all",
          cfg.loss.pairs),
-        (cfg.device == "auto" or cfg.device == "cpu" or cfg.device.startswith("cuda")
-         or cfg.device.startswith("mps"), "device", "auto, cpu, cuda or cuda:N", cfg.device),
+        (re.fullmatch(r"auto|cpu|cuda(:\d+)?|mps", str(cfg.device).strip().lower())
+         is not None, "device", "auto, cpu, cuda, cuda:N or mps", cfg.device),
         (cfg.amp in AMP_MODES, "amp", f"one of {list(AMP_MODES)}", cfg.amp),
         (cfg.amp != "fp16" or _on_cuda(cfg.device), "amp",
          f"off or bf16 with device {cfg.device!r} (fp16 with its GradScaler runs on CUDA "

@@ -14,6 +14,8 @@ from typing import Any, List
 import torch
 import torch.distributed as dist
 
+from .._device import resolve_device
+
 __all__ = ["DistInfo", "resolve_device", "init_distributed", "cleanup_distributed",
            "all_reduce_mean", "gather_objects", "barrier", "broadcast_object"]
 
@@ -35,21 +37,6 @@ class DistInfo:
     @property
     def is_main(self) -> bool:
         return self.rank == 0
-
-
-def resolve_device(spec: str, local_rank: int = 0) -> torch.device:
-    """``"auto"`` → the local CUDA device when one is available, else the CPU; other
-    strings are passed to :class:`torch.device` (``"cuda"`` becomes
-    ``cuda:<local_rank>``)."""
-    if spec == "auto":
-        spec = "cuda" if torch.cuda.is_available() else "cpu"
-    device = torch.device(spec)
-    if device.type == "cuda":
-        if not torch.cuda.is_available():
-            raise RuntimeError(f"device: {spec!r} requested but no CUDA device is available")
-        if device.index is None:
-            device = torch.device("cuda", local_rank % torch.cuda.device_count())
-    return device
 
 
 def init_distributed(device_spec: str = "auto") -> DistInfo:

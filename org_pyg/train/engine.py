@@ -343,7 +343,11 @@ class Trainer:
 
     # ---------------------------------------------------------------- state
     def state_dict(self, rng_states: List[Dict[str, Any]]) -> Dict[str, Any]:
-        ps = getattr(getattr(self.train_set, "dataset", self.train_set), "pose_stats", None)
+        frames = self.train_set
+        while hasattr(frames, "dataset"):  # tuples and subsets wrap the frame dataset
+            frames = frames.dataset
+        ps = getattr(frames, "pose_stats", None)
+        px = getattr(frames, "pixel_stats", None)
         return {
             "model": self.model.state_dict(),
             "criterion": self.criterion.state_dict(),
@@ -358,8 +362,12 @@ class Trainer:
             "config": config_to_dict(self.cfg),
             "model_name": self.cfg.model.name,
             "architecture": self.architecture,  # num_classes: auto as counted
+            # the normalisation the model was trained with, which eval and predict use
             "pose_stats": None if ps is None else {"mean": ps.mean.tolist(),
                                                    "std": ps.std.tolist()},
+            "pixel_stats": None if px is None else {"mean": px.mean.tolist(),
+                                                    "std": px.std.tolist()},
+            "image_size": self.cfg.dataset.image_size,
             "val": self.last_val,
         }
 

@@ -228,3 +228,29 @@ def test_tiny_fcos_on_device(device):
         assert a.scores[i] == pytest.approx(b.scores[j], abs=1e-4)
         assert a.class_names[i] == b.class_names[j]
         np.testing.assert_allclose(a.boxes[i], b.boxes[j], atol=1e-3)
+
+
+def test_detect_names_a_corrupt_image_or_skips_it(tmp_path, fcos_weights, capsys):
+    path, _ = fcos_weights
+    names = tmp_path / "names.txt"
+    names.write_text("\n".join(NAMES) + "\n")
+    images = write_images(tmp_path / "scene")
+    images[1].write_bytes(b"\x89PNG not really")
+    args = ["detect", "--images", str(tmp_path / "scene"), "--weights", str(path),
+            "--classes", str(names), "--min-size", "64", "--max-size", "64",
+            "--device", "cpu", "--no-progress", "--batch-size", "2"]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("org-pyg detect: error:") and images[1].name in err
+    assert err.count("\n") == 1
+    assert main(args + ["--skip-bad", "--overwrite"]) == 0
+    captured = capsys.readouterr()
+    assert "wrote 2 detection files" in captured.out
+    assert "skipped 1 image(s)" in captured.err and images[1].name in captured.err
+    assert [detection_path(p).is_file() for p in images] == [True, False, True]
+    # from Python: the callback receives the image and its error
+    bad = []
+    detector = FCOSDetector(model=tiny_fcos(), class_names=NAMES)
+    written = detect_folder(detector, tmp_path / "scene", tmp_path / "out", progress=False,
+                            on_bad_image=lambda p, e: bad.append((p, e)))
+    assert len(written) == 2 and bad[0][0] == images[1] and str(images[1]) in str(bad[0][1])

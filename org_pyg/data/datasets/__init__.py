@@ -6,6 +6,15 @@ from ..._lazy import attach
 #: The dataset names of configurations (``dataset.name``) and of the command line:
 #: the one table of them; :data:`DATASETS` maps each to the class that reads it.
 NAMES = ("7scenes", "rio10", "robotcar", "synthetic")
+#: Names added by :func:`~org_pyg.data.datasets.registry.register_dataset` (kept here,
+#: torch-free, so that configurations can be checked without importing the readers).
+REGISTERED_NAMES: list = []
+
+
+def dataset_names() -> tuple:
+    """The built-in :data:`NAMES` and those registered since."""
+    return NAMES + tuple(REGISTERED_NAMES)
+
 
 __getattr__, __dir__, _PUBLIC = attach(
     __name__, ("common", "rio10", "robotcar", "seven_scenes", "synthetic", "registry"), {
@@ -14,5 +23,6 @@ __getattr__, __dir__, _PUBLIC = attach(
         "boxes_from_instances": "rio10", "RobotCar": "robotcar",
         "prepare_robotcar": "robotcar", "SevenScenes": "seven_scenes",
         "SyntheticScene": "synthetic", "build_synthetic": "synthetic",
-        "DATASETS": "registry"})
-__all__ = ["NAMES", *_PUBLIC]
+        "DATASETS": "registry", "register_dataset": "registry",
+        "unregister_dataset": "registry"})
+__all__ = ["NAMES", "dataset_names", *_PUBLIC]

@@ -433,6 +433,7 @@ class RelocDataset(Dataset):
             return Frame(torch.zeros(3, 0, 0), self._graph(index, self.stored_image_size(index)),
                          torch.from_numpy(self.targets[index].copy()))
         rgb, size = self.load_rgb(index)
+        self._check_shape(index, rgb.shape[:2])
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
         if self.image_transform is not None:
             img = self.image_transform(img)
@@ -441,6 +442,25 @@ class RelocDataset(Dataset):
             std = torch.as_tensor(self.pixel_stats.std, dtype=img.dtype).view(3, 1, 1)
             img = (img - mean) / std
         return Frame(img, self._graph(index, size), torch.from_numpy(self.targets[index].copy()))
+
+    def _check_shape(self, index: int, shape: Tuple[int, int]) -> None:
+        """Frames are batched into one tensor, so every frame must have the shape of
+        the first after resizing; a portrait photo among landscape ones is named."""
+        if "_frame_shape" not in self.__dict__:
+            w, h = self.stored_image_size(0)
+            self._frame_shape = resized_shape(h, w, self.image_size)
+        want = tuple(self._frame_shape)
+        if tuple(shape) == want:
+            return
+        def orient(hw):
+            return "portrait" if hw[0] > hw[1] else "landscape" if hw[0] < hw[1] else "square"
+        raise DataFileError(
+            f"{self.image_paths[index]}: {shape[0]}x{shape[1]} ({orient(shape)}) after "
+            f"resizing, but the first image of {self.name} {self.scene} {self.split} "
+            f"({self.image_paths[0]}) gives {want[0]}x{want[1]} ({orient(want)}); "
+            f"dataset.image_size ({self.image_size}) sets the short side only, and the "
+            f"frames of a batch must share one shape: rotate or crop the image to the "
+            f"others' orientation and size, or leave it out")
 
     def _graph(self, index: int, size: Tuple[int, int]) -> Data:
         graph = self.load_graph(index, size)

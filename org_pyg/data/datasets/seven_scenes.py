@@ -4,9 +4,15 @@ Layout (each ``<scene>.zip`` and its ``seq-XX.zip`` files unpacked in place)::
 
     <root>/<scene>/TrainSplit.txt       lines "sequence1", "sequence2", ...
     <root>/<scene>/TestSplit.txt
-    <root>/<scene>/seq-01/frame-000000.color.png   640x480 RGB
+    <root>/<scene>/seq-01/frame-000000.color.png   640x480 RGB (.color.jpg is read too)
                          /frame-000000.depth.png   uint16 mm, 65535 = invalid
                          /frame-000000.pose.txt    4x4 camera-to-world, metres
+    <root>/<scene>/intrinsics.txt       optional: "fx fy cx cy" of the colour images
+
+The RGB camera is 7-Scenes' (focal 525 px, principal point at the centre) unless the
+scene folder holds ``intrinsics.txt``: one line of four numbers ``fx fy cx cy`` in
+pixels of the stored colour image (``#`` starts a comment), for a scene of one's own
+written in this layout.
 
 Detections (optional) live beside each sequence folder:
 ``<root>/<scene>/seq-01.npz/frame-000000.color.npz``.
@@ -46,7 +52,9 @@ INTRINSICS = (525.0, 525.0, 320.0, 240.0)
 _SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt",
                 "in_distribution": "InDistributionSplit.txt", "shifted": "ShiftedSplit.txt"}
 _SEQ_LINE = re.compile(r"^sequence\s*0*(\d+)$", re.IGNORECASE)
-_FRAME = re.compile(r"^frame-(\d+)\.color\.png$")
+_FRAME = re.compile(r"^(frame-(\d+))\.color\.(png|jpg)$")
+#: Optional camera of a scene in this layout: one line "fx fy cx cy" (pixels).
+INTRINSICS_FILE = "intrinsics.txt"
 
 
 def read_split_file(path: Path) -> List[str]:
@@ -122,13 +130,19 @@ class SevenScenes(RelocDataset):
                     f"7-Scenes sequence folder not found: {seq_dir} (listed in "
                     f"{_SPLIT_FILES[self.split]}; expected frame-XXXXXX.color.png / "
                     f".pose.txt files)")
-            frames = sorted((int(m.group(1)), p.name) for p in seq_dir.iterdir()
-                            if (m := _FRAME.match(p.name)))
+            found = {}
+            for p in seq_dir.iterdir():
+                m = _FRAME.match(p.name)
+                if m:
+                    if int(m.group(2)) in found:
+                        raise DataFileError(f"{seq_dir}: frame {m.group(1)} is there both as "
+                                            f".color.png and .color.jpg; keep one of them")
+                    found[int(m.group(2))] = (p.name, m.group(1))
+            frames = sorted(found.items())
             if not frames:
-                raise FileNotFoundError(f"7-Scenes: no frame-XXXXXX.color.png images in "
-                                        f"{seq_dir}")
-            for fid, fname in frames:
-                stem = fname[: -len(".color.png")]
+                raise FileNotFoundError(f"7-Scenes: no frame-XXXXXX.color.png (or .color.jpg) "
+                                        f"images in {seq_dir}")
+            for fid, (fname, stem) in frames:
                 pose = read_pose_file(seq_dir / f"{stem}.pose.txt")
                 if not np.all(np.isfinite(pose)):
                     raise DataFileError(f"{seq_dir / (stem + '.pose.txt')}: pose holds "
@@ -142,9 +156,13 @@ class SevenScenes(RelocDataset):
         return FrameIndex(images, np.stack(poses), names, depth_paths=depths)
 
     def intrinsics(self, index: int = 0) -> np.ndarray:
-        """``[3, 3]`` RGB camera matrix in pixels of the stored 640x480 image
-        (focal 525 px, principal point at the centre; the same for every frame)."""
-        fx, fy, cx, cy = INTRINSICS
+        """``[3, 3]`` RGB camera matrix in pixels of the stored image, the same for
+        every frame: from the scene's ``intrinsics.txt`` when there is one, else
+        7-Scenes' (focal 525 px, principal point at the centre of 640x480)."""
+        if "_intrinsics" not in self.__dict__:
+            path = self.root / self.scene / INTRINSICS_FILE
+            self._intrinsics = read_intrinsics_file(path) if path.is_file() else INTRINSICS
+        fx, fy, cx, cy = self._intrinsics
         return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
 
     @classmethod
@@ -153,4 +171,27 @@ class SevenScenes(RelocDataset):
         return PoseStats.identity()
 
 
-__all__ = ["SevenScenes", "SCENES", "SPLITS", "INTRINSICS", "read_split_file"]
+def read_intrinsics_file(path: Path) -> Tuple[float, float, float, float]:
+    """``(fx, fy, cx, cy)`` from a scene's ``intrinsics.txt``: one line of four
+    numbers in pixels (blank lines and ``#`` comments ignored).
+
+    Raises:
+        DataFileError: naming the file, for anything else.
+    """
+    text = read_text(path, "one line 'fx fy cx cy' (the colour camera, pixels)")
+    lines = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
+    lines = [ln for ln in lines if ln]
+    try:
+        if len(lines) != 1:
+            raise ValueError
+        values = tuple(float(v) for v in lines[0].split())
+        if len(values) != 4 or not all(np.isfinite(values)) or min(values[:2]) <= 0:
+            raise ValueError
+    except ValueError:
+        raise DataFileError(f"{path}: expected one line 'fx fy cx cy' (four finite numbers "
+                            f"in pixels, fx and fy > 0), got {lines[:2]!r}") from None
+    return values
+
+
+__all__ = ["SevenScenes", "SCENES", "SPLITS", "INTRINSICS", "INTRINSICS_FILE",
+           "read_split_file", "read_intrinsics_file"]

@@ -34,19 +34,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="e.g. cpu (default: the accelerator if any)")
     p.add_argument("--overwrite", action="store_true",
                    help="redo images whose .npz exists (default: skip them, resuming a run)")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="go on past images that cannot be read, and list them at the end "
+                        "(default: stop at the first, naming it)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from org_pyg._device import resolve_device
     from org_pyg.detect.fcos import FCOSDetector, detect_folder, read_class_names
 
+    if args.device is not None:  # before anything is loaded
+        resolve_device(args.device, what="--device")
     names = read_class_names(args.classes) if args.classes else None
     detector = FCOSDetector(args.weights, class_names=names,
                             score_threshold=args.score_threshold, keep=args.keep,
                             drop=args.drop, batch_size=args.batch_size, device=args.device,
                             min_size=args.min_size, max_size=args.max_size)
+    skipped = []
     written = detect_folder(detector, args.images, args.out, pattern=args.pattern,
-                            overwrite=args.overwrite, progress=not args.no_progress)
+                            overwrite=args.overwrite, progress=not args.no_progress,
+                            on_bad_image=(lambda p, e: skipped.append(e)) if args.skip_bad
+                            else None)
     print(f"wrote {len(written)} detection files")
+    if skipped:
+        print(f"skipped {len(skipped)} image(s) that cannot be read:", file=sys.stderr)
+        for e in skipped:
+            print(f"  {e}", file=sys.stderr)
     return 0
 
