@@ -315,6 +315,65 @@ def _read_grid(p):
     return load_grid(p)
 
 
+def _checkpoint() -> bytes:
+    """A small training checkpoint, written by the package's writer."""
+    import torch
+
+    from org_pyg.train.checkpoint import save_checkpoint
+    from org_pyg.train.engine import rng_state
+
+    folder = Path(tempfile.mkdtemp(prefix="org-pyg-fuzz-ckpt-"))
+    net = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(net.parameters())
+    net(torch.ones(1, 3)).sum().backward()
+    opt.step()
+    state = {"model": net.state_dict(), "criterion": {}, "optimizer": opt.state_dict(),
+             "schedule": {}, "epoch": 1, "step_in_epoch": 0, "global_step": 3,
+             "rng": [rng_state()], "config": {"seed": 0}, "pose_stats": None}
+    path = save_checkpoint(state, folder / "last.pt")
+    data = path.read_bytes()
+    path.unlink()
+    folder.rmdir()
+    return data
+
+
+@lru_cache(maxsize=None)
+def _checkpoint_state():
+    from org_pyg.train.checkpoint import load_checkpoint
+
+    folder = Path(tempfile.mkdtemp(prefix="org-pyg-fuzz-ckpt-"))
+    path = folder / "last.pt"
+    path.write_bytes(_good("checkpoint (load_checkpoint)"))
+    try:
+        return load_checkpoint(path)
+    finally:
+        path.unlink()
+        folder.rmdir()
+
+
+def _read_checkpoint(p):
+    from org_pyg.train.checkpoint import load_checkpoint
+    return load_checkpoint(p)
+
+
+def _check_checkpoint(state) -> None:
+    assert isinstance(state, dict)
+
+
+def _read_training_state(p):
+    """What ``--resume`` does with a file before training: load, check the entries,
+    load the weights into the network and the optimiser."""
+    import torch
+
+    from org_pyg.train.checkpoint import (RESUME_KEYS, check_training_state,
+                                          load_checkpoint, load_weights)
+    state = check_training_state(load_checkpoint(p), p, RESUME_KEYS)
+    net = torch.nn.Linear(3, 2)
+    load_weights(net, state["model"], p, "model")
+    load_weights(torch.optim.Adam(net.parameters()), state["optimizer"], p, "optimizer")
+    return state
+
+
 def _config_keys():
     from org_pyg.train.config import TrainConfig, config_to_dict
     return S._dotted(config_to_dict(TrainConfig()))
@@ -372,6 +431,11 @@ READERS: Tuple[Reader, ...] = (
            _read_override, _check_config, names=lambda p: "--set"),
     Reader("ablation grid YAML", "grid.yaml", lambda: _grid_text().encode(),
            lambda g, m: S.yaml_cases(g.decode(), str(m)), _read_grid, _check_grid),
+    Reader("checkpoint (load_checkpoint)", "last.pt", _checkpoint,
+           lambda g, m: S.checkpoint_cases(g, str(m)), _read_checkpoint, _check_checkpoint),
+    Reader("training state (--resume)", "last.pt", _checkpoint,
+           lambda g, m: S.training_state_cases(_checkpoint_state(), str(m)),
+           _read_training_state, _check_checkpoint),
 )
 BY_NAME: Dict[str, Reader] = {r.name: r for r in READERS}
 

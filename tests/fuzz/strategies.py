@@ -351,3 +351,106 @@ def override_cases(draw, keys: List[str], marker: str) -> str:
     sep = draw(st.sampled_from(("=", "=", " = ", "", "==")))
     # one command-line argument: messages quote it, so it holds no line break
     return f"{key}{sep}{value}".replace("\n", " ")
+
+
+# --------------------------------------------------------------------------- checkpoints
+class RunsCode:
+    """Unpickling this creates ``marker``: the stand-in for code a crafted file runs."""
+
+    def __init__(self, marker: str):
+        self.marker = marker
+
+    def __reduce__(self):
+        return open, (self.marker, "w")
+
+
+def checkpoint_bytes(payload: bytes, version=2, size=None, digest=None) -> bytes:
+    """A checkpoint container around ``payload`` (a valid header unless told)."""
+    import hashlib
+    import json
+
+    header = json.dumps({"version": version, "size": len(payload) if size is None else size,
+                         "sha256": hashlib.sha256(payload).hexdigest() if digest is None
+                         else digest})
+    return b"org_pyg-checkpoint " + header.encode() + b"\n" + payload
+
+
+def torch_bytes(obj) -> bytes:
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def _objects(marker: str, refused: bool = True):
+    """Values a payload may hold: plain ones, and (``refused``) ones the safe loader
+    refuses."""
+    import torch
+
+    plain = st.one_of(st.none(), st.booleans(), st.integers(-2 ** 70, 2 ** 70),
+                      st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+                      st.binary(max_size=8),
+                      st.integers(0, 4).map(lambda n: torch.full((n,), float("nan"))),
+                      st.sampled_from((torch.float16, torch.int8, torch.bool)).map(
+                          lambda d: torch.zeros(2, 3, dtype=d)))
+    unsafe = st.one_of(st.just(RunsCode(marker)), st.just(np.zeros(3)),
+                        st.just({1, 2}), st.just(complex(1, 2)), st.just(np.float64(1.5)),
+                        st.just(Exception("x")), st.just(range(3)))
+    leaf = st.one_of(plain, plain, unsafe) if refused else plain
+    return st.recursive(leaf, lambda inner: st.one_of(
+        st.lists(inner, max_size=3), st.tuples(inner, inner),
+        st.dictionaries(st.one_of(st.text(max_size=6), st.integers()), inner, max_size=3)),
+        max_leaves=8)
+
+
+@st.composite
+def checkpoint_cases(draw, good: bytes, marker: str) -> bytes:
+    """A damaged or crafted checkpoint file: byte mutations of the whole file or of
+    its header line; a header with other values; a payload mutated behind a header
+    that matches it (so it reaches the unpickler); or a payload of other objects,
+    some of which would run code."""
+    end = good.index(b"\n")
+    header, payload = good[:end], good[end + 1:]
+    kind = draw(st.sampled_from(("bytes", "header", "fields", "payload", "objects",
+                                 "objects")))
+    if kind == "bytes":
+        return draw(byte_mutations(good))
+    if kind == "header":
+        return draw(text_mutations(header)) + b"\n" + payload
+    if kind == "fields":
+        odd = st.one_of(st.none(), st.integers(-2 ** 65, 2 ** 65), st.text(max_size=5),
+                        st.floats(allow_nan=True), st.lists(st.integers(), max_size=2))
+        return checkpoint_bytes(payload, version=draw(st.one_of(st.just(2), st.just(1), odd)),
+                                size=draw(st.one_of(st.none(), odd)),
+                                digest=draw(st.one_of(st.none(), odd)))
+    if kind == "payload":
+        return checkpoint_bytes(draw(byte_mutations(payload)))
+    return checkpoint_bytes(torch_bytes(draw(_objects(marker))),
+                            version=draw(st.sampled_from((1, 2))))
+
+
+@st.composite
+def training_state_cases(draw, state: dict, marker: str) -> Tuple[bytes, Optional[str]]:
+    """A well-formed checkpoint whose training state is wrong: an entry dropped,
+    replaced by another value, or a tensor of another shape or dtype; the field
+    changed is returned, which the error must name."""
+    import copy
+
+    import torch
+
+    state = copy.deepcopy(state)
+    key = draw(st.sampled_from(sorted(state)))
+    op = draw(st.sampled_from(("drop", "replace", "tensor")))
+    if op == "drop":
+        del state[key]
+    elif op == "replace":
+        state[key] = draw(_objects(marker, refused=False))  # refusals: checkpoint_cases
+    else:
+        weights = state["model"]
+        name = draw(st.sampled_from(sorted(weights)))
+        shape = draw(st.lists(st.integers(0, 4), max_size=3))
+        weights[name] = torch.zeros(shape, dtype=draw(st.sampled_from(
+            (torch.float32, torch.float64, torch.int64, torch.bool))))
+        key = "model"
+    return checkpoint_bytes(torch_bytes(state)), key
