@@ -270,9 +270,9 @@ def _detections_of(image: Path, path: Path, allow_missing: bool) -> Detections:
         return load_npz(path, image_size=read_image_size(image, "image"))
     if allow_missing:
         return Detections.empty()
-    raise FileNotFoundError(f"{image}: no detection file {path} (run org-pyg detect, give "
-                            f"--detections DIR or --detector WEIGHTS, or pass "
-                            f"--allow-missing-detections for an empty graph)")
+    raise FileNotFoundError(f"{image}: no detection file {path} (give --detections DIR or "
+                            f"--detector WEIGHTS, pass --allow-missing-detections for an "
+                            f"empty graph, or write the files with org-pyg detect)")
 
 
 def write_poses(path: PathLike, names: Sequence[str], t: np.ndarray, q: np.ndarray,

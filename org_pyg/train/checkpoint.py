@@ -86,7 +86,7 @@ def _verified_payload(path: Path) -> bytes:
         header = json.loads(data[len(MAGIC):end].decode())
         size, digest = int(header["size"]), str(header["sha256"])
         version = header.get("version")
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+    except (ValueError, KeyError, TypeError, OverflowError, UnicodeDecodeError) as e:
         raise CheckpointError(f"checkpoint {path} is truncated or corrupted: its header "
                               f"cannot be read ({e})") from None
     if version not in READABLE_VERSIONS:

@@ -390,13 +390,13 @@ def _objects(marker: str, refused: bool = True):
 
     plain = st.one_of(st.none(), st.booleans(), st.integers(-2 ** 70, 2 ** 70),
                       st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
-                      st.binary(max_size=8),
                       st.integers(0, 4).map(lambda n: torch.full((n,), float("nan"))),
                       st.sampled_from((torch.float16, torch.int8, torch.bool)).map(
                           lambda d: torch.zeros(2, 3, dtype=d)))
     unsafe = st.one_of(st.just(RunsCode(marker)), st.just(np.zeros(3)),
                         st.just({1, 2}), st.just(complex(1, 2)), st.just(np.float64(1.5)),
-                        st.just(Exception("x")), st.just(range(3)))
+                        st.just(Exception("x")), st.just(range(3)),
+                        st.binary(max_size=8))  # bytes pickle through _codecs.encode
     leaf = st.one_of(plain, plain, unsafe) if refused else plain
     return st.recursive(leaf, lambda inner: st.one_of(
         st.lists(inner, max_size=3), st.tuples(inner, inner),

@@ -289,3 +289,13 @@ def test_the_demo_loads_backbone_weights_through_the_safe_loader(tmp_path, capsy
                "--backbone-weights", str(bad), "--no-progress"])
     assert rc == 1 and not marker.exists()
     assert "weights.pth" in one_error_line(capsys, "demo")
+
+
+@pytest.mark.parametrize("header", [b'{"version": 2, "size": Infinity, "sha256": "00"}',
+                                    b'[2, 3]', b'"text"', b'{"version": 2}', b'\xff\xfe'])
+def test_a_damaged_header_is_one_line(tmp_path, header):
+    path = tmp_path / "last.pt"
+    path.write_bytes(b"org_pyg-checkpoint " + header + b"\n" + b"payload")
+    with pytest.raises(CheckpointError) as e:
+        load_checkpoint(path)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)
