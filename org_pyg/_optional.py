@@ -48,3 +48,20 @@ def available() -> dict[str, bool]:
         "torch_scatter": WITH_TORCH_SCATTER,
         "pyg_lib": WITH_PYG_LIB_KNN,
     }
+
+
+def pycolmap() -> ModuleType | None:
+    """The ``pycolmap`` module (the ``colmap`` extra: reading COLMAP models), or
+    ``None`` when it is not installed. Not an accelerator: probed on first use, not
+    at import time, as it is needed by one dataset only."""
+    global _pycolmap
+    if _pycolmap is _UNPROBED:
+        _pycolmap = _try_import("pycolmap")
+    return _pycolmap
+
+
+_UNPROBED = object()
+_pycolmap = _UNPROBED
+#: The message of a missing ``pycolmap``.
+PYCOLMAP_MISSING = ("pycolmap is not installed: install the colmap extra "
+                    "(pip install org_pyg[colmap])")

@@ -223,6 +223,9 @@ def format_summary(metrics: Dict[str, Any]) -> str:
                  f"(network), {metrics.get('ms_per_frame_total') or float('nan'):.2f} ms "
                  f"(with loading)")
     lines.extend(format_dcre(metrics.get("dcre")))
+    if metrics.get("units", "metres") != "metres":
+        lines.append(f"translations are in {metrics['units']}, not metres: the columns "
+                     f"headed (m) are in those units")
     return "\n".join(lines)
 
 

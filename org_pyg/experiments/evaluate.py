@@ -7,9 +7,10 @@ report written (``org-pyg eval``).
 ``<run>/eval-<split>/`` unless ``--out`` says otherwise:
 
 * ``metrics.json``: ``{"overall": summary, "sequences": {name: summary}, "frames",
-  "ms_per_frame", "ms_per_frame_total", "fps", ...}`` with the summaries of
+  "ms_per_frame", "ms_per_frame_total", "fps", "units", ...}`` with the summaries of
   :func:`org_pyg.eval.metrics.summarize` (median / mean errors in metres and
-  degrees, accuracy fractions);
+  degrees, accuracy fractions); ``units`` is ``"metres"``, or ``"model units"`` for
+  a COLMAP scene without a scale, whose translation errors are in those units;
 * ``errors.json``: one record per frame: sequence, image, translation error (m),
   rotation error (°), predicted and true camera centre and quaternion, and its DCRE
   (``null`` without depth);
@@ -226,7 +227,8 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
     out = Path(out_dir) if out_dir is not None else run_folder(ckpt) / f"eval-{split}"
     extra = {"model": cfg.model.name, "dataset": cfg.dataset.name, "scene": cfg.dataset.scene,
              "split": split, "checkpoint": str(ckpt), "epoch": state.get("epoch"),
-             "device": str(dev), "keep_ratio": cfg.eval.keep_ratio}
+             "device": str(dev), "keep_ratio": cfg.eval.keep_ratio,
+             "units": getattr(dataset, "units", "metres")}  # COLMAP: "model units" unscaled
     paths = write_report(pred, report, out, extra=extra, plot=cfg.eval.plot,
                          title=title or f"{cfg.model.name} on {cfg.dataset.scene} / {split}")
     metrics = json.loads(paths["metrics"].read_text())

@@ -45,7 +45,7 @@ from ..train.config import TrainConfig, config_from_dict
 from ..train.runs import config_for_checkpoint
 from .evaluate import stored_normalisation
 
-__all__ = ["Localizer", "localize_folder", "write_poses", "POSE_COLUMNS"]
+__all__ = ["Localizer", "localize_folder", "write_poses", "pose_units", "POSE_COLUMNS"]
 
 PathLike = Union[str, os.PathLike]
 ImageLike = Union[PathLike, np.ndarray]
@@ -296,3 +296,14 @@ def write_poses(path: PathLike, names: Sequence[str], t: np.ndarray, q: np.ndarr
 #: Units of the training poses per dataset, for the header.
 UNITS: Dict[str, str] = {"7scenes": "metres", "rio10": "metres", "robotcar": "metres",
                          "synthetic": "metres"}
+
+
+def pose_units(dataset_cfg) -> str:
+    """Units of the training poses of a configuration's dataset (``cfg.dataset``):
+    :data:`UNITS`; a COLMAP scene's are ``"metres"`` with a scale
+    (``dataset.kwargs.scale`` or its ``scale.txt``), else ``"model units"``."""
+    if dataset_cfg.name == "colmap":
+        from ..data.datasets.colmap import units_of
+
+        return units_of(dataset_cfg.root, dataset_cfg.scene, dataset_cfg.kwargs.get("scale"))
+    return UNITS.get(dataset_cfg.name, "the training poses' units")

@@ -1,6 +1,7 @@
 """Dataset name (:func:`~org_pyg.data.datasets.dataset_names`) → the class that
 reads it, and :func:`register_dataset` for a user's own format."""
 from . import NAMES, REGISTERED_NAMES
+from .colmap import Colmap
 from .common import RelocDataset
 from .rio10 import RIO10
 from .robotcar import RobotCar
@@ -10,7 +11,7 @@ __all__ = ["DATASETS", "register_dataset", "unregister_dataset"]
 
 #: The synthetic scene is written in the 7-Scenes layout and read as such.
 DATASETS = {"7scenes": SevenScenes, "rio10": RIO10, "robotcar": RobotCar,
-            "synthetic": SevenScenes}
+            "synthetic": SevenScenes, "colmap": Colmap}
 assert tuple(DATASETS) == NAMES
 
 

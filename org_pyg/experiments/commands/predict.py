@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from org_pyg.experiments.localize import UNITS, Localizer, localize_folder, write_poses
+    from org_pyg.experiments.localize import Localizer, localize_folder, pose_units, write_poses
 
     if args.batch_size < 1:
         raise ValueError(f"--batch-size: expected >= 1, got {args.batch_size}")
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                                   allow_missing_detections=args.allow_missing_detections,
                                   batch_size=args.batch_size, pattern=args.pattern,
                                   progress=not args.no_progress)
-    units = UNITS.get(localizer.config.dataset.name, "the training poses' units")
+    units = pose_units(localizer.config.dataset)
     path = write_poses(args.out, names, t, q, source=localizer.source, units=units)
     print(f"wrote {len(names)} poses ({localizer.config.model.name}, {units}) to {path}")
     return 0
