@@ -41,6 +41,15 @@ def _has_pyg_lib_knn() -> bool:
 WITH_PYG_LIB_KNN = _has_pyg_lib_knn()
 
 
+def scipy_spatial() -> ModuleType | None:
+    """``scipy.spatial`` (the kNN and radius searches' tree), or ``None`` when scipy
+    does not import; probed on first use."""
+    global _scipy_spatial
+    if _scipy_spatial is _UNPROBED:
+        _scipy_spatial = _try_import("scipy.spatial")
+    return _scipy_spatial
+
+
 def available() -> dict[str, bool]:
     """Which optional accelerators this installation can use."""
     return {
@@ -62,6 +71,7 @@ def pycolmap() -> ModuleType | None:
 
 _UNPROBED = object()
 _pycolmap = _UNPROBED
+_scipy_spatial = _UNPROBED
 #: The message of a missing ``pycolmap``.
-PYCOLMAP_MISSING = ("pycolmap is not installed: install the colmap extra "
-                    "(pip install org_pyg[colmap])")
+PYCOLMAP_MISSING = ("pycolmap is not installed (install the colmap extra: "
+                    "pip install org_pyg[colmap])")

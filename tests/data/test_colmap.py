@@ -257,17 +257,78 @@ def test_trains_and_evaluates_from_a_config(tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------- real SfM
-SYNTH_TRAIN = ("seq-01", "seq-02")
+def run_sfm(images: Path, work: Path, K: np.ndarray) -> Path:
+    """pycolmap's pipeline on the images alone (the camera known and fixed):
+    SIFT, sequential matching, incremental mapping; returns the largest model's
+    folder."""
+    work.mkdir(parents=True)
+    db = work / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "PINHOLE"
+    reader.camera_params = ",".join(str(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
+    extract = pycolmap.FeatureExtractionOptions()
+    extract.num_threads = 2
+    pycolmap.extract_features(db, images, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader, extraction_options=extract,
+                              device=pycolmap.Device.cpu)
+    match = pycolmap.FeatureMatchingOptions()
+    match.num_threads = 2
+    pycolmap.match_sequential(db, matching_options=match, device=pycolmap.Device.cpu)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads, opts.random_seed = 2, 0
+    opts.ba_refine_focal_length = opts.ba_refine_extra_params = False
+    opts.mapper.abs_pose_refine_focal_length = False
+    (work / "sparse").mkdir()
+    models = pycolmap.incremental_mapping(db, images, work / "sparse", options=opts)
+    assert models, "pycolmap registered no image at all"
+    best = max(models, key=lambda k: models[k].num_reg_images())
+    return work / "sparse" / str(best)
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # about 20 s on 2 cores: rendering 160 frames, SfM on 40
 def test_a_reconstruction_pycolmap_made_from_rendered_images(tmp_path):
-    """pycolmap's own pipeline (SIFT, exhaustive matching, incremental mapping) on the
-    tiny synthetic scene's training frames, from the images alone; the dataset reads
-    what it produced, and its camera centres agree with the renderer's after a
-    similarity alignment."""
+    """The first 40 frames of one walk of the synthetic scene (the `small` preset's
+    160x120 frames, upscaled 2x: at 160x120 SIFT finds too little and the geometry
+    is wrong), reconstructed by pycolmap from the images alone, read by the dataset;
+    its camera centres agree with the renderer's after a similarity alignment."""
+    from org_pyg.data.datasets.colmap import prepare_colmap
     from org_pyg.data.datasets.synthetic import build_synthetic
 
-    t0 = time.time()
-    synth = build_synthetic(tmp_path / "synth", "tiny", seed=0, progress=False) / "synthetic"
-    raise NotImplementedError
+    root = build_synthetic("small", root=tmp_path / "synth", train_sequences=1,
+                           test_sequences=1, in_distribution_sequences=0)
+    meta = json.loads((root / "synthetic/synthetic.json").read_text())["intrinsics"]
+    up = 2
+    scene = tmp_path / "colmap" / "walk"
+    truth = {}
+    for p in sorted((root / "synthetic/seq-01").glob("frame-*.color.png"))[:40]:
+        name = f"seq-01/{p.name}"
+        out = scene / "images" / name
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(out), cv2.resize(cv2.imread(str(p)), None, fx=up, fy=up,
+                                         interpolation=cv2.INTER_CUBIC))
+        truth[name] = np.loadtxt(str(p).replace(".color.png", ".pose.txt"))
+    # the renderer's pixel (i, j) covers [j, j+1) as COLMAP's does: K scales by `up`
+    K = up * np.array([[meta["fx"], 0, meta["cx"]], [0, meta["fy"], meta["cy"]], [0, 0, 1 / up]])
+    model = run_sfm(scene / "images", tmp_path / "sfm", K)
+    shutil.copytree(model, scene / "sparse/0")
+    report = prepare_colmap(scene.parent, "walk", test_every=5, image_size=None)
+    registered = report["registered"]
+    ds = [Colmap(scene.parent, "walk", s, image_size=None) for s in ("train", "test")]
+    names = ds[0].names + ds[1].names
+    centres = np.concatenate([d.poses[:, :3, 3] for d in ds])
+    rots = np.concatenate([d.poses[:, :3, :3] for d in ds])
+    gt = np.stack([truth[n] for n in names])
+    s, R, t = umeyama(centres, gt[:, :3, 3])
+    err = np.linalg.norm(s * centres @ R.T + t - gt[:, :3, 3], axis=1)
+    cos = (np.einsum("nij,nij->n", gt[:, :3, :3], R @ rots) - 1) / 2  # trace(R_gtᵀ R R_c) - 1
+    rot_err = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    print(f"registered {registered}/40, centre error median {np.median(err):.4f} m max "
+          f"{err.max():.4f} m, rotation median {np.median(rot_err):.2f} deg")
+    # measured on 2 cores (AMD EPYC, pycolmap 4.2.1), two runs: 27 of 40 registered,
+    # centres 1.9-2.1 cm median / 4.3-5.7 cm max after alignment, rotations 3.2-4.7°
+    # median; the bounds leave margin for another pycolmap build or thread schedule
+    assert registered >= 18 and len(report["unregistered"]) == 40 - registered
+    assert np.median(err) < 0.10 and err.max() < 0.5
+    assert np.median(rot_err) < 10
+    np.testing.assert_allclose(ds[0].intrinsics(0), K, rtol=1e-9)
+    assert ds[0].units == "model units" and {n.split("/")[0] for n in names} == {"seq-01"}

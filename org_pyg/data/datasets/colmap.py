@@ -139,9 +139,9 @@ def read_model(folder: PathLike) -> Dict[str, ColmapImage]:
     if pycolmap is None:
         if fmt == "txt":
             return read_text_model(folder)
-        raise ImportError(f"{folder}: a binary COLMAP model needs {_optional.PYCOLMAP_MISSING}; "
-                          f"or convert it to text with `colmap model_converter "
-                          f"--output_type TXT`")
+        raise ImportError(f"{folder}: a binary COLMAP model is read with pycolmap, and "
+                          f"{_optional.PYCOLMAP_MISSING}; or convert the model to text with "
+                          f"`colmap model_converter --output_type TXT`")
     rec = pycolmap.Reconstruction()
     try:
         rec.read(str(folder))
