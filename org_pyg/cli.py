@@ -32,6 +32,8 @@ COMMANDS = {
     "ablate": "org_pyg.experiments.ablate",
     "predict": "org_pyg.experiments.commands.predict",
     "checkpoint": "org_pyg.experiments.commands.checkpoint",
+    "train-detector": "org_pyg.experiments.commands.train_detector",
+    "eval-detector": "org_pyg.experiments.commands.eval_detector",
 }
 
 

@@ -1,8 +1,10 @@
 r"""Object detection with torchvision's FCOS, producing :class:`~org_pyg.data.Detections`.
 
-The detector is ``torchvision.models.detection.fcos_resnet50_fpn`` built without
-any weights; its weights come from a local file only (a detector trained
-elsewhere, or the COCO weights a user already has) and nothing is downloaded. Any
+The detector is torchvision's FCOS built without any weights; its weights come
+from a local file only and nothing is downloaded: a detector trained by
+``org-pyg train-detector`` (whose file records its architecture and class names,
+:mod:`.model`), or a ``fcos_resnet50_fpn`` state dict (a detector trained
+elsewhere, or the COCO weights a user already has). Any
 other torchvision-style detection model (``model(list of [3, H, W]) → list of
 {"boxes" xyxy pixels, "labels", "scores"}``) can be passed in instead.
 
@@ -23,6 +25,7 @@ from torch import Tensor
 
 from .._device import resolve_device
 from ..data.detections import Detections, detection_path, save_npz
+from .model import build_detector, fit_message, is_detector_file, read_detector_file
 
 PathLike = Union[str, os.PathLike]
 
@@ -110,18 +113,21 @@ def read_class_names(path: PathLike) -> List[str]:
 _TRAINING_CHECKPOINT = b"org_pyg-checkpoint "
 
 
-def _state_dict(path: pathlib.Path) -> dict:
+def _read_weights(path: pathlib.Path):
+    """The object in a weights file, read with the weights-only loader."""
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no weights file (expected a local FCOS state dict; "
-                                f"nothing is downloaded)")
+        raise FileNotFoundError(f"{path}: no weights file (expected a local FCOS state dict "
+                                f"or a detector trained by org-pyg train-detector; nothing "
+                                f"is downloaded)")
     with open(path, "rb") as f:
         head = f.read(len(_TRAINING_CHECKPOINT))
     if head == _TRAINING_CHECKPOINT:
         raise ValueError(f"{path}: a training checkpoint written by org-pyg train, "
                          f"not an FCOS state dict; --weights / weights= takes "
-                         f"fcos_resnet50_fpn weights saved with torch.save(model.state_dict())")
+                         f"fcos_resnet50_fpn weights saved with torch.save(model.state_dict()) "
+                         f"or the detector.pt of org-pyg train-detector")
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise ValueError(f"{path}: the weights file holds objects other than tensors, which "
                          f"are not loaded; save the FCOS model's state_dict() with "
@@ -131,6 +137,10 @@ def _state_dict(path: pathlib.Path) -> dict:
         detail = f": {type(exc).__name__}: {detail}" if detail else f": {type(exc).__name__}"
         raise ValueError(f"{path}: not a torch file (expected an FCOS state dict saved with "
                          f"torch.save{detail})") from exc
+
+
+def _state_dict(path: pathlib.Path, obj=None) -> dict:
+    obj = _read_weights(path) if obj is None else obj
     for key in ("model", "state_dict"):
         if isinstance(obj, dict) and key in obj and isinstance(obj[key], dict):
             obj = obj[key]
@@ -149,46 +159,71 @@ def _num_classes_in(state: dict, path: pathlib.Path) -> int:
     return int(state[_CLS_KEY].shape[0])
 
 
+#: FCOS keyword arguments → the keys of a trained detector's architecture they set.
+_INFERENCE_KEYS = {"min_size": "min_size", "max_size": "max_size",
+                   "score_thresh": "score_threshold", "nms_thresh": "nms_threshold",
+                   "detections_per_img": "detections_per_img"}
+
+
+def load_fcos(weights: PathLike, num_classes: Optional[int] = None, **kwargs):
+    r"""Like :func:`build_fcos`, and also returns the class names a trained
+    detector file stores: ``(model, class_names or None, architecture or None)``."""
+    path = pathlib.Path(weights)
+    obj = _read_weights(path)
+    if is_detector_file(obj):
+        state, names, arch = read_detector_file(obj, path)
+        if num_classes is not None and int(num_classes) != arch["num_classes"]:
+            raise ValueError(f"{path}: the weights hold a {arch['num_classes']}-class head but "
+                             f"num_classes={num_classes} was asked for")
+        unknown = sorted(set(kwargs) - set(_INFERENCE_KEYS))
+        if unknown:
+            raise ValueError(f"{path}: a trained detector takes only "
+                             f"{sorted(_INFERENCE_KEYS)}; got {unknown[0]!r}")
+        arch.update({_INFERENCE_KEYS[k]: v for k, v in kwargs.items() if v is not None})
+        model = build_detector(arch)
+        parts = fit_message(model, state)
+        if parts:
+            raise ValueError(f"{path}: the weights do not fit the architecture they "
+                             f"record: " + "; ".join(parts))
+        model.load_state_dict(state)
+        return model, names, arch
+    return _build_stock(path, _state_dict(path, obj), num_classes, **kwargs), None, None
+
+
 def build_fcos(weights: PathLike, num_classes: Optional[int] = None, **kwargs):
-    r"""``fcos_resnet50_fpn`` with weights read from the local file ``weights``.
+    r"""An FCOS detector with weights read from the local file ``weights``.
 
     Args:
-        weights: a state dict saved with ``torch.save`` (optionally under a
-            ``"model"`` or ``"state_dict"`` key, optionally with DDP's ``module.``
-            prefix).
+        weights: a detector trained by ``org-pyg train-detector`` (its
+            ``detector.pt``, which records its architecture and class names, see
+            :mod:`org_pyg.detect.model`), or a ``fcos_resnet50_fpn`` state dict
+            saved with ``torch.save`` (optionally under a ``"model"`` or
+            ``"state_dict"`` key, optionally with DDP's ``module.`` prefix).
         num_classes (int, optional): size of the classification head; inferred
             from the file when omitted, checked against it when given.
         **kwargs: passed to torchvision's FCOS (``min_size``, ``max_size``,
-            ``score_thresh``, ``nms_thresh``, ``detections_per_img``, ...).
+            ``score_thresh``, ``nms_thresh``, ``detections_per_img``, ...); for a
+            trained detector they replace what its file records (``None``: keep it).
 
     Raises:
         ValueError: naming the file, when the weights do not fit the model
             (missing, unexpected or differently shaped entries).
     """
+    return load_fcos(weights, num_classes, **kwargs)[0]
+
+
+def _build_stock(path: pathlib.Path, state: dict, num_classes: Optional[int], **kwargs):
+    """``fcos_resnet50_fpn`` with the bare state dict ``state``."""
     from torchvision.models.detection import fcos_resnet50_fpn
 
-    path = pathlib.Path(weights)
-    state = _state_dict(path)
+    kwargs = {k: v for k, v in kwargs.items() if v is not None}
     found = _num_classes_in(state, path)
     if num_classes is not None and int(num_classes) != found:
         raise ValueError(f"{path}: the weights hold a {found}-class head but "
                          f"num_classes={num_classes} was asked for")
     model = fcos_resnet50_fpn(weights=None, weights_backbone=None, num_classes=found, **kwargs)
-    expected = model.state_dict()
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
-    shapes = sorted(k for k in set(expected) & set(state) if expected[k].shape != state[k].shape)
-    if missing or unexpected or shapes:
-        def head(keys):
-            return ", ".join(keys[:5]) + (f" (+{len(keys) - 5} more)" if len(keys) > 5 else "")
-        parts = []
-        if missing:
-            parts.append(f"{len(missing)} missing: {head(missing)}")
-        if unexpected:
-            parts.append(f"{len(unexpected)} unexpected: {head(unexpected)}")
-        if shapes:
-            parts.append(f"{len(shapes)} with other shapes: " + head(
-                [f"{k} {tuple(state[k].shape)} vs {tuple(expected[k].shape)}" for k in shapes]))
+    parts = fit_message(model, state)
+    if parts:
         raise ValueError(f"{path}: the weights do not fit fcos_resnet50_fpn("
                          f"num_classes={found}): " + "; ".join(parts))
     model.load_state_dict(state)
@@ -219,15 +254,18 @@ class FCOSDetector:
     r"""Runs a detector on images and returns :class:`~org_pyg.data.Detections`.
 
     Args:
-        weights (path, optional): local weights of ``fcos_resnet50_fpn`` (see
+        weights (path, optional): a local weights file: a detector of
+            ``org-pyg train-detector`` or a ``fcos_resnet50_fpn`` state dict (see
             :func:`build_fcos`). Exactly one of ``weights`` and ``model``.
         model (torch.nn.Module, optional): a torchvision-style detection model to
             use instead (e.g. a small randomly initialised ``FCOS``).
         class_names (sequence of str, optional): name of each class id. Default:
-            :data:`COCO_CATEGORIES` for a 91-class head; required otherwise.
+            those a trained detector's file stores, else :data:`COCO_CATEGORIES` for
+            a 91-class head; required otherwise.
         num_classes (int, optional): checked against the weights.
-        score_threshold (float): detections scoring below are dropped; also FCOS's
-            own pre-NMS threshold when built from ``weights``. (default: ``0.3``)
+        score_threshold (float, optional): detections scoring below are dropped;
+            also FCOS's own pre-NMS threshold when built from ``weights``.
+            (default: what a trained detector's file records, else ``0.3``)
         keep, drop: class filters: a preset name (``"outdoor_static"``,
             ``"indoor_static"``, ``"dynamic"``), comma-separated names, or an
             iterable of names / presets; matched case-insensitively with spaces,
@@ -242,7 +280,7 @@ class FCOSDetector:
 
     def __init__(self, weights: Optional[PathLike] = None, *, model: Optional[torch.nn.Module] = None,
                  class_names: Optional[Sequence[str]] = None, num_classes: Optional[int] = None,
-                 score_threshold: float = 0.3, keep=None, drop=None, batch_size: int = 4,
+                 score_threshold: Optional[float] = None, keep=None, drop=None, batch_size: int = 4,
                  device: Union[None, str, torch.device] = None, **fcos_kwargs):
         if (weights is None) == (model is None):
             raise ValueError("FCOSDetector needs exactly one of weights= (a local file; nothing "
@@ -250,11 +288,19 @@ class FCOSDetector:
         if device is not None:  # checked first: one line for a device this machine lacks
             device = resolve_device(device)
         if model is None:
-            fcos_kwargs.setdefault("score_thresh", float(score_threshold))
-            model = build_fcos(weights, num_classes, **fcos_kwargs)
+            if score_threshold is not None:
+                fcos_kwargs.setdefault("score_thresh", float(score_threshold))
+            model, stored_names, arch = load_fcos(weights, num_classes, **fcos_kwargs)
+            if class_names is None:
+                class_names = stored_names
+            if score_threshold is None:
+                score_threshold = arch["score_threshold"] if arch else 0.3
+                if arch is None:
+                    model.score_thresh = score_threshold
             source = str(weights)
         else:
             source = type(model).__name__
+            score_threshold = 0.3 if score_threshold is None else score_threshold
         head = getattr(getattr(model, "head", None), "classification_head", None)
         n_model = getattr(head, "num_classes", None)
         if class_names is None:

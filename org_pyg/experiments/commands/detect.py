@@ -10,15 +10,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--images", required=True, metavar="DIR",
                    help="folder searched recursively for images")
     p.add_argument("--weights", required=True, metavar="PATH",
-                   help="local fcos_resnet50_fpn state dict (nothing is downloaded)")
+                   help="local weights: the detector.pt of org-pyg train-detector, or a "
+                        "fcos_resnet50_fpn state dict (nothing is downloaded)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="root mirroring --images; seq/frame.png -> seq.npz/frame.npz under it "
                         "(default: --images, where the dataset loaders look)")
     p.add_argument("--classes", metavar="FILE", default=None,
                    help="class names, one per line, line i naming class id i "
-                        "(default: COCO names for a 91-class head)")
-    p.add_argument("--score-threshold", type=float, default=0.3,
-                   help="drop detections scoring below (default: 0.3)")
+                        "(default: those the weights file stores, else COCO names for a "
+                        "91-class head)")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="drop detections scoring below (default: what the weights file "
+                        "records, else 0.3)")
     p.add_argument("--keep", default=None,
                    help="keep only these classes: a preset (outdoor_static, indoor_static) "
                         "or comma-separated names")
@@ -27,10 +30,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pattern", default=None,
                    help="glob of image files, e.g. '*.color.png' (default: common image suffixes)")
     p.add_argument("--batch-size", type=int, default=4, help="images per forward pass (default: 4)")
-    p.add_argument("--min-size", type=int, default=800,
-                   help="FCOS resizes the short side to this many pixels (default: 800)")
-    p.add_argument("--max-size", type=int, default=1333,
-                   help="and the long side to at most this many (default: 1333)")
+    p.add_argument("--min-size", type=int, default=None,
+                   help="FCOS resizes the short side to this many pixels (default: what "
+                        "the weights file records, else 800)")
+    p.add_argument("--max-size", type=int, default=None,
+                   help="and the long side to at most this many (default: what the "
+                        "weights file records, else 1333)")
     p.add_argument("--device", default=None, help="e.g. cpu (default: the accelerator if any)")
     p.add_argument("--overwrite", action="store_true",
                    help="redo images whose .npz exists (default: skip them, resuming a run)")

@@ -20,15 +20,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from org_pyg.data.datasets.synthetic import SCENE, build_synthetic
+    from org_pyg.data.datasets.synthetic import SCENE, build_synthetic, write_coco
 
     options = {"detection_noise": False} if args.no_noise else {}
     try:
         root = build_synthetic(args.preset, args.seed, root=args.root,
                                overwrite=args.overwrite, progress=True, **options)
+        coco = write_coco(root)  # a build of an older version may lack them
     except (OSError, ValueError) as e:
         print(f"org-pyg synth: error: {e}", file=sys.stderr)
         return 1
     print(f"{root}  (scene folder {root / SCENE}; read it with SevenScenes(root, "
           f"{SCENE!r}, split))")
+    print(f"static-object boxes in COCO format: {', '.join(p.name for p in coco.values())} "
+          f"in {root / SCENE} (org-pyg train-detector --images {root / SCENE} "
+          f"--annotations {coco['train']})")
     return 0

@@ -32,7 +32,8 @@ Modules, each importing only those above it (:mod:`.config` imports
 - :mod:`.trajectory`: camera routes and walks;
 - :mod:`.world`: :class:`SyntheticWorld`, rendering and detections;
 - :mod:`.build`: the build cache, :func:`build_synthetic`, :func:`read_metadata`;
-- :mod:`.dataset`: :class:`SyntheticScene`.
+- :mod:`.dataset`: :class:`SyntheticScene`;
+- :mod:`.coco`: the static objects' boxes in COCO format (:func:`write_coco`).
 
 This package imports its modules lazily: ``import
 org_pyg.data.datasets.synthetic.config`` loads neither numpy nor torch.
@@ -49,6 +50,9 @@ On disk (see :func:`build_synthetic`)::
     <root>/synthetic/pose_stats.txt, stats.txt       from the training split
     <root>/synthetic/synthetic.json            metadata: classes, intrinsics, ...
     <root>/synthetic/objects.npz               3-D boxes of the objects
+    <root>/synthetic/train.coco.json, in_distribution.coco.json, shifted.coco.json,
+                     test.coco.json            the static objects' visible boxes
+                                               in COCO format (:mod:`.coco`)
 
 ``SevenScenes(root, "synthetic", split)`` reads it unchanged;
 :class:`SyntheticScene` builds it when needed and adds the metadata.
@@ -72,16 +76,18 @@ _EXPORTS = {
     "build_synthetic": "build", "build_name": "build", "cache_dir": "build",
     "read_metadata": "build", "read_complete": "build",
     "SyntheticScene": "dataset",
+    "write_coco": "coco", "coco_path": "coco", "static_boxes": "coco",
 }
 _SUBMODULES = frozenset({"config", "render", "texture", "objects", "appearance",
-                         "trajectory", "world", "build", "dataset"})
+                         "trajectory", "world", "build", "dataset", "coco"})
 
 __all__ = ["SyntheticScene", "SyntheticWorld", "SyntheticConfig", "PRESETS", "SCENE",
            "CLASS_NAMES", "STATIC_CLASSES", "DYNAMIC_CLASSES", "build_synthetic",
            "build_name", "cache_dir", "read_metadata", "read_complete", "visible_boxes",
            "preset_config", "box_corners", "camera_rotation", "Appearance",
            "TRAIN_APPEARANCE", "TEST_APPEARANCE", "FrameRender",
-           "IN_DISTRIBUTION", "SHIFTED", "SPLIT_FILES"]
+           "IN_DISTRIBUTION", "SHIFTED", "SPLIT_FILES", "write_coco", "coco_path",
+           "static_boxes"]
 
 
 def __getattr__(name: str):

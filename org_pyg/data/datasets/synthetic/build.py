@@ -20,6 +20,7 @@ import numpy as np
 from ...detections import detection_path, save_npz
 from ...stats import (PIXEL_STATS_FILE, POSE_STATS_FILE, compute_pixel_stats,
                       compute_pose_stats, write_pixel_stats, write_pose_stats)
+from .coco import frame_entry, write_coco
 from .config import (COMPLETE_FILE, FORMAT_VERSION, METADATA_FILE, OBJECTS_FILE, PRESETS,
                      SCENE, SPLIT_FILES, SyntheticConfig, preset_config)
 from .objects import CLASS_NAMES, DYNAMIC_CLASSES, STATIC_CLASSES
@@ -88,6 +89,7 @@ def _write_build(out: Path, world: SyntheticWorld, preset: str,
     train_images: List[Path] = []
     train_poses: List[np.ndarray] = []
     dyn_arrays: Dict[str, np.ndarray] = {}
+    coco: Dict[str, list] = {}  # per sequence the frames' static boxes, as COCO entries
     for seq, traj in world.trajectories.items():
         seq_dir = scene / seq
         seq_dir.mkdir()
@@ -102,6 +104,7 @@ def _write_build(out: Path, world: SyntheticWorld, preset: str,
                 raise OSError(f"could not write {stem}.depth.png")
             _write_pose(Path(f"{stem}.pose.txt"), traj.poses[f])
             save_npz(detection_path(image), world.detections(seq, f, r))
+            coco.setdefault(seq, []).append(frame_entry(world, seq, f, r.objects))
             corners, _ = world.object_boxes(seq, f)
             dyn_corners.append(corners[len(world.objects):])
             if traj.split == "train":
@@ -121,6 +124,7 @@ def _write_build(out: Path, world: SyntheticWorld, preset: str,
     rgb = (cv2.cvtColor(cv2.imread(str(p), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
            for p in train_images)
     write_pixel_stats(scene / PIXEL_STATS_FILE, compute_pixel_stats(rgb), overwrite=True)
+    write_coco(out, world, coco)
     np.savez(scene / OBJECTS_FILE,
              static_corners=np.stack([o.corners() for o in world.objects]).reshape(-1, 8, 3),
              static_class_ids=np.array([o.class_id for o in world.objects], np.int64),

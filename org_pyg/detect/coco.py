@@ -1,0 +1,316 @@
+r"""Boxes in the COCO JSON format: reading and checking a file (:func:`read_coco`),
+writing one (:func:`coco_dict`), and detection quality measured by ``pycocotools``
+(:func:`coco_evaluate`, :func:`evaluate_detector`).
+
+A COCO file holds ``images`` (``id``, ``file_name`` relative to an image folder,
+``width``, ``height``), ``annotations`` (``image_id``, ``category_id``, ``bbox``
+``[x, y, w, h]`` in pixels, optional ``iscrowd``) and ``categories`` (``id``,
+``name``). The detector's class ``i`` is the ``i``-th category in ascending id.
+Every problem is one :class:`~org_pyg._errors.DataFileError` naming the file and
+the field (``annotations[3].bbox``).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import pathlib
+from dataclasses import dataclass
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+from .._errors import DataFileError
+
+PathLike = Union[str, os.PathLike]
+
+#: How far (pixels) a box may reach past the image border before it is an error;
+#: a box within it is clipped (float rounding of exported boxes).
+BORDER_TOLERANCE = 1.0
+
+
+@dataclass
+class CocoImage:
+    """One image of a COCO file.
+
+    Attributes:
+        id: the COCO image id.
+        path: the image file (``images_root / file_name``).
+        width, height: its size in pixels, as the file states.
+        boxes: float32 ``[n, 4]`` ``x1, y1, x2, y2`` pixels (crowd boxes left out).
+        labels: int64 ``[n]`` class index (position of the category in
+            :attr:`CocoBoxes.class_names`).
+    """
+
+    id: int
+    path: pathlib.Path
+    width: int
+    height: int
+    boxes: np.ndarray
+    labels: np.ndarray
+
+
+@dataclass
+class CocoBoxes:
+    """A checked COCO file: its images with their boxes, and the classes.
+
+    Attributes:
+        path: the JSON file.
+        images_root: the folder ``file_name`` is relative to.
+        class_names: category names in ascending category id (class index ``i``).
+        category_ids: the COCO id of each class index.
+        images: the :class:`CocoImage` list, in file order.
+        data: the parsed JSON (what ``pycocotools`` is given).
+    """
+
+    path: pathlib.Path
+    images_root: pathlib.Path
+    class_names: List[str]
+    category_ids: List[int]
+    images: List[CocoImage]
+    data: Dict[str, Any]
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+
+def _fail(path, field: str, problem: str) -> DataFileError:
+    return DataFileError(f"{path}: {field}: {problem}")
+
+
+def _list(data: Mapping, key: str, path) -> list:
+    if key not in data:
+        raise _fail(path, key, "missing (a COCO file has 'images', 'annotations' and "
+                               "'categories')")
+    if not isinstance(data[key], list):
+        raise _fail(path, key, f"expected a list, got {type(data[key]).__name__}")
+    return data[key]
+
+
+def _field(entry: Any, key: str, kind, where: str, path):
+    if not isinstance(entry, dict):
+        raise _fail(path, where, f"expected an object, got {type(entry).__name__}")
+    if key not in entry:
+        raise _fail(path, f"{where}.{key}", "missing")
+    value = entry[key]
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if isinstance(value, bool) or not isinstance(value, kinds):
+        names = " or ".join(k.__name__ for k in kinds)
+        raise _fail(path, f"{where}.{key}", f"expected {names}, got {value!r}")
+    return value
+
+
+def read_coco(annotations: PathLike, images_root: PathLike,
+              check_files: bool = True) -> CocoBoxes:
+    """Reads and checks a COCO JSON file over the image folder ``images_root``.
+
+    Args:
+        annotations: the JSON file.
+        images_root: the folder the images' ``file_name`` is relative to.
+        check_files: every image file must exist.
+
+    Raises:
+        DataFileError: naming the file and the field: a missing key, a value of the
+            wrong type, a duplicate id, an annotation of an unknown image or
+            category, a box outside its image or without area, an image file that
+            does not exist.
+    """
+    path = pathlib.Path(annotations)
+    root = pathlib.Path(images_root)
+    if not path.is_file():
+        raise DataFileError(f"{path}: no COCO annotation file")
+    if check_files and not root.is_dir():
+        raise DataFileError(f"{root}: no image folder (given with the COCO file {path})")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise DataFileError(f"{path}: not a JSON file ({e})") from None
+    if not isinstance(data, dict):
+        raise DataFileError(f"{path}: expected a JSON object with 'images', 'annotations' "
+                            f"and 'categories', got {type(data).__name__}")
+    images, anns, cats = (_list(data, k, path) for k in ("images", "annotations",
+                                                         "categories"))
+    if not cats:
+        raise _fail(path, "categories", "empty (at least one category is needed)")
+    by_cat: Dict[int, str] = {}
+    for i, c in enumerate(cats):
+        cid = _field(c, "id", int, f"categories[{i}]", path)
+        name = _field(c, "name", str, f"categories[{i}]", path)
+        if cid in by_cat:
+            raise _fail(path, f"categories[{i}].id", f"duplicate id {cid}")
+        by_cat[cid] = name
+    category_ids = sorted(by_cat)
+    label_of = {cid: k for k, cid in enumerate(category_ids)}
+    entries: Dict[int, dict] = {}
+    order: List[int] = []
+    for i, im in enumerate(images):
+        where = f"images[{i}]"
+        iid = _field(im, "id", int, where, path)
+        name = _field(im, "file_name", str, where, path)
+        w = _field(im, "width", int, where, path)
+        h = _field(im, "height", int, where, path)
+        if w <= 0 or h <= 0:
+            raise _fail(path, f"{where}.width/height", f"expected positive sizes, got {w}x{h}")
+        if iid in entries:
+            raise _fail(path, f"{where}.id", f"duplicate id {iid}")
+        file = root / name
+        if check_files and not file.is_file():
+            raise _fail(path, f"{where}.file_name", f"image file {file} does not exist")
+        entries[iid] = {"path": file, "width": w, "height": h, "boxes": [], "labels": []}
+        order.append(iid)
+    for i, a in enumerate(anns):
+        where = f"annotations[{i}]"
+        iid = _field(a, "image_id", int, where, path)
+        cid = _field(a, "category_id", int, where, path)
+        bbox = _field(a, "bbox", list, where, path)
+        if iid not in entries:
+            raise _fail(path, f"{where}.image_id", f"unknown image id {iid}")
+        if cid not in by_cat:
+            raise _fail(path, f"{where}.category_id", f"unknown category id {cid} (the "
+                                                      f"categories have {category_ids})")
+        if len(bbox) != 4 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                     for v in bbox):
+            raise _fail(path, f"{where}.bbox", f"expected [x, y, w, h] numbers, got {bbox!r}")
+        x, y, w, h = (float(v) for v in bbox)
+        e = entries[iid]
+        if not (w > 0 and h > 0):
+            raise _fail(path, f"{where}.bbox", f"{bbox!r} has no area")
+        t = BORDER_TOLERANCE
+        if x < -t or y < -t or x + w > e["width"] + t or y + h > e["height"] + t:
+            raise _fail(path, f"{where}.bbox", f"{bbox!r} lies outside image {iid} "
+                                               f"({e['width']}x{e['height']})")
+        if a.get("iscrowd", 0):
+            continue
+        x1, y1 = max(x, 0.0), max(y, 0.0)
+        x2, y2 = min(x + w, float(e["width"])), min(y + h, float(e["height"]))
+        e["boxes"].append([x1, y1, x2, y2])
+        e["labels"].append(label_of[cid])
+    out = [CocoImage(iid, e["path"], e["width"], e["height"],
+                     np.asarray(e["boxes"], np.float32).reshape(-1, 4),
+                     np.asarray(e["labels"], np.int64))
+           for iid, e in ((k, entries[k]) for k in order)]
+    return CocoBoxes(path, root, [by_cat[c] for c in category_ids], category_ids, out, data)
+
+
+def coco_dict(images: Sequence[Mapping[str, Any]], class_names: Sequence[str]) -> dict:
+    """A COCO JSON object.
+
+    Args:
+        images: per image ``{"file_name", "width", "height", "boxes": [n, 4] x1 y1 x2
+            y2 pixels, "labels": [n] class index}``; ids are assigned from 1.
+        class_names: category ``i + 1`` is ``class_names[i]``.
+    """
+    out_images, anns = [], []
+    for iid, im in enumerate(images, start=1):
+        out_images.append({"id": iid, "file_name": str(im["file_name"]),
+                           "width": int(im["width"]), "height": int(im["height"])})
+        for box, label in zip(np.asarray(im["boxes"], np.float64).reshape(-1, 4),
+                              np.asarray(im["labels"]).reshape(-1)):
+            x1, y1, x2, y2 = (float(v) for v in box)
+            anns.append({"id": len(anns) + 1, "image_id": iid, "category_id": int(label) + 1,
+                         "bbox": [x1, y1, x2 - x1, y2 - y1], "area": (x2 - x1) * (y2 - y1),
+                         "iscrowd": 0})
+    return {"images": out_images, "annotations": anns,
+            "categories": [{"id": i + 1, "name": n} for i, n in enumerate(class_names)]}
+
+
+# --------------------------------------------------------------------------- evaluation
+def coco_evaluate(coco: CocoBoxes, results: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+    """Detection quality from ``pycocotools``' ``COCOeval`` (box IoU).
+
+    Args:
+        coco: the ground truth.
+        results: COCO result entries ``{"image_id", "category_id", "bbox": [x, y, w,
+            h] pixels, "score"}``.
+
+    Returns:
+        ``{"AP", "AP50", "AP75", "per_class": {name: {"AP", "AP50", "instances"}},
+        "images", "detections"}``: AP averaged over IoU 0.5:0.95 and at IoU 0.5
+        (area ``all``, 100 detections per image); a class without ground truth has
+        ``None``.
+    """
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    gt_data = {"images": coco.data["images"], "categories": coco.data["categories"],
+               "annotations": [dict(a, id=i + 1, area=a.get("area", a["bbox"][2] * a["bbox"][3]),
+                                    iscrowd=a.get("iscrowd", 0))
+                               for i, a in enumerate(coco.data["annotations"])]}
+    counts = {c: 0 for c in coco.category_ids}
+    for a in gt_data["annotations"]:
+        if not a["iscrowd"]:
+            counts[a["category_id"]] += 1
+    with contextlib.redirect_stdout(io.StringIO()):  # pycocotools prints its progress
+        gt = COCO()
+        gt.dataset = gt_data
+        gt.createIndex()
+        per_class = {n: {"AP": None, "AP50": None, "instances": counts[c]}
+                     for n, c in zip(coco.class_names, coco.category_ids)}
+        if not results or not gt_data["annotations"]:
+            return {"AP": 0.0 if gt_data["annotations"] else None,
+                    "AP50": 0.0 if gt_data["annotations"] else None, "AP75": None,
+                    "per_class": per_class, "images": len(coco), "detections": len(results)}
+        dt = gt.loadRes([dict(r) for r in results])
+        ev = COCOeval(gt, dt, iouType="bbox")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    precision = ev.eval["precision"]  # [IoU thresholds, recall, class, area, max dets]
+
+    def mean(p):
+        p = p[p > -1]
+        return float(p.mean()) if p.size else None
+
+    for k, (name, cid) in enumerate(zip(coco.class_names, coco.category_ids)):
+        if counts[cid]:
+            per_class[name].update(AP=mean(precision[:, :, k, 0, -1]),
+                                   AP50=mean(precision[0, :, k, 0, -1]))
+    return {"AP": float(ev.stats[0]), "AP50": float(ev.stats[1]), "AP75": float(ev.stats[2]),
+            "per_class": per_class, "images": len(coco), "detections": len(results)}
+
+
+def detection_results(coco: CocoBoxes, detections: Mapping[int, Any],
+                      class_names: Sequence[str]) -> List[Dict[str, Any]]:
+    """COCO result entries of :class:`~org_pyg.data.Detections` keyed by image id;
+    a detection's class is matched to a category by name (case, spaces and
+    hyphens ignored), and one of a class the file does not have is left out."""
+    from .fcos import canonical
+
+    cat_of = {canonical(n): c for n, c in zip(coco.class_names, coco.category_ids)}
+    if not any(canonical(n) in cat_of for n in class_names):
+        raise DataFileError(f"{coco.path}: categories: none of its names "
+                            f"{coco.class_names} is a class of the detector "
+                            f"({list(class_names)[:8]})")
+    out = []
+    for im in coco.images:
+        det = detections.get(im.id)
+        if det is None or not len(det):
+            continue
+        boxes = det.boxes_pixels((im.width, im.height))
+        for (cx, cy, w, h), name, score in zip(boxes, det.class_names, det.scores):
+            cid = cat_of.get(canonical(name))
+            if cid is not None:
+                out.append({"image_id": im.id, "category_id": cid, "score": float(score),
+                            "bbox": [float(cx - w / 2), float(cy - h / 2), float(w), float(h)]})
+    return out
+
+
+def evaluate_detector(detector, coco: CocoBoxes, progress: bool = False) -> Dict[str, Any]:
+    """Runs ``detector`` (an :class:`~org_pyg.detect.FCOSDetector`) on every image of
+    ``coco`` and measures it with :func:`coco_evaluate`.
+
+    Raises:
+        DataFileError: naming an image whose file cannot be read or whose size
+            differs from its entry.
+    """
+    by_path = {im.path: im for im in coco.images}
+    detections = {}
+    for path, det in detector.detect_files([im.path for im in coco.images], progress=progress):
+        im = by_path[path]
+        if tuple(det.image_size) != (im.width, im.height):
+            raise DataFileError(f"{coco.path}: images: image {im.id} ({path}) is "
+                                f"{det.image_size[0]}x{det.image_size[1]}, its entry says "
+                                f"{im.width}x{im.height}")
+        detections[im.id] = det
+    return coco_evaluate(coco, detection_results(coco, detections, detector.class_names))
