@@ -37,7 +37,7 @@ import torch
 from torch import Tensor
 
 from org_pyg import _optional
-from org_pyg.nn import NeighborTable, knn_graph, knn_table
+from org_pyg.nn import NeighborTable, knn_graph, knn_table, search
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402  (benchmarks/common.py)
@@ -78,9 +78,9 @@ def _previous_torch_table(x, y, k, batch_x, batch_y, num_graphs, cosine, self_mo
     if cosine:
         x = torch.nn.functional.normalize(x, dim=-1)
         y = torch.nn.functional.normalize(y, dim=-1)
-    xd, nx, ptr_x, _ = knn_module._pad(x, batch_x, num_graphs)
+    xd, nx, ptr_x, _ = search.pad(x, batch_x, num_graphs)
     if self_mode is None:
-        yd, _, _, local_y = knn_module._pad(y, batch_y, num_graphs)
+        yd, _, _, local_y = search.pad(y, batch_y, num_graphs)
     else:
         yd, local_y = xd, torch.arange(m, device=device) - ptr_x[batch_y]
     n_max_x, n_max_y = xd.size(1), yd.size(1)
@@ -109,9 +109,9 @@ def _previous_torch_table(x, y, k, batch_x, batch_y, num_graphs, cosine, self_mo
 def previous_knn_table(x: Tensor, k: int, batch: Tensor, loop: bool = True) -> NeighborTable:
     """``knn_table(x, None, k, batch, loop=loop)`` with the previous ranking: the same
     argument checks, then the plain float32 expansion."""
-    knn_module._check_points("x", x)
-    batch = knn_module._check_batch("batch", batch, x.size(0), x.device)
-    num_graphs = knn_module._num_graphs(None, batch)
+    search.check_points("x", x)
+    batch = search.check_batch("batch", batch, x.size(0), x.device)
+    num_graphs = search.num_graphs(None, batch)
     knn_module._resolve_backend("auto", x.device, x.size(1), False)
     return _previous_torch_table(x, x, k, batch, batch, num_graphs, False, loop)
 

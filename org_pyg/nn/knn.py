@@ -40,6 +40,9 @@ from torch import Tensor
 
 from .. import _optional
 from .._org_config import KNN_BACKENDS
+from .search import (check_batch, check_flow, check_pair, check_points, check_workers,
+                     exact_fp32_matmul, layout, resolve_backend)
+from .search import num_graphs as num_graphs_of
 
 BACKENDS = KNN_BACKENDS
 
@@ -82,7 +85,7 @@ class NeighborTable(NamedTuple):
         With ``flow="source_to_target"`` row 0 holds the neighbours (sources) and
         row 1 the query nodes (targets); ``"target_to_source"`` swaps them.
         """
-        _check_flow(flow)
+        check_flow(flow)
         num_rows, k = self.index.shape
         query = torch.arange(num_rows, device=self.index.device)[:, None].expand(num_rows, k)
         if bool(self.mask.all()):
@@ -95,28 +98,6 @@ class NeighborTable(NamedTuple):
         return out
 
 
-def _check_flow(flow: str) -> None:
-    if flow not in ("source_to_target", "target_to_source"):
-        raise ValueError(
-            f"flow must be 'source_to_target' or 'target_to_source', got {flow!r}")
-
-
-def _check_points(name: str, x: Tensor, integer: bool = False) -> None:
-    """``x`` must be a ``[num_nodes, num_features]`` floating-point tensor (or, with
-    ``integer=True``, an integer one)."""
-    if not isinstance(x, Tensor):
-        raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-    if x.dim() != 2:
-        raise ValueError(f"{name} must have shape [num_nodes, num_features], "
-                         f"got shape {tuple(x.shape)}")
-    if x.is_floating_point():
-        return
-    if integer and not x.is_complex() and x.dtype != torch.bool:
-        return
-    what = "a floating-point or integer" if integer else "a floating-point"
-    raise ValueError(f"{name} must be {what} tensor, got {x.dtype}")
-
-
 def _float_points(x: Tensor) -> Tensor:
     """Points in a dtype the external backends rank exactly: integers become float64
     (exact below 2**53), bf16 / fp16 become float32 (exact)."""
@@ -127,62 +108,16 @@ def _float_points(x: Tensor) -> Tensor:
     return x
 
 
-def _check_batch(name: str, batch: Optional[Tensor], num_nodes: int,
-                 device: torch.device) -> Tensor:
-    if batch is None:
-        return torch.zeros(num_nodes, dtype=torch.long, device=device)
-    if not isinstance(batch, Tensor) or batch.dim() != 1:
-        raise ValueError(f"{name} must be a 1-D tensor of graph indices")
-    if batch.dtype not in (torch.int32, torch.int64):
-        raise ValueError(f"{name} must hold integers, got {batch.dtype}")
-    if batch.numel() != num_nodes:
-        raise ValueError(f"{name} has {batch.numel()} entries but there are "
-                         f"{num_nodes} nodes")
-    batch = batch.to(device=device, dtype=torch.long)
-    if num_nodes > 0:
-        if bool((batch < 0).any()):
-            raise ValueError(f"{name} holds negative graph indices")
-        if num_nodes > 1 and bool((batch[1:] < batch[:-1]).any()):
-            raise ValueError(f"{name} must be sorted (nodes of one graph contiguous, "
-                             "graphs in increasing order), as PyG's Batch produces")
-    return batch
-
-
-def _num_graphs(batch_size: Optional[int], *batches: Tensor) -> int:
-    needed = max((int(b.max()) + 1 for b in batches if b.numel() > 0), default=0)
-    if batch_size is None:
-        return needed
-    if batch_size < needed:
-        raise ValueError(f"batch_size={batch_size} but the batch vectors index "
-                         f"{needed} graphs")
-    return int(batch_size)
-
-
 def _resolve_backend(backend: str, device: torch.device, num_features: int,
                      cosine: bool, batch: Optional[Tensor] = None) -> str:
-    """The backend that runs; ``batch`` (the reference points' graph index) lets
-    ``"auto"`` see the graph sizes."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    on_cpu = device.type == "cpu"
-    if backend == "auto":
-        if on_cpu and not torch.compiler.is_compiling():  # neither kernel is traceable
-            min_nodes = _tree_min_nodes(num_features)
-            if (batch is not None and batch.numel() >= min_nodes
-                    and _largest_graph(batch) >= min_nodes and _scipy_spatial() is not None):
-                return "scipy"
-        return "torch"
-    if backend == "scipy" and _scipy_spatial() is None:
-        raise ImportError("backend='scipy' needs scipy>=1.9 (pip install scipy)")
-    if backend == "torch_cluster" and cosine and on_cpu:
-        raise ValueError("backend='torch_cluster' does not support cosine=True on CPU; "
-                         "use backend='torch'")
-    if backend == "torch_cluster" and not _optional.WITH_TORCH_CLUSTER:
-        raise ImportError("backend='torch_cluster' needs the optional package "
-                          "torch-cluster (pip install 'org-pyg[accel]')")
-    if backend == "pyg_lib" and not _optional.WITH_PYG_LIB_KNN:
-        raise ImportError("backend='pyg_lib' needs pyg-lib>=0.6 with its knn kernel")
-    return backend
+    """The backend that runs (:func:`~org_pyg.nn.search.resolve_backend`); ``batch``
+    (the reference points' graph index) lets ``"auto"`` see the graph sizes."""
+    def tree_pays() -> bool:
+        min_nodes = _tree_min_nodes(num_features)
+        return (batch is not None and batch.numel() >= min_nodes
+                and _largest_graph(batch) >= min_nodes)
+
+    return resolve_backend(backend, BACKENDS, device, tree_pays, cosine=cosine, cpu_only=())
 
 
 def _tree_min_nodes(num_features: int) -> float:
@@ -200,39 +135,11 @@ def _largest_graph(batch: Tensor) -> int:
     return int(torch.bincount(batch).max())
 
 
-def _scipy_spatial():
-    """``scipy.spatial``, or None when scipy is not importable."""
-    try:
-        from scipy import spatial
-    except ImportError:
-        return None
-    return spatial
-
-
-def _layout(x: Tensor, batch: Tensor, num_graphs: int):
-    """Node counts per graph, ``ptr`` (first node of each graph, then ``N``), the
-    largest graph's size and each node's index within its graph."""
-    counts = torch.bincount(batch, minlength=num_graphs)
-    ptr = torch.zeros(num_graphs + 1, dtype=torch.long, device=x.device)
-    torch.cumsum(counts, dim=0, out=ptr[1:])
-    n_max = int(counts.max()) if num_graphs > 0 else 0
-    local = torch.arange(x.size(0), device=x.device) - ptr[batch]
-    return counts, ptr, n_max, local
-
-
-def _pad(x: Tensor, batch: Tensor, num_graphs: int):
-    """Scatter ``x [N, F]`` into ``[B, n_max, F]``; also return ptr and local index."""
-    counts, ptr, n_max, local = _layout(x, batch, num_graphs)
-    dense = x.new_zeros(num_graphs, n_max, x.size(1))
-    dense[batch, local] = x
-    return dense, counts, ptr, local
-
-
 def _pad_copies(x: Tensor, batch: Tensor, num_graphs: int):
     """:func:`_pad` with each graph's padding slots holding copies of its last node
     (finite values, and one gather instead of zero-filling the block and scattering
     into it)."""
-    counts, ptr, n_max, local = _layout(x, batch, num_graphs)
+    counts, ptr, n_max, local = layout(x, batch, num_graphs)
     slots = torch.minimum(torch.arange(n_max, device=x.device),
                           (counts - 1).clamp(min=0)[:, None])
     rows = (ptr[:-1, None] + slots).clamp_(max=max(x.size(0) - 1, 0))
@@ -281,31 +188,12 @@ def _decode(raw: tuple[Tensor, ...]) -> tuple[Tensor, Tensor, Tensor]:
     return index, torch.isfinite(values), values
 
 
-def _exact_fp32_matmul(device: torch.device) -> bool:
-    """Whether float32 matmuls on ``device`` run in full float32 (no TF32 / bf16
-    inputs, as ``torch.set_float32_matmul_precision("high" | "medium")`` allows)."""
-    try:
-        if device.type == "cuda":
-            precision = torch.backends.cuda.matmul.fp32_precision
-        elif device.type == "cpu":
-            precision = torch.backends.mkldnn.matmul.fp32_precision
-        else:
-            precision = "none"
-        if precision in ("tf32", "bf16"):
-            return False
-        if precision == "ieee":
-            return True
-        return torch.get_float32_matmul_precision() == "highest"
-    except (AttributeError, RuntimeError):  # mixed legacy / new settings: assume reduced
-        return False
-
-
 def _work_dtype(dtype: torch.dtype, device: torch.device) -> torch.dtype:
     """dtype of the candidate (matmul) stage: float32, or float64 for float64 and
     integer points and when float32 matmuls would round their inputs to fewer bits."""
     if dtype == torch.float64 or not dtype.is_floating_point:
         return torch.float64
-    return torch.float32 if _exact_fp32_matmul(device) else torch.float64
+    return torch.float32 if exact_fp32_matmul(device) else torch.float64
 
 
 def _torch_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
@@ -517,7 +405,7 @@ def _tree_table(x: Tensor, y: Tensor, k: int, batch_x: Tensor, batch_y: Tensor,
     broken by index (a tie at the k-th neighbour is settled by an exact ball query)."""
     import numpy as np
 
-    spatial = _scipy_spatial()
+    spatial = _optional.scipy_spatial()
     device = y.device
     m = y.size(0)
     same = self_mode is not None
@@ -672,22 +560,19 @@ def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] 
     Shapes:
         - **output:** ``index`` and ``mask`` of shape :math:`(M, \min(k, n_{max}))`
     """
-    _check_points("x", x, integer=True)
+    x = check_points("x", x)
+    num_workers = check_workers(num_workers)
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
         raise ValueError(f"k must be an integer >= 1, got {k!r}")
     same = y is None
     if same:
         y, batch_y = x, batch_x
     else:
-        _check_points("y", y, integer=True)
-        if y.size(1) != x.size(1):
-            raise ValueError(f"x and y must have the same number of features, got "
-                             f"{x.size(1)} and {y.size(1)}")
-        if y.device != x.device:
-            raise ValueError(f"x and y are on different devices ({x.device}, {y.device})")
-    batch_x = _check_batch("batch_x" if not same else "batch", batch_x, x.size(0), x.device)
-    batch_y = batch_x if same else _check_batch("batch_y", batch_y, y.size(0), x.device)
-    num_graphs = _num_graphs(batch_size, batch_x, batch_y)
+        y = check_points("y", y)
+        check_pair(x, y)
+    batch_x = check_batch("batch_x" if not same else "batch", batch_x, x.size(0), x.device)
+    batch_y = batch_x if same else check_batch("batch_y", batch_y, y.size(0), x.device)
+    num_graphs = num_graphs_of(batch_size, batch_x, batch_y)
     backend = _resolve_backend(backend, x.device, x.size(1), cosine, batch_x)
 
     if backend == "torch":
@@ -778,7 +663,7 @@ def knn_graph(x: Tensor, k: int, batch: Optional[Tensor] = None, loop: bool = Fa
         - **input:** :math:`(N, F)`, batch :math:`(N,)`
         - **output:** :math:`(2, E)` with :math:`E \le N k`, long
     """
-    _check_flow(flow)
+    check_flow(flow)
     table = knn_table(x, None, k, batch, loop=loop, cosine=cosine,
                       batch_size=batch_size, backend=backend, num_workers=num_workers)
     return table.to_edge_index(flow=flow)

@@ -26,18 +26,18 @@ whatever stage proposed the candidates. Backends (``backend=``):
 * ``"scipy"``: a :class:`scipy.spatial.cKDTree` per graph (``query_pairs`` for a
   graph, ``sparse_distance_matrix`` between two sets), for low-dimensional, large
   graphs on CPU. Graphs are spread over ``num_workers`` threads.
-* ``"torch_cluster"``: ``torch_cluster.radius`` proposes the candidates (CPU only).
-* ``"auto"``: on CPU, ``"scipy"`` (or ``"torch_cluster"`` when scipy is missing) for
-  points with at most 8 features when the largest graph has at least 256 nodes, else
-  ``"torch"``; ``"torch"`` on other devices. The scipy path with its exact check is
-  faster than torch-cluster's own search, so torch-cluster is only the fallback.
+* ``"torch_cluster"``: ``torch_cluster.radius`` proposes the candidates (CPU only;
+  when asked for by name).
+* ``"auto"``: on CPU, ``"scipy"`` for points with at most 8 features when the largest
+  graph has at least 256 nodes, else ``"torch"``; ``"torch"`` on other devices and
+  while ``torch.compile`` traces. The policy, the input checks and their messages
+  are those of :func:`~org_pyg.nn.knn_graph` (:mod:`org_pyg.nn.search`).
 
 Under :func:`torch.autocast` the distances are still computed in float32 or float64,
 never in a reduced precision.
 """
 from __future__ import annotations
 
-import contextlib
 import math
 from concurrent.futures import ThreadPoolExecutor
 from typing import Optional
@@ -46,7 +46,9 @@ import torch
 from torch import Tensor
 
 from .. import _optional
-from .knn import _check_batch, _check_flow, _exact_fp32_matmul, _num_graphs, _pad
+from .search import (check_batch, check_flow, check_pair, check_points, check_workers,
+                     exact_fp32_matmul, graph_ptr, no_autocast, pad, resolve_backend)
+from .search import num_graphs as num_graphs_of
 
 BACKENDS = ("auto", "torch", "scipy", "torch_cluster")
 
@@ -60,34 +62,6 @@ _TREE_MIN_NODES = 256
 
 # Upper bound on elements of one distance block of the "torch" backend.
 _MAX_BLOCK = 1 << 24
-
-
-def _scipy_spatial():
-    try:
-        from scipy import spatial
-    except Exception:  # not installed, or broken
-        return None
-    return spatial
-
-
-def _no_autocast(device: torch.device):
-    try:
-        return torch.autocast(device_type=device.type, enabled=False)
-    except Exception:  # a device type autocast does not know
-        return contextlib.nullcontext()
-
-
-def _as_points(name: str, x) -> Tensor:
-    if not isinstance(x, Tensor):
-        raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-    if x.dim() == 1:
-        x = x.view(-1, 1)
-    if x.dim() != 2:
-        raise ValueError(f"{name} must have shape [num_nodes, num_features], "
-                         f"got shape {tuple(x.shape)}")
-    if x.dtype == torch.bool or x.is_complex():
-        raise ValueError(f"{name} must hold real numbers, got {x.dtype}")
-    return x
 
 
 def _check_radius(r) -> float:
@@ -113,42 +87,14 @@ def _check_max_neighbors(max_num_neighbors) -> Optional[int]:
     return max_num_neighbors
 
 
-def _check_workers(num_workers) -> int:
-    if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
-        raise ValueError(f"num_workers must be an integer >= 1, got {num_workers!r}")
-    return num_workers
-
-
 def _resolve_backend(backend: str, device: torch.device, num_features: int,
                      n_max: int) -> str:
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    on_cpu = device.type == "cpu"
-    if backend == "auto":
-        if (on_cpu and 1 <= num_features <= _TREE_MAX_FEATURES and n_max >= _TREE_MIN_NODES
-                and not torch.compiler.is_compiling()):
-            if _scipy_spatial() is not None:
-                return "scipy"
-            if _optional.WITH_TORCH_CLUSTER:
-                return "torch_cluster"
-        return "torch"
-    if backend in ("scipy", "torch_cluster") and not on_cpu:
-        raise ValueError(f"backend={backend!r} runs on CPU only; got tensors on {device} "
-                         "(use backend='torch')")
-    if backend == "scipy" and _scipy_spatial() is None:
-        raise ImportError("backend='scipy' needs the optional package scipy "
-                          "(pip install 'org-pyg[accel]')")
-    if backend == "torch_cluster" and not _optional.WITH_TORCH_CLUSTER:
-        raise ImportError("backend='torch_cluster' needs the optional package "
-                          "torch-cluster (pip install 'org-pyg[accel]')")
-    return backend
-
-
-def _ptr(batch: Tensor, num_graphs: int) -> tuple[Tensor, Tensor]:
-    counts = torch.bincount(batch, minlength=num_graphs)
-    ptr = torch.zeros(num_graphs + 1, dtype=torch.long, device=batch.device)
-    torch.cumsum(counts, dim=0, out=ptr[1:])
-    return counts, ptr
+    """The backend that runs (:func:`~org_pyg.nn.search.resolve_backend`), for points
+    of ``num_features`` features whose largest graph has ``n_max`` nodes."""
+    return resolve_backend(
+        backend, BACKENDS, device,
+        lambda: 1 <= num_features <= _TREE_MAX_FEATURES and n_max >= _TREE_MIN_NODES,
+        cpu_only=("scipy", "torch_cluster"))
 
 
 # ----------------------------------------------------------------------------------
@@ -226,7 +172,7 @@ def _torch_candidates(x: Tensor, y: Tensor, r2: float, x64: Tensor, y64: Tensor,
                       self_mode: Optional[bool], max_nn: Optional[int]):
     device = x.device
     work = torch.float64
-    if x.dtype != torch.float64 and _exact_fp32_matmul(device):
+    if x.dtype != torch.float64 and exact_fp32_matmul(device):
         work = torch.float32
     num_features = x.size(1)
     # centre each graph on the mean of its x points so that far-away coordinates do
@@ -239,9 +185,9 @@ def _torch_candidates(x: Tensor, y: Tensor, r2: float, x64: Tensor, y64: Tensor,
     yc64 = xc64 if self_mode is not None else y64 - centre[batch_y]
     xc, yc = xc64.to(work), yc64.to(work)
 
-    xd, nx, ptr_x, _ = _pad(xc, batch_x, num_graphs)
+    xd, nx, ptr_x, _ = pad(xc, batch_x, num_graphs)
     if self_mode is None:
-        yd, ny, ptr_y, _ = _pad(yc, batch_y, num_graphs)
+        yd, ny, ptr_y, _ = pad(yc, batch_y, num_graphs)
     else:
         yd, ny, ptr_y = xd, nx, ptr_x
     n_max_x, n_max_y = xd.size(1), yd.size(1)
@@ -302,11 +248,11 @@ def _scipy_candidates(x64: Tensor, y64: Tensor, r: float, batch_x: Tensor,
                       num_workers: int):
     import numpy as np
 
-    spatial = _scipy_spatial()
+    spatial = _optional.scipy_spatial()
     xn = x64.numpy()
     yn = xn if self_mode is not None else y64.numpy()
-    _, ptr_x = _ptr(batch_x, num_graphs)
-    _, ptr_y = (None, ptr_x) if self_mode is not None else _ptr(batch_y, num_graphs)
+    _, ptr_x = graph_ptr(batch_x, num_graphs)
+    ptr_y = ptr_x if self_mode is not None else graph_ptr(batch_y, num_graphs)[1]
     ptr_x, ptr_y = ptr_x.tolist(), ptr_y.tolist()
     r_pad = _padded_radius(r, x64.size(1), torch.float64)
 
@@ -369,24 +315,17 @@ def _radius_pairs(x: Tensor, y: Optional[Tensor], r, batch_x: Optional[Tensor],
                   batch_size: Optional[int], loop: bool, backend: str,
                   batch_name: str = "batch_x") -> tuple[Tensor, Tensor]:
     """``(query, neighbor)`` index vectors; ``y=None`` means the query set is ``x``."""
-    x = _as_points("x", x)
+    x = check_points("x", x, vectors=True)
     same = y is None
     if not same:
-        y = _as_points("y", y)
-        if y.size(1) != x.size(1):
-            raise ValueError(f"x and y must have the same number of features, got "
-                             f"{x.size(1)} and {y.size(1)}")
-        if y.device != x.device:
-            raise ValueError(f"x and y are on different devices ({x.device}, {y.device})")
+        y = check_points("y", y, vectors=True)
+        check_pair(x, y)
     r = _check_radius(r)
     max_nn = _check_max_neighbors(max_num_neighbors)
-    num_workers = _check_workers(num_workers)
-    if batch_size is not None and (isinstance(batch_size, bool)
-                                   or not isinstance(batch_size, int) or batch_size < 0):
-        raise ValueError(f"batch_size must be an integer >= 0 or None, got {batch_size!r}")
-    batch_x = _check_batch(batch_name, batch_x, x.size(0), x.device)
-    batch_y = batch_x if same else _check_batch("batch_y", batch_y, y.size(0), x.device)
-    num_graphs = _num_graphs(batch_size, batch_x, batch_y)
+    num_workers = check_workers(num_workers)
+    batch_x = check_batch(batch_name, batch_x, x.size(0), x.device)
+    batch_y = batch_x if same else check_batch("batch_y", batch_y, y.size(0), x.device)
+    num_graphs = num_graphs_of(batch_size, batch_x, batch_y)
     self_mode = loop if same else None
 
     device = x.device
@@ -398,7 +337,7 @@ def _radius_pairs(x: Tensor, y: Optional[Tensor], r, batch_x: Optional[Tensor],
     counts_x = torch.bincount(batch_x, minlength=num_graphs)
     backend = _resolve_backend(backend, device, x.size(1), int(counts_x.max()))
     r2 = r * r
-    with _no_autocast(device), torch.no_grad():
+    with no_autocast(device), torch.no_grad():
         x = x.detach()
         if not x.is_floating_point():
             x = x.to(torch.float64)
@@ -510,7 +449,7 @@ def radius_graph(x: Tensor, r: float, batch: Optional[Tensor] = None, loop: bool
         - **input:** ``x`` :math:`(N, F)`, ``batch`` :math:`(N,)`
         - **output:** :math:`(2, E)`
     """
-    _check_flow(flow)
+    check_flow(flow)
     query, neighbor = _radius_pairs(x, None, r, batch, None, max_num_neighbors,
                                     num_workers, batch_size, loop=loop, backend=backend,
                                     batch_name="batch")

@@ -7,7 +7,7 @@ import importlib
 import pytest
 import torch
 
-from org_pyg.nn import knn, knn_graph, knn_table
+from org_pyg.nn import knn, knn_graph, knn_table, search
 
 knn_module = importlib.import_module("org_pyg.nn.knn")
 
@@ -151,10 +151,10 @@ def test_exact_under_medium_matmul_precision(offset):
     batch = _batch(SIZES)
     x = _points(batch.numel(), 16, offset, torch.float32, seed=3)
     with _matmul_precision("medium"):
-        assert not knn_module._exact_fp32_matmul(x.device)
+        assert not search.exact_fp32_matmul(x.device)
         _check_graph(x, batch, 5, loop=True)
         _check_graph(x, batch, 5, loop=False)
-    assert knn_module._exact_fp32_matmul(x.device)
+    assert search.exact_fp32_matmul(x.device)
 
 
 @pytest.mark.parametrize("offset", [0.0, 1e3, 1e5])
