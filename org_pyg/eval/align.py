@@ -1,13 +1,15 @@
 r"""Aligning two sets of points with a similarity transform (Umeyama, 1991), e.g. the
 camera centres of a reconstruction in its own arbitrary frame and scale to the
-ground-truth camera centres."""
+ground-truth camera centres, and mapping camera poses by such a transform
+(:func:`align_poses`): how poses regressed in a reconstruction's frame are compared
+with poses measured in another."""
 from __future__ import annotations
 
 from typing import Tuple
 
 import numpy as np
 
-__all__ = ["umeyama"]
+__all__ = ["umeyama", "align_poses"]
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray,
@@ -43,3 +45,38 @@ def umeyama(src: np.ndarray, dst: np.ndarray,
     rot = (u * sign) @ vt
     scale = float((d * sign).sum() / var_s) if with_scale else 1.0
     return scale, rot, mu_d - scale * rot @ mu_s
+
+
+def align_poses(poses: np.ndarray, scale: float, rotation: np.ndarray,
+                translation: np.ndarray) -> np.ndarray:
+    r"""Camera-to-world poses mapped into another world frame by the similarity
+    ``(s, R, t)`` of :func:`umeyama` (source world → destination world).
+
+    A camera's centre ``c`` becomes ``s R c + t`` and its camera-to-world rotation
+    ``R_c`` becomes ``R R_c`` (the camera's own axes do not change; the scale does
+    not touch rotations).
+
+    Args:
+        poses: ``[N, 4, 4]`` (or ``[N, 3, 4]``) camera-to-world poses in the source
+            frame, e.g. predictions in a COLMAP reconstruction's frame.
+        scale: ``s``, destination units per source unit.
+        rotation: ``[3, 3]`` rotation ``R``.
+        translation: ``[3]`` translation ``t``, in destination units.
+
+    Returns:
+        float64 ``[N, 4, 4]`` camera-to-world poses in the destination frame.
+
+    Example: predictions of a model trained on SfM poses, in the renderer's frame::
+
+        s, R, t = umeyama(train_sfm[:, :3, 3], train_truth[:, :3, 3])
+        aligned = align_poses(pred_sfm, s, R, t)
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    rot = np.asarray(rotation, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] not in ((4, 4), (3, 4)) or rot.shape != (3, 3):
+        raise ValueError(f"align_poses: expected poses [N, 4, 4] and a [3, 3] rotation, got "
+                         f"{poses.shape} and {rot.shape}")
+    out = np.tile(np.eye(4), (len(poses), 1, 1))
+    out[:, :3, :3] = rot @ poses[:, :3, :3]
+    out[:, :3, 3] = float(scale) * poses[:, :3, 3] @ rot.T + np.asarray(translation, np.float64)
+    return out

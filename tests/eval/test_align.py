@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from org_pyg.eval.align import umeyama
+from org_pyg.eval.align import align_poses, umeyama
 
 
 def test_recovers_a_known_similarity():
@@ -36,3 +36,37 @@ def test_bad_input():
         umeyama(np.zeros((4, 3)), np.zeros((5, 3)))
     with pytest.raises(ValueError, match="same point"):
         umeyama(np.ones((4, 3)), np.zeros((4, 3)))
+
+
+def random_poses(rng, n):
+    out = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        out[i, :3, :3] = q * np.sign(np.linalg.det(q))
+        out[i, :3, 3] = rng.normal(size=3)
+    return out
+
+
+def test_align_poses_undoes_a_known_similarity():
+    rng = np.random.default_rng(2)
+    truth = random_poses(rng, 12)
+    # the same cameras in another frame: X_src = (R0ᵀ (X - t0)) / s0
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R0 = q * np.sign(np.linalg.det(q))
+    s0, t0 = 0.3, np.array([2.0, -1.0, 4.0])
+    src = truth.copy()
+    src[:, :3, :3] = R0.T @ truth[:, :3, :3]
+    src[:, :3, 3] = (truth[:, :3, 3] - t0) @ R0 / s0
+    s, R, t = umeyama(src[:, :3, 3], truth[:, :3, 3])
+    out = align_poses(src, s, R, t)
+    np.testing.assert_allclose(out, truth, atol=1e-10)
+    assert out.shape == (12, 4, 4) and out.dtype == np.float64
+    # [N, 3, 4] input, and the identity leaves poses alone
+    np.testing.assert_allclose(align_poses(truth[:, :3], 1.0, np.eye(3), np.zeros(3)), truth,
+                               atol=0)
+    # the scale moves centres only
+    scaled = align_poses(truth, 2.0, np.eye(3), np.zeros(3))
+    np.testing.assert_array_equal(scaled[:, :3, :3], truth[:, :3, :3])
+    np.testing.assert_allclose(scaled[:, :3, 3], 2 * truth[:, :3, 3])
+    with pytest.raises(ValueError, match="align_poses"):
+        align_poses(truth[0], s, R, t)
