@@ -15,7 +15,7 @@ _PUBLIC = ("Cell", "AblationError", "default_grid", "load_grid", "select_cells",
            "cell_config", "fingerprint", "run_ablation", "format_table", "table_rows",
            "BASE_CELL")
 _REEXPORTED = (*_PUBLIC, "REPLACED_KEYS", "KEEP_RATIOS", "LAYER_COUNTS", "COSMETIC_KEYS",
-               "GRAPH_MODELS", "ORG_KEY", "COLUMNS")
+               "ORG_KEY", "COLUMNS")
 __all__ = [*_PUBLIC, "add_arguments", "run"]
 
 

@@ -17,13 +17,14 @@ from __future__ import annotations
 import math
 import os
 import pickle
-from dataclasses import dataclass
 from typing import Callable, Dict, Iterator, List, Optional, Sequence, Union
 
 import torch
 import torchvision
 from torch import Tensor
+from .. import _catalogue
 from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
+from .._catalogue import ModelKind
 from torch_geometric.data import Batch, Data
 
 from org_pyg.nn import LinearBlock, ObjectRelationGraph, ORGConfig
@@ -286,24 +287,12 @@ class PoseRegressor(torch.nn.Module):
         return iter(())
 
 
-@dataclass(frozen=True)
-class ModelKind:
-    """What a model takes (see :class:`PoseRegressor`)."""
-
-    takes_images: bool = True
-    takes_graphs: bool = False
-    takes_tuples: bool = False
-    image_counterpart: Optional[str] = None
-
-
 def model_kind(model: Union[str, torch.nn.Module, Callable]) -> ModelKind:
     """The :class:`ModelKind` of a model, a model class or factory, or a registered
-    name (case-insensitive); a DDP wrapper is looked through."""
+    name (case-insensitive, from the torch-free catalogue :mod:`org_pyg._catalogue`);
+    a DDP wrapper is looked through."""
     if isinstance(model, str):
-        key = model.lower()
-        if key not in MODELS:
-            raise ValueError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
-        model = MODELS[key]
+        return _catalogue.kind_of(model)
     model = getattr(model, "module", model) if isinstance(model, torch.nn.Module) else model
     return ModelKind(**{f: getattr(model, f, ModelKind.__dataclass_fields__[f].default)
                         for f in ModelKind.__dataclass_fields__})
@@ -717,6 +706,7 @@ def register_model(name: str, **kind) -> Callable:
         for attr, value in kind.items():
             setattr(factory, attr, value)
         MODELS[key] = factory
+        _catalogue.add(key, model_kind(factory))
         return factory
 
     return wrap
@@ -728,6 +718,7 @@ def unregister_model(name: str) -> None:
     if key in _BUILTIN:
         raise ValueError(f"{name!r} is a built-in model")
     MODELS.pop(key, None)
+    _catalogue.remove(key)
 
 
 def build_model(name: str, **cfg) -> torch.nn.Module:

@@ -37,6 +37,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Type, Un
 
 import yaml
 
+from .. import _catalogue
 from .._configs import find_config
 from .._org_config import AUTO_CLASSES, ORGConfig
 from ..data.datasets import NAMES, dataset_names
@@ -524,11 +525,9 @@ def config_to_dict(cfg) -> Dict[str, Any]:
 def validate(cfg: TrainConfig, source: str = "") -> None:
     """Checks values the types cannot express."""
     pre = f"{source}: " if source else ""
-    from org_pyg.pose.models import MODELS
-
     checks = [
-        (cfg.model.name.lower() in MODELS, "model.name", f"one of {sorted(MODELS)}",
-         cfg.model.name),
+        (_catalogue.is_registered(cfg.model.name), "model.name",
+         f"one of {_catalogue.model_names()}", cfg.model.name),
         (cfg.dataset.name in dataset_names(), "dataset.name", f"one of {list(dataset_names())}",
          cfg.dataset.name),
         (cfg.epochs >= 0, "epochs", ">= 0", cfg.epochs),
@@ -627,16 +626,12 @@ def _moved_in(kwargs: Mapping[str, Any]) -> Optional[str]:
 
 
 def _is_builtin_model(name: str) -> bool:
-    from org_pyg.pose.models import MODELS
-
-    return getattr(MODELS.get(name.lower()), "__module__", "") == "org_pyg.pose.models"
+    return _catalogue.is_builtin(name)
 
 
 def _validate_org(cfg: TrainConfig, pre: str) -> None:
     """Refuses the former ORG keys under ``model.kwargs`` of the built-in models,
     checks ``model.org`` and refuses a changed one on a model that takes no graphs."""
-    from org_pyg.pose.models import model_kind
-
     name = cfg.model.name.lower()
     moved = _moved_in(cfg.model.kwargs) if _is_builtin_model(name) else None
     if moved:
@@ -648,7 +643,7 @@ def _validate_org(cfg: TrainConfig, pre: str) -> None:
         org.validate("model.org")
     except ValueError as e:
         raise ConfigError(f"{pre}{e}") from None
-    if not model_kind(name).takes_graphs and not org.is_default():
+    if not _catalogue.kind_of(name).takes_graphs and not org.is_default():
         changed = sorted(org.changed())
         raise ConfigError(f"{pre}model.org: model {cfg.model.name!r} takes no graphs, so no "
                           f"ORG settings; remove model.org (it sets {changed})")

@@ -83,7 +83,7 @@ __getattr__, __dir__, __all__ = attach(__name__, ("grid", "runner", "table"), {
     "Cell": "grid", "AblationError": "grid", "default_grid": "grid", "load_grid": "grid",
     "select_cells": "grid", "cell_config": "grid", "fingerprint": "grid",
     "BASE_CELL": "grid", "REPLACED_KEYS": "grid", "KEEP_RATIOS": "grid",
-    "LAYER_COUNTS": "grid", "COSMETIC_KEYS": "grid", "GRAPH_MODELS": "grid",
+    "LAYER_COUNTS": "grid", "COSMETIC_KEYS": "grid",
     "ORG_KEY": "grid", "run_ablation": "runner", "format_table": "table",
     "table_rows": "table", "COLUMNS": "table",
 })

@@ -12,9 +12,10 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import yaml
 
+from ... import _catalogue
 from ..._configs import find_config
 from ..._errors import InputError
-from ...pose.models import PoseNet
+from ...pose.models import MODELS, PoseNet
 from ...train.config import ConfigError, load_config, read_yaml
 
 PathLike = Union[str, os.PathLike]
@@ -35,10 +36,13 @@ LAYER_COUNTS = (0, 1, 2, 3, 4)
 COSMETIC_KEYS = ("output", "device", "progress", "num_workers", "log_every",
                  "checkpoint_every", "eval.plot", "eval.batch_size", "eval.dcre",
                  "eval.dcre_stride", "eval.dcre_intrinsics")
-GRAPH_MODELS = ("orgposenet", "orgmapnet", "orgonly")
 #: Where the graph models' ObjectRelationGraph settings live in a config.
 ORG_KEY = "model.org"
-_IMAGE_ONLY = {"orgposenet": ("posenet", "PoseNet"), "orgmapnet": ("mapnet", "MapNet")}
+
+
+def _takes_graphs(name: str) -> bool:
+    """Whether the model of that name reads detection graphs (the catalogue says)."""
+    return _catalogue.is_registered(name) and _catalogue.kind_of(name).takes_graphs
 
 
 class AblationError(InputError, ValueError):
@@ -106,10 +110,10 @@ def _base_layers(cfg) -> int:
 def _image_only_overrides(cfg) -> Tuple[List[str], str]:
     """Overrides turning the base graph model into its image-only counterpart (the
     paper's "0 (MapNet)" row) and the row label."""
-    name = cfg.model.name.lower()
-    if name not in _IMAGE_ONLY:  # orgonly has no image network: no relation layers
+    target = _catalogue.kind_of(cfg.model.name).image_counterpart
+    if target is None:  # orgonly has no image network: no relation layers
         return [f"{ORG_KEY}.layers=0"], "0"
-    target, title = _IMAGE_ONLY[name]
+    title = MODELS[target].__name__
     accepted = set(_defaults(PoseNet))
     kwargs = {k: v for k, v in cfg.model.kwargs.items() if k in accepted}
     reset = [] if cfg.model.org.is_default() else [f"{ORG_KEY}={{}}"]
@@ -125,10 +129,10 @@ def default_grid(cfg) -> List[Cell]:
         AblationError: when the base is not a graph model (``orgposenet``,
             ``orgmapnet``, ``orgonly``).
     """
-    name = cfg.model.name.lower()
-    if name not in GRAPH_MODELS:
+    if not _takes_graphs(cfg.model.name):
+        graph_models = [n for n in _catalogue.model_names() if _takes_graphs(n)]
         raise AblationError(f"model.name: the ablation grid varies the object relation graph; "
-                            f"expected one of {list(GRAPH_MODELS)}, got {cfg.model.name!r}")
+                            f"expected one of {graph_models}, got {cfg.model.name!r}")
     layers = _base_layers(cfg)
     base_keep = float(cfg.eval.keep_ratio)
     base = Cell(BASE_CELL, "GNN layers", f"{layers} (base)", [],
@@ -298,8 +302,7 @@ def cell_config(base_config: Optional[PathLike], base_overrides: Sequence[str], 
         cfg = load_config(base_config, list(base_overrides) + list(cell.overrides))
     except (ConfigError, AblationError) as e:
         raise type(e)(f"cell {cell.name!r}: {e}") from None
-    if cfg.model.org.class_encoding != "scalar" and \
-            cfg.model.name.lower() not in GRAPH_MODELS:
+    if cfg.model.org.class_encoding != "scalar" and not _takes_graphs(cfg.model.name):
         raise AblationError(f"cell {cell.name!r}: {ORG_KEY}.class_encoding needs a graph "
                             f"model, got model.name={cfg.model.name!r}")
     return cfg
