@@ -130,3 +130,81 @@ def test_help_imports_neither_torch_nor_pyg():
     loaded = loaded_after(code)
     assert "org_pyg.cli" in loaded
     assert "torch" not in loaded and "torch_geometric" not in loaded
+
+
+def top_level_imports_of(path: Path):
+    """The org_pyg modules ``path`` imports when it is imported: statements of the
+    module body (also inside ``if`` / ``try``), not those deferred into functions;
+    ``from package import name`` counts as importing the submodule ``name`` where
+    there is one, else the package."""
+    tree = ast.parse(path.read_text(), str(path))
+    deferred = {id(n) for f in ast.walk(tree)
+                if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+                for n in ast.walk(f)}
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    modules = {module_name(p) for p in PACKAGE.rglob("*.py")}
+    out = set()
+    for node in ast.walk(tree):
+        if id(node) in deferred:
+            continue
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("org_pyg")}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.split(".")[0] != "org_pyg":
+                continue
+            for alias in node.names:
+                sub = f"{target}.{alias.name}"
+                out.add(sub if sub in modules else target)
+    return out
+
+
+def import_cycles():
+    """Cycles of top-level imports among the package's modules (a module importing a
+    package depends on its ``__init__``)."""
+    graph = {}
+    for path in PACKAGE.rglob("*.py"):
+        graph[module_name(path)] = set()
+    for path in PACKAGE.rglob("*.py"):
+        for target in top_level_imports_of(path):
+            while target not in graph and "." in target:  # a name inside a module
+                target = target.rsplit(".", 1)[0]
+            if target in graph and target != module_name(path):
+                graph[module_name(path)].add(target)
+    cycles, state = [], {}
+
+    def visit(node, stack):
+        state[node] = "open"
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == "open":
+                cycles.append(stack[stack.index(nxt):] + [nxt])
+            elif nxt not in state:
+                visit(nxt, stack + [nxt])
+        state[node] = "done"
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [node])
+    return cycles
+
+
+def test_no_import_cycles_within_a_layer():
+    cycles = [c for c in import_cycles() if len({layer_of(m) for m in c}) == 1]
+    assert not cycles, "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_cycle_check_sees_a_cycle():
+    a, b = PACKAGE / "data" / "_cycle_a.py", PACKAGE / "data" / "_cycle_b.py"
+    a.write_text("from . import _cycle_b\n\ndef f():\n    pass\n")
+    b.write_text("from ._cycle_a import f\n")
+    try:
+        found = import_cycles()
+    finally:
+        a.unlink()
+        b.unlink()
+    assert ["org_pyg.data._cycle_a", "org_pyg.data._cycle_b", "org_pyg.data._cycle_a"] in found
