@@ -51,8 +51,7 @@ def one_error_line(capsys, command):
     return err
 
 
-@pytest.fixture
-def run(tmp_path):
+def trained_run(tmp_path):
     """A trained tiny ORGOnly run: ``(config file, config, checkpoint)``."""
     root = tmp_path / "data"
     make_scene(root)
@@ -61,6 +60,18 @@ def run(tmp_path):
     path = tmp_path / "cfg.yaml"
     path.write_text(dump_config(cfg))
     return path, cfg, result["checkpoint"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One run that the tests read and never change."""
+    return trained_run(tmp_path_factory.mktemp("safety"))
+
+
+@pytest.fixture
+def own_run(tmp_path):
+    """A run of the test's own, to change."""
+    return trained_run(tmp_path)
 
 
 # --------------------------------------------------------------------------- no code runs
@@ -149,8 +160,8 @@ def old_style(state):
     return old
 
 
-def test_an_old_checkpoint_is_refused_then_upgraded_when_trusted(run, tmp_path, capsys):
-    config, cfg, ckpt = run
+def test_an_old_checkpoint_is_refused_then_upgraded_when_trusted(own_run, tmp_path, capsys):
+    config, cfg, ckpt = own_run
     state = load_checkpoint(ckpt)
     container(ckpt, old_style(state), version=1)
     with pytest.raises(CheckpointError) as e:
