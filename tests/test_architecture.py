@@ -28,18 +28,27 @@ def module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def package_of(path: Path) -> str:
+    """The package a module's relative imports start from."""
+    name = module_name(path)
+    return name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+
+
+def from_target(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module of ``from <target> import ...`` written in ``package``."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")[:len(package.split(".")) - node.level + 1]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def imports_of(path: Path):
     """``(imported org_pyg module, line)`` of every import in the file, at the top or
     inside a function."""
-    name = module_name(path)
-    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    package = package_of(path)
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[:len(package.split(".")) - node.level + 1]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = from_target(node, package)
             if target == "org_pyg":  # from org_pyg import x: x is the module
                 for alias in node.names:
                     yield f"org_pyg.{alias.name}", node.lineno
@@ -141,8 +150,7 @@ def top_level_imports_of(path: Path):
     deferred = {id(n) for f in ast.walk(tree)
                 if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
                 for n in ast.walk(f)}
-    name = module_name(path)
-    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    package = package_of(path)
     modules = {module_name(p) for p in PACKAGE.rglob("*.py")}
     out = set()
     for node in ast.walk(tree):
@@ -151,11 +159,7 @@ def top_level_imports_of(path: Path):
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names if a.name.startswith("org_pyg")}
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[:len(package.split(".")) - node.level + 1]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = from_target(node, package)
             if target.split(".")[0] != "org_pyg":
                 continue
             for alias in node.names:
