@@ -3,6 +3,8 @@ import runpy
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -44,3 +46,27 @@ def test_readme_example_runs():
     assert tuple(namespace["h"].shape) == (6, 64)
     assert tuple(namespace["x_g"].shape) == (2, 1024)
     assert bool((namespace["x_g"][1] == 0).all())
+
+
+def test_own_scene_benchmark_smoke(tmp_path, capsys, monkeypatch):
+    """--quick: the tiny scene with a stand-in model (the renderer's poses through a
+    known similarity), which the alignment must undo exactly."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import own_scene
+
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n\nkept text\n")
+    assert own_scene.main(["--quick", "--models", "orgonly", "--out", str(tmp_path / "run"),
+                           "--write", str(doc)]) == 0
+    text = doc.read_text()
+    assert "kept text" in text and text.count("<!-- own_scene:begin -->") == 1
+    rows = {ln.split(" | ")[0].strip("| "): ln.split(" | ") for ln in text.splitlines()
+            if ln.startswith("| ") and not ln.startswith("| row")}
+    assert set(rows) == {"constant pose (train mean)", "orgonly", "SfM poses of the test frames"}
+    assert rows["SfM poses of the test frames"][3:5] == ["0.000", "0.0"]  # aligned t, r
+    # the alignment's scale is the stand-in's: model-unit errors times it are metres
+    s = 1 / own_scene.STAND_IN[0]
+    const = rows["constant pose (train mean)"]
+    assert float(const[3]) == pytest.approx(s * float(const[1]), rel=2e-3, abs=2e-3)
+    assert "scale 2.703 m per model unit" in text
+    sys.modules.pop("own_scene", None)
