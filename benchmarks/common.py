@@ -18,13 +18,21 @@ from org_pyg._io import atomic_write
 def machine() -> str:
     """CPU model, torch thread count, Python / torch versions and optional accelerators."""
     cpu = platform.processor() or "unknown CPU"
+    flags: set = set()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith("model name") and cpu == (platform.processor() or "unknown CPU"):
                 cpu = line.split(":", 1)[1].strip()
-                break
+            elif line.startswith("flags") and not flags:
+                flags = set(line.split(":", 1)[1].split())
     except OSError:
         pass
+    if flags:  # what decides the precision `auto` picks and the kernels' speed
+        found = [name for flag, name in (("amx_tile", "AMX"), ("avx512_bf16", "AVX-512 BF16"),
+                                         ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+                 if flag in flags]
+        cpu += f" ({', '.join(found) if found else 'no AVX2'}; no AMX)" \
+            if "amx_tile" not in flags else f" ({', '.join(found)})"
     return (f"{cpu}, {torch.get_num_threads()} torch threads, Python "
             f"{platform.python_version()}, torch {torch.__version__}, "
             f"accelerators {_optional.available()}")
