@@ -330,8 +330,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--matching", default="sequential", choices=("sequential", "exhaustive"))
     p.add_argument("--test-every", type=int, default=4)
     p.add_argument("--models", default=",".join(MODELS))
-    p.add_argument("--epochs", default="orgonly=100,posenet=30",
-                   help="per model, e.g. orgonly=100,posenet=30")
+    p.add_argument("--epochs", default="orgonly=300,posenet=100",
+                   help="per model (default: orgonly=300,posenet=100; a third of that "
+                        "leaves the rotations undertrained)")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--out", default="runs/bench/own_scene")
