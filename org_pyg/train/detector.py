@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Any, Dict
 
 import torch
 from torch.utils.data import DataLoader
@@ -34,8 +33,8 @@ from .checkpoint import (LAST, CheckpointError, check_training_state, find_check
                          load_checkpoint, load_weights, save_checkpoint)
 from .config import ConfigError, config_to_dict
 from .detector_config import SHAPE_KEYS, DetectorConfig, architecture_of, dump_config
-from .engine import (MetricsLog, TrainingAborted, TrainingInterrupted, _StopFlag, rng_state,
-                     seed_everything, set_rng_state)
+from .engine import MetricsLog, rng_state, seed_everything, set_rng_state
+from .loop import EpochLoop, StopFlag
 from .runs import prepare_new_run, remove_stray_temporaries
 
 __all__ = ["DetectorTrainer", "train_detector", "WEIGHTS_FILE"]
@@ -50,7 +49,7 @@ RESUME_KEYS = {"model": dict, "optimizer": dict, "schedule": dict, "epoch": int,
 VAL_SCORE_THRESHOLD = 0.05
 
 
-class DetectorTrainer:
+class DetectorTrainer(EpochLoop):
     r"""Trains an FCOS detector from a :class:`~org_pyg.train.detector_config.DetectorConfig`.
 
     Args:
@@ -182,7 +181,7 @@ class DetectorTrainer:
         return DataLoader(self.train_set, batch_sampler=batches, collate_fn=collate,
                           num_workers=self.cfg.num_workers)
 
-    def _train_epoch(self, stop: _StopFlag) -> Dict[str, float]:
+    def _train_epoch(self, stop: StopFlag) -> Dict[str, float]:
         cfg = self.cfg
         self.model.train()
         bar = None
@@ -242,6 +241,13 @@ class DetectorTrainer:
             self.model.score_thresh = saved
         return {"AP": report["AP"], "AP50": report["AP50"]}
 
+    def _progress_line(self, last: Dict[str, float], with_val: bool) -> str:
+        msg = (f"epoch {self.epoch}/{self.cfg.epochs}: loss {last.get('loss', 0):.4f}"
+               f" ({last['seconds']:.0f} s)")
+        if with_val:
+            msg += f", val AP {self.last_val['AP']:.3f} AP50 {self.last_val['AP50']:.3f}"
+        return msg
+
     def fit(self) -> Dict[str, Any]:
         """Trains until ``cfg.epochs`` epochs are complete.
 
@@ -266,38 +272,9 @@ class DetectorTrainer:
         self.log.write("start", self.global_step, epoch=self.epoch, device=str(self.device),
                        amp=cfg.amp, steps_per_epoch=self.steps_per_epoch,
                        train_images=len(self.train_set), classes=self.class_names)
-        last: Dict[str, float] = {}
-        ckpt = None
         t0 = time.perf_counter()
         try:
-            with _StopFlag() as stop:
-                while self.epoch < cfg.epochs:
-                    try:
-                        last = self._train_epoch(stop)
-                    except KeyboardInterrupt:
-                        if stop.aborted:
-                            self.log.write("aborted", self.global_step, epoch=self.epoch)
-                            raise TrainingAborted(ckpt) from None
-                        ckpt = self.save("interrupted")
-                        raise TrainingInterrupted(ckpt) from None
-                    self.epoch += 1
-                    self.step_in_epoch = 0
-                    self.log.write("epoch", self.global_step, epoch=self.epoch, **last)
-                    final = self.epoch == cfg.epochs
-                    if cfg.val_every and (self.epoch % cfg.val_every == 0 or final):
-                        self.last_val = self.validate()
-                        if self.last_val:
-                            self.log.write("val", self.global_step, epoch=self.epoch,
-                                           **self.last_val)
-                    if self.epoch % cfg.checkpoint_every == 0 or final:
-                        ckpt = self.save("epoch")
-                    if cfg.progress:
-                        msg = (f"epoch {self.epoch}/{cfg.epochs}: loss {last.get('loss', 0):.4f}"
-                               f" ({last['seconds']:.0f} s)")
-                        if self.last_val and (final or self.epoch % max(cfg.val_every, 1) == 0):
-                            msg += (f", val AP {self.last_val['AP']:.3f} AP50 "
-                                    f"{self.last_val['AP50']:.3f}")
-                        print(msg, file=sys.stderr)
+            last, ckpt = self._run_epochs()
             seconds = time.perf_counter() - t0
             self.log.write("end", self.global_step, epoch=self.epoch, seconds=seconds)
             return {"epochs": self.epoch, "steps": self.global_step, "train": last,

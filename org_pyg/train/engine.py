@@ -38,7 +38,6 @@ import json
 import math
 import os
 import random
-import signal
 import sys
 import time
 from pathlib import Path
@@ -59,28 +58,12 @@ from .checkpoint import (LAST, RESUME_KEYS, CheckpointError, check_training_stat
 from .runs import architecture, check_resume, prepare_new_run, remove_stray_temporaries
 from .._amp import AMP_DTYPES, autocast, resolve_amp
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
+from .loop import EpochLoop, StopFlag, TrainingAborted, TrainingInterrupted
 
 __all__ = ["Trainer", "train", "rng_state", "set_rng_state", "seed_everything",
            "TrainingInterrupted", "TrainingAborted", "AMP_DTYPES", "autocast"]
 
 StepHook = Callable[[int, int], None]
-
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """Training stopped on Ctrl-C after saving a checkpoint (see :attr:`checkpoint`)."""
-
-    def __init__(self, checkpoint: Optional[Path]):
-        super().__init__(f"training interrupted; checkpoint: {checkpoint}")
-        self.checkpoint = checkpoint
-
-
-class TrainingAborted(KeyboardInterrupt):
-    """Training aborted by a second Ctrl-C: nothing is saved, so the last checkpoint
-    written (see :attr:`checkpoint`, ``None`` before the first) is what remains."""
-
-    def __init__(self, checkpoint: Optional[Path]):
-        super().__init__(f"training aborted; last checkpoint: {checkpoint}")
-        self.checkpoint = checkpoint
 
 
 # --------------------------------------------------------------------------- RNG
@@ -177,40 +160,8 @@ def _json_default(x):
     return str(x)
 
 
-# --------------------------------------------------------------------------- SIGINT
-class _StopFlag:
-    """First SIGINT sets a flag checked after each step; the second one raises
-    :class:`KeyboardInterrupt` wherever the step is and marks the run aborted, so
-    nothing half-updated is saved."""
-
-    def __init__(self):
-        self.requested = False
-        self.aborted = False
-        self._old = None
-
-    def __enter__(self):
-        try:
-            self._old = signal.signal(signal.SIGINT, self._handle)
-        except ValueError:  # not the main thread
-            self._old = None
-        return self
-
-    def _handle(self, signum, frame):
-        if self.requested:
-            self.aborted = True
-            raise KeyboardInterrupt
-        self.requested = True
-        print("\ninterrupt: stopping after this step and saving a checkpoint "
-              "(Ctrl-C again to abort)", file=sys.stderr)
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-        return False
-
-
 # --------------------------------------------------------------------------- trainer
-class Trainer:
+class Trainer(EpochLoop):
     r"""Trains a model from a :class:`~org_pyg.train.config.TrainConfig`.
 
     Args:
@@ -442,7 +393,7 @@ class Trainer:
             dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
             p.grad /= self.dist.world_size
 
-    def _train_epoch(self, stop: _StopFlag) -> Dict[str, float]:
+    def _train_epoch(self, stop: StopFlag) -> Dict[str, float]:
         cfg, epoch = self.cfg, self.epoch
         self.schedule.set_epoch(epoch)
         self.train_model.train()
@@ -512,9 +463,20 @@ class Trainer:
         return result
 
     # ---------------------------------------------------------------- loop
-    def _last_checkpoint(self) -> Optional[Path]:
-        path = self.ckpt_dir / LAST
-        return path if path.exists() else None
+    @property
+    def is_main(self) -> bool:
+        return self.dist.is_main
+
+    def _epoch_extras(self) -> Dict[str, Any]:
+        return {f"lr_{g.get('name', i)}": g["lr"]
+                for i, g in enumerate(self.optimizer.param_groups)}
+
+    def _progress_line(self, last: Dict[str, float], with_val: bool) -> str:
+        msg = f"epoch {self.epoch}/{self.cfg.epochs}: loss {last.get('loss', 0):.4f}"
+        if with_val:
+            msg += (f", val median {self.last_val['median_translation']:.3f} m "
+                    f"{self.last_val['median_rotation']:.2f}°")
+        return msg
 
     def fit(self) -> Dict[str, Any]:
         """Trains until ``cfg.epochs`` epochs are complete.
@@ -542,40 +504,8 @@ class Trainer:
                            world_size=self.dist.world_size, device=str(self.device),
                            steps_per_epoch=self.steps_per_epoch,
                            train_items=len(self.train_set), batch_per_process=self.batch_size)
-        last: Dict[str, float] = {}
-        ckpt = None
         try:
-            with _StopFlag() as stop:
-                while self.epoch < cfg.epochs:
-                    try:
-                        last = self._train_epoch(stop)
-                    except KeyboardInterrupt:
-                        if stop.aborted:  # mid-step: the state may be half-updated
-                            self.log.write("aborted", self.global_step, epoch=self.epoch)
-                            raise TrainingAborted(self._last_checkpoint()) from None
-                        ckpt = self.save("interrupted")
-                        self.log.write("interrupted", self.global_step, epoch=self.epoch,
-                                       step_in_epoch=self.step_in_epoch)
-                        raise TrainingInterrupted(ckpt) from None
-                    self.epoch += 1
-                    self.step_in_epoch = 0
-                    lrs = {f"lr_{g.get('name', i)}": g["lr"]
-                           for i, g in enumerate(self.optimizer.param_groups)}
-                    self.log.write("epoch", self.global_step, epoch=self.epoch, **last, **lrs)
-                    final = self.epoch == cfg.epochs
-                    if cfg.val_every and (self.epoch % cfg.val_every == 0 or final):
-                        self.last_val = self.validate()
-                        if self.last_val:
-                            self.log.write("val", self.global_step, epoch=self.epoch,
-                                           **self.last_val)
-                    if self.epoch % cfg.checkpoint_every == 0 or final:
-                        ckpt = self.save("epoch")
-                    if self.dist.is_main and cfg.progress:
-                        msg = f"epoch {self.epoch}/{cfg.epochs}: loss {last.get('loss', 0):.4f}"
-                        if self.last_val and (self.epoch % max(cfg.val_every, 1) == 0 or final):
-                            msg += (f", val median {self.last_val['median_translation']:.3f} m "
-                                    f"{self.last_val['median_rotation']:.2f}°")
-                        print(msg, file=sys.stderr)
+            last, ckpt = self._run_epochs()
             if ckpt is None and self.dist.is_main:
                 ckpt = self._last_checkpoint()
             self.log.write("end", self.global_step, epoch=self.epoch)
