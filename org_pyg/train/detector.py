@@ -35,7 +35,8 @@ from .config import ConfigError, config_to_dict
 from .detector_config import SHAPE_KEYS, DetectorConfig, architecture_of, dump_config
 from .engine import MetricsLog, rng_state, seed_everything, set_rng_state
 from .loop import EpochLoop, StopFlag
-from .runs import prepare_new_run, remove_stray_temporaries
+from .runs import (changed_settings, prepare_new_run, record_resume_changes,
+                   remove_stray_temporaries)
 
 __all__ = ["DetectorTrainer", "train_detector", "WEIGHTS_FILE"]
 
@@ -168,8 +169,11 @@ class DetectorTrainer(EpochLoop):
                                   f"of a run ({type(e).__name__}: {e})") from None
         if self.step_in_epoch >= self.steps_per_epoch:
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
+        self.changes = changed_settings(state.get("config"), config_to_dict(self.cfg))
         self.log.write("resume", self.global_step, epoch=self.epoch,
-                       step_in_epoch=self.step_in_epoch, path=str(path))
+                       step_in_epoch=self.step_in_epoch, path=str(path),
+                       changed={k: list(v) for k, v in self.changes.items()})
+        record_resume_changes(self.run_dir, self.changes, self.global_step, dump_config(self.cfg))
 
     # ---------------------------------------------------------------- loop
     def _batches(self) -> DataLoader:

@@ -38,7 +38,6 @@ import json
 import math
 import os
 import random
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional
@@ -55,7 +54,8 @@ from .builders import (build_criterion, build_dataset, build_model_from_config,
                        build_optimizer, build_train_dataset, collate_fn)
 from .checkpoint import (LAST, RESUME_KEYS, CheckpointError, check_training_state,
                          find_checkpoint, load_checkpoint, load_weights, save_checkpoint)
-from .runs import architecture, check_resume, prepare_new_run, remove_stray_temporaries
+from .runs import (architecture, check_resume, prepare_new_run, record_resume_changes,
+                   remove_stray_temporaries)
 from .._amp import AMP_DTYPES, autocast, resolve_amp
 from .config import ConfigError, TrainConfig, config_to_dict, dump_config
 from .loop import EpochLoop, StopFlag, TrainingAborted, TrainingInterrupted
@@ -368,12 +368,9 @@ class Trainer(EpochLoop):
         self.log.write("resume", self.global_step, epoch=self.epoch,
                        step_in_epoch=self.step_in_epoch, path=str(path),
                        changed={k: list(v) for k, v in self.changes.items()})
-        if self.changes and self.dist.is_main:  # the run's config.yaml stays as it began
-            atomic_write(self.run_dir / f"config.resume-{self.global_step}.yaml",
-                         dump_config(self.cfg))
-            listed = ", ".join(f"{k} {old!r} -> {new!r}" for k, (old, new) in self.changes.items())
-            print(f"resuming with changed settings: {listed} (recorded in "
-                  f"config.resume-{self.global_step}.yaml)", file=sys.stderr)
+        if self.dist.is_main:
+            record_resume_changes(self.run_dir, self.changes, self.global_step,
+                                  dump_config(self.cfg))
 
     # ---------------------------------------------------------------- steps
     def _loss(self, batch):

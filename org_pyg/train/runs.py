@@ -21,16 +21,19 @@ import copy
 import dataclasses
 import re
 import shutil
+import sys
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional
 
+from .._io import atomic_write
 from ..pose.models import model_kind
 from .builders import org_config
 from .checkpoint import LAST, PREV
 from .config import (AUTO, ConfigError, TrainConfig, config_from_dict, config_to_dict, is_set,
                      set_keys)
 
-__all__ = ["RunExistsError", "prepare_new_run", "remove_stray_temporaries", "architecture", "architecture_of_checkpoint",
+__all__ = ["RunExistsError", "prepare_new_run", "remove_stray_temporaries",
+           "changed_settings", "record_resume_changes", "architecture", "architecture_of_checkpoint",
            "config_for_checkpoint", "check_resume", "flat_differences"]
 
 #: Constructor arguments that do not change the weights' shapes or meaning.
@@ -188,6 +191,29 @@ def config_for_checkpoint(cfg: TrainConfig, state: Mapping[str, Any],
     return out
 
 
+def changed_settings(saved: Any, now: Mapping[str, Any]) -> Dict[str, tuple]:
+    """The settings (dotted key → ``(the run's value, the new value)``) that a resumed
+    run changes against the configuration its checkpoint stored (``saved``; nothing
+    when it stored none), leaving out the cosmetic ones and the architecture
+    (``model.*``, checked separately)."""
+    if not isinstance(saved, Mapping):
+        return {}
+    return {k: v for k, v in flat_differences(saved, now).items()
+            if k.split(".")[0] not in NOT_COMPARED and not k.startswith("model.")}
+
+
+def record_resume_changes(run_dir, changes: Mapping[str, tuple], step: int,
+                          config_text: str) -> None:
+    """Writes ``config.resume-<step>.yaml`` (``config.yaml`` keeps the run's first
+    settings) and prints the changed settings in one line; nothing when none changed."""
+    if not changes:
+        return
+    name = f"config.resume-{step}.yaml"
+    atomic_write(Path(run_dir) / name, config_text)
+    listed = ", ".join(f"{k} {old!r} -> {new!r}" for k, (old, new) in changes.items())
+    print(f"resuming with changed settings: {listed} (recorded in {name})", file=sys.stderr)
+
+
 def check_resume(cfg: TrainConfig, state: Mapping[str, Any],
                  checkpoint: Path) -> Dict[str, tuple]:
     """The settings ``cfg`` changes against the run ``checkpoint`` belongs to:
@@ -205,9 +231,4 @@ def check_resume(cfg: TrainConfig, state: Mapping[str, Any],
             raise ConfigError(f"cannot resume {checkpoint}: {_describe(k, *diff[k])}; the "
                               f"architecture of a run cannot change (start a new run in "
                               f"another output, or resume with the run's config.yaml)")
-    old = state.get("config")
-    if not isinstance(old, Mapping):
-        return {}
-    new = config_to_dict(cfg)
-    return {k: v for k, v in flat_differences(old, new).items()
-            if k.split(".")[0] not in NOT_COMPARED and not k.startswith("model.")}
+    return changed_settings(state.get("config"), config_to_dict(cfg))

@@ -148,6 +148,9 @@ def test_train_resume_protect_and_load(fixture, tmp_path, capsys):
     events = [json.loads(ln) for ln in (out / "metrics.jsonl").read_text().splitlines()]
     resumed = [e for e in events if e["event"] == "resume"]
     assert len(resumed) == 1 and resumed[0]["step"] == 2
+    assert resumed[0]["changed"] == {"epochs": [1, 2]}  # recorded like a pose run's
+    assert "resuming with changed settings: epochs 1 -> 2" in capsys.readouterr().err
+    assert "epochs: 2" in (out / "config.resume-2.yaml").read_text()
     assert [e["epoch"] for e in events if e["event"] == "epoch"] == [1, 2]
     assert events[-1]["event"] == "end" and events[-1]["step"] == 4
     second = torch.load(weights, weights_only=True)["model"]
