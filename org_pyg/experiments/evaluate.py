@@ -36,7 +36,6 @@ from ..eval.prediction import errors_report, predict, write_report
 from ..train.builders import build_dataset, build_model_from_config
 from ..train.checkpoint import (PREV, CheckpointError, check_training_state, find_checkpoint,
                                 load_checkpoint, load_weights)
-from ..train.config import set_keys
 from ..train.runs import config_for_checkpoint
 from ..train.ddp import resolve_device
 
@@ -152,10 +151,8 @@ def dataset_as_trained(cfg, state: Dict[str, Any], checkpoint: PathLike, split: 
         notes.append(f"{checkpoint}: trained at dataset.image_size {stored['image_size']}, "
                      f"the configuration says {cfg.dataset.image_size}; using the "
                      f"checkpoint's")
-        keys = set_keys(cfg)
-        cfg = dataclasses.replace(cfg, dataset=dataclasses.replace(
+        cfg = dataclasses.replace(cfg, dataset=dataclasses.replace(  # keeps cfg.given
             cfg.dataset, image_size=stored["image_size"]))
-        cfg._set_keys = keys
     dataset = build_dataset(cfg, split, train=False)
     replace = {}
     for kind, label in (("pose_stats", "pose statistics"), ("pixel_stats", "pixel statistics")):

@@ -366,6 +366,12 @@ class TrainConfig:
     progress: bool = _f(True, "show a tqdm progress bar per epoch")
     log_every: int = _f(10, "write a train record to metrics.jsonl every n steps (and "
                             "one per epoch)")
+    #: The dotted keys the file and the ``--set`` overrides gave (``model.org.k``,
+    #: ``optim``, ...): what :func:`is_set` reads. Not a setting: never read from or
+    #: written to a file, and left out of :func:`config_to_dict`.
+    given: frozenset = field(default=frozenset(), compare=False, repr=False,
+                             metadata={"internal": True,
+                                       "help": "the keys the file and --set gave"})
 
 
 # --------------------------------------------------------------------------- typing
@@ -473,6 +479,11 @@ def _coerce(value: Any, tp, where: str, from_string: bool = False) -> Any:
     raise ConfigError(f"{where}: unsupported field type {tp!r}")  # pragma: no cover
 
 
+def _setting_names(cls) -> List[str]:
+    """The fields of a section that are settings (not bookkeeping such as ``given``)."""
+    return [f.name for f in dataclasses.fields(cls) if not f.metadata.get("internal")]
+
+
 def _build(cls, data: Mapping[str, Any], where: str):
     if data is None:
         data = {}
@@ -480,7 +491,7 @@ def _build(cls, data: Mapping[str, Any], where: str):
         raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got "
                           f"{type(data).__name__} {data!r}")
     hints = _hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = _setting_names(cls)
     unknown = [f"{where}.{k}" if where else str(k) for k in data if k not in names]
     if unknown:
         raise ConfigError(f"unknown key {unknown[0]!r}"
@@ -518,8 +529,12 @@ def config_from_dict(data: Mapping[str, Any], source: str = "") -> TrainConfig:
 
 
 def config_to_dict(cfg) -> Dict[str, Any]:
-    """The configuration as plain nested dicts / lists (YAML- and JSON-ready)."""
-    return dataclasses.asdict(cfg)
+    """The settings as plain nested dicts / lists (YAML- and JSON-ready)."""
+    data = dataclasses.asdict(cfg)
+    for f in dataclasses.fields(cfg):
+        if f.metadata.get("internal"):
+            data.pop(f.name)
+    return data
 
 
 def validate(cfg: TrainConfig, source: str = "") -> None:
@@ -663,7 +678,7 @@ def _parse_override(text: str) -> Tuple[List[str], str]:
 def _set_path(obj, path: List[str], raw: str, full: str) -> None:
     cls = type(obj)
     name = path[0]
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = _setting_names(cls)
     if name not in names:
         raise ConfigError(f"--set {full}: unknown key {name!r} in {cls.__name__} "
                           f"(expected one of {names})")
@@ -708,7 +723,7 @@ def apply_overrides(cfg: TrainConfig, overrides: Sequence[str], source: str = ""
             moved.append(f"--set {text}: {msg}")
         _set_path(cfg, path, raw, text)
         keys.add(".".join(path))
-    cfg._set_keys = frozenset(keys)
+    cfg.given = frozenset(keys)
     if moved and _is_builtin_model(cfg.model.name):  # a registered model may take a 'k'
         raise ConfigError(moved[0])
     if not overrides:
@@ -752,7 +767,7 @@ def load_config(path: Optional[Union[str, os.PathLike]] = None,
         path = find_config(path)  # a file, else a built-in name (synthetic/orgonly)
         data = read_yaml(path)
         cfg = config_from_dict(data or {}, str(path))
-        cfg._set_keys = frozenset(_dotted_keys(data or {}))
+        cfg.given = frozenset(_dotted_keys(data or {}))
     return apply_overrides(cfg, overrides, str(path) if path else "")
 
 
@@ -768,9 +783,9 @@ def _dotted_keys(data: Mapping[str, Any], prefix: str = "") -> List[str]:
 
 def set_keys(cfg: TrainConfig) -> frozenset:
     """The dotted keys the configuration's file and ``--set`` overrides gave
-    (``model.org.k``, ``optim``, ...), as recorded by :func:`load_config`; empty for
-    a configuration built otherwise."""
-    return getattr(cfg, "_set_keys", frozenset())
+    (``model.org.k``, ``optim``, ...), as :func:`load_config` records them in
+    ``cfg.given``; empty for a configuration built otherwise."""
+    return getattr(cfg, "given", frozenset())
 
 
 def is_set(cfg: TrainConfig, key: str) -> bool:
@@ -808,7 +823,7 @@ def dump_config(cfg, only: Optional[Mapping[str, Any]] = None, comments: bool = 
 
     def walk(obj, sel, indent):
         for f in dataclasses.fields(obj):
-            if sel is not None and f.name not in sel:
+            if f.metadata.get("internal") or (sel is not None and f.name not in sel):
                 continue
             value = getattr(obj, f.name)
             help_text = f.metadata.get("help", "")

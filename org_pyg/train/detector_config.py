@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional, Sequence, Union
 
-from .config import (AMP_MODES, ConfigError, _build, _dotted_keys, _f, _parse_override,
+from .config import (AMP_MODES, ConfigError, _build, _f, _parse_override,
                      _set_path, dump_config, read_yaml)
 
 __all__ = ["DetectorConfig", "DetectorModelConfig", "DetectorDataConfig",
@@ -180,7 +180,6 @@ def load_detector_config(path: Optional[Union[str, os.PathLike]] = None,
     else:
         data = read_yaml(path) or {}
         cfg = detector_config_from_dict(data, str(path))
-        cfg._set_keys = frozenset(_dotted_keys(data))
     for text in overrides or ():
         keys, raw = _parse_override(text)
         _set_path(cfg, keys, raw, text)

@@ -187,7 +187,7 @@ def config_for_checkpoint(cfg: TrainConfig, state: Mapping[str, Any],
     if saved.get("org") is not None:
         model["org"] = copy.deepcopy(saved["org"])  # num_classes as counted in training
     out = config_from_dict(data, f"{checkpoint} (architecture) + the config")
-    out._set_keys = set_keys(cfg)
+    out.given = set_keys(cfg)
     return out
 
 

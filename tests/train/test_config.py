@@ -264,3 +264,19 @@ def test_the_config_detection_modes_are_the_datasets():
 
     for name, cls in DATASETS.items():
         assert detection_modes(name) == DETECTION_MODES + cls.extra_detection_modes, name
+
+
+def test_the_keys_a_user_set_are_a_field_that_replace_keeps():
+    import dataclasses
+
+    from org_pyg.train.config import config_to_dict, dump_config, is_set, load_config
+
+    cfg = load_config(None, ["model.name=orgposenet", "model.org.k=3"])
+    assert cfg.given == {"model.name", "model.org.k"}
+    assert is_set(cfg, "model.org.k") and not is_set(cfg, "optim.lr")
+    copy = dataclasses.replace(cfg, epochs=3)
+    assert copy.given == cfg.given and is_set(copy, "model.org.k")
+    assert "given" not in config_to_dict(cfg)
+    assert not [ln for ln in dump_config(cfg).splitlines() if ln.startswith("given")]
+    with pytest.raises(ConfigError, match="unknown key 'given'"):
+        load_config(None, ["given=[epochs]"])
