@@ -9,26 +9,34 @@ from typing import Callable, Dict, Iterable, List, Tuple
 
 
 def attach(package: str, submodules: Iterable[str] = (),
-           names: Dict[str, str] | None = None) -> Tuple[Callable, Callable, List[str]]:
-    """``(__getattr__, __dir__, __all__)`` for the package ``package``.
+           names: Dict[str, str] | None = None,
+           base: str | None = None) -> Tuple[Callable, Callable, List[str]]:
+    """``(__getattr__, __dir__, __all__)`` for the package (or module) ``package``.
 
     Args:
         package: the package's ``__name__``.
         submodules: submodules reachable as attributes (``org_pyg.nn``).
-        names: public name → the submodule (relative to ``package``) defining it,
+        names: public name → the submodule (relative to ``base``) defining it,
             or ``"submodule:attribute"`` for a name the submodule defines under
-            another name.
+            another name. A name may not also be a submodule: the attribute would be
+            the name's object at first access and the submodule once imported.
+        base: the package the submodules are relative to (default: ``package``; a
+            module re-exporting a sibling package's names gives its parent).
     """
     submodules = tuple(submodules)
     names = dict(names or {})
-    public = [*names, *(m for m in submodules if m not in names)]
+    clash = sorted(set(names) & set(submodules))
+    if clash:
+        raise ValueError(f"{package}: {clash} would be both a submodule and a name")
+    base = base or package
+    public = [*names, *submodules]
 
     def __getattr__(name: str):
         if name in names:
             module, _, attr = names[name].partition(":")
-            return getattr(importlib.import_module(f"{package}.{module}"), attr or name)
+            return getattr(importlib.import_module(f"{base}.{module}"), attr or name)
         if name in submodules:
-            return importlib.import_module(f"{package}.{name}")
+            return importlib.import_module(f"{base}.{name}")
         raise AttributeError(f"module {package!r} has no attribute {name!r}")
 
     def __dir__() -> List[str]:

@@ -212,3 +212,19 @@ def test_the_cycle_check_sees_a_cycle():
         a.unlink()
         b.unlink()
     assert ["org_pyg.data._cycle_a", "org_pyg.data._cycle_b", "org_pyg.data._cycle_a"] in found
+
+
+def test_one_facade_mechanism_and_no_name_that_is_also_a_submodule():
+    from org_pyg._lazy import attach
+
+    with pytest.raises(ValueError, match="both a submodule and a name"):
+        attach("org_pyg.x", ("evaluate",), {"evaluate": "evaluate"})
+    hand_written = [p.relative_to(PACKAGE.parent) for p in PACKAGE.rglob("*.py")
+                    if p.name != "_lazy.py" and "def __getattr__" in p.read_text()]
+    assert not hand_written, f"facades not made with org_pyg._lazy.attach: {hand_written}"
+    code = ("import org_pyg.experiments as e, types\n"
+            "first = e.evaluate\n"
+            "import org_pyg.experiments.evaluate\n"
+            "assert isinstance(first, types.ModuleType) and e.evaluate is first\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

@@ -6,7 +6,7 @@ from .._lazy import attach
 
 __getattr__, __dir__, __all__ = attach(__name__, ("evaluate", "ablate", "demo", "commands",
                                                  "localize"), {
-    "evaluate": "evaluate", "load_trained_model": "evaluate", "run_ablation": "ablate",
+    "load_trained_model": "evaluate", "run_ablation": "ablate",
     "Localizer": "localize", "localize_folder": "localize", "write_poses": "localize",
     "default_grid": "ablate", "Cell": "ablate", "AblationError": "ablate",
 })

@@ -7,8 +7,9 @@ names, loaded on first use, so that ``org-pyg ablate --help`` imports no torch.
 """
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
+
+from .._lazy import attach
 
 #: Names re-exported from :mod:`org_pyg.experiments.ablation`, loaded on first use.
 _PUBLIC = ("Cell", "AblationError", "default_grid", "load_grid", "select_cells",
@@ -19,14 +20,12 @@ _REEXPORTED = (*_PUBLIC, "REPLACED_KEYS", "KEEP_RATIOS", "LAYER_COUNTS", "COSMET
 __all__ = [*_PUBLIC, "add_arguments", "run"]
 
 
-def __getattr__(name: str):
-    if name in _REEXPORTED:
-        return getattr(importlib.import_module("org_pyg.experiments.ablation"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__, _names, _ = attach(__name__, (), {n: "ablation" for n in _REEXPORTED},
+                               base="org_pyg.experiments")
 
 
 def __dir__():
-    return sorted({*globals(), *_REEXPORTED})
+    return sorted({*globals(), *_names()})
 
 
 HELP = ("run the paper's ablation grid (GNN layers, k, aggregation, dynamic graph, keep ratio, "

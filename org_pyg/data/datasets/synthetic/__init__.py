@@ -59,7 +59,7 @@ On disk (see :func:`build_synthetic`)::
 """
 from __future__ import annotations
 
-import importlib
+from ...._lazy import attach
 
 #: Public name → submodule that defines it.
 _EXPORTS = {
@@ -90,16 +90,4 @@ __all__ = ["SyntheticScene", "SyntheticWorld", "SyntheticConfig", "PRESETS", "SC
            "static_boxes"]
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-    elif name in _SUBMODULES:
-        value = importlib.import_module(f".{name}", __name__)
-    else:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS) | _SUBMODULES)
+__getattr__, __dir__, _ = attach(__name__, sorted(_SUBMODULES), _EXPORTS)
