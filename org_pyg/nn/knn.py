@@ -560,6 +560,10 @@ def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] 
     Shapes:
         - **output:** ``index`` and ``mask`` of shape :math:`(M, \min(k, n_{max}))`
     """
+    if torch.compiler.is_compiling():  # one opaque operator in the traced graph
+        return NeighborTable(*torch.ops.org_pyg.knn_table(
+            _detached(x), _detached(y), k, batch_x, batch_y, loop, cosine, batch_size,
+            backend, num_workers))
     x = check_points("x", x)
     num_workers = check_workers(num_workers)
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
@@ -623,6 +627,9 @@ def knn(x: Tensor, y: Tensor, k: int, batch_x: Optional[Tensor] = None,
         - **input:** :math:`(N, F)`, :math:`(M, F)`, batches :math:`(N,)`, :math:`(M,)`
         - **output:** :math:`(2, E)` with :math:`E \le M k`, long
     """
+    if torch.compiler.is_compiling():
+        return torch.ops.org_pyg.knn(_detached(x), _detached(y), k, batch_x, batch_y, cosine,
+                                     num_workers, batch_size, backend)
     table = knn_table(x, y, k, batch_x, batch_y, cosine=cosine, batch_size=batch_size,
                       backend=backend, num_workers=num_workers)
     return table.to_edge_index(flow="target_to_source")
@@ -663,7 +670,63 @@ def knn_graph(x: Tensor, k: int, batch: Optional[Tensor] = None, loop: bool = Fa
         - **input:** :math:`(N, F)`, batch :math:`(N,)`
         - **output:** :math:`(2, E)` with :math:`E \le N k`, long
     """
+    if torch.compiler.is_compiling():
+        return torch.ops.org_pyg.knn_graph(_detached(x), k, batch, loop, flow, cosine,
+                                           num_workers, batch_size, backend)
     check_flow(flow)
     table = knn_table(x, None, k, batch, loop=loop, cosine=cosine,
                       batch_size=batch_size, backend=backend, num_workers=num_workers)
     return table.to_edge_index(flow=flow)
+
+
+# --------------------------------------------------------------------------- operators
+# Under torch.compile each search is one torch.library operator: its eager
+# implementation (with every check) runs when the compiled graph runs, and its fake
+# kernel gives the traced graph the output's shape, whose width (table) or length
+# (edge list) depends on the data. So the layers that call the searches trace as one
+# graph without a sync, for any batch shape.
+def _detached(x):
+    return x.detach() if isinstance(x, Tensor) else x
+
+
+@torch.library.custom_op("org_pyg::knn_table", mutates_args=())
+def _knn_table_op(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor],
+                  batch_y: Optional[Tensor], loop: bool, cosine: bool,
+                  batch_size: Optional[int], backend: str,
+                  num_workers: int) -> tuple[Tensor, Tensor]:
+    table = knn_table(x, y, k, batch_x, batch_y, loop=loop, cosine=cosine,
+                      batch_size=batch_size, backend=backend, num_workers=num_workers)
+    return table.index.clone(), table.mask.clone()
+
+
+@_knn_table_op.register_fake
+def _(x, y, k, batch_x, batch_y, loop, cosine, batch_size, backend, num_workers):
+    width = torch.library.get_ctx().new_dynamic_size(max=k)
+    rows = (x if y is None else y).size(0)
+    return (x.new_empty((rows, width), dtype=torch.long),
+            x.new_empty((rows, width), dtype=torch.bool))
+
+
+@torch.library.custom_op("org_pyg::knn", mutates_args=())
+def _knn_op(x: Tensor, y: Tensor, k: int, batch_x: Optional[Tensor],
+            batch_y: Optional[Tensor], cosine: bool, num_workers: int,
+            batch_size: Optional[int], backend: str) -> Tensor:
+    return knn(x, y, k, batch_x, batch_y, cosine, num_workers, batch_size, backend=backend)
+
+
+@_knn_op.register_fake
+def _(x, y, k, batch_x, batch_y, cosine, num_workers, batch_size, backend):
+    return x.new_empty((2, torch.library.get_ctx().new_dynamic_size()), dtype=torch.long)
+
+
+@torch.library.custom_op("org_pyg::knn_graph", mutates_args=())
+def _knn_graph_op(x: Tensor, k: int, batch: Optional[Tensor], loop: bool, flow: str,
+                  cosine: bool, num_workers: int, batch_size: Optional[int],
+                  backend: str) -> Tensor:
+    return knn_graph(x, k, batch, loop, flow, cosine, num_workers, batch_size,
+                     backend=backend)
+
+
+@_knn_graph_op.register_fake
+def _(x, k, batch, loop, flow, cosine, num_workers, batch_size, backend):
+    return x.new_empty((2, torch.library.get_ctx().new_dynamic_size()), dtype=torch.long)

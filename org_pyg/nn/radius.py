@@ -48,6 +48,7 @@ from torch import Tensor
 from .. import _optional
 from .search import (check_batch, check_flow, check_pair, check_points, check_workers,
                      exact_fp32_matmul, graph_ptr, no_autocast, pad, resolve_backend)
+from .knn import _detached
 from .search import num_graphs as num_graphs_of
 
 BACKENDS = ("auto", "torch", "scipy", "torch_cluster")
@@ -407,6 +408,10 @@ def radius(x: Tensor, y: Tensor, r: float, batch_x: Optional[Tensor] = None,
     if y is None:
         raise ValueError("y must be a torch.Tensor of query points (radius_graph builds "
                          "the graph of x with itself)")
+    if torch.compiler.is_compiling():  # one opaque operator (see org_pyg.nn.knn)
+        return torch.ops.org_pyg.radius(_detached(x), _detached(y), float(r), batch_x,
+                                        batch_y, max_num_neighbors, num_workers, batch_size,
+                                        backend)
     query, neighbor = _radius_pairs(x, y, r, batch_x, batch_y, max_num_neighbors,
                                     num_workers, batch_size, loop=True, backend=backend)
     return torch.stack([query, neighbor])
@@ -449,6 +454,10 @@ def radius_graph(x: Tensor, r: float, batch: Optional[Tensor] = None, loop: bool
         - **input:** ``x`` :math:`(N, F)`, ``batch`` :math:`(N,)`
         - **output:** :math:`(2, E)`
     """
+    if torch.compiler.is_compiling():
+        return torch.ops.org_pyg.radius_graph(_detached(x), float(r), batch, loop,
+                                              max_num_neighbors, flow, num_workers,
+                                              batch_size, backend)
     check_flow(flow)
     query, neighbor = _radius_pairs(x, None, r, batch, None, max_num_neighbors,
                                     num_workers, batch_size, loop=loop, backend=backend,
@@ -456,3 +465,31 @@ def radius_graph(x: Tensor, r: float, batch: Optional[Tensor] = None, loop: bool
     if flow == "source_to_target":
         return torch.stack([neighbor, query])
     return torch.stack([query, neighbor])
+
+
+# --------------------------------------------------------------------------- operators
+# One torch.library operator per search under torch.compile (see org_pyg.nn.knn).
+@torch.library.custom_op("org_pyg::radius", mutates_args=())
+def _radius_op(x: Tensor, y: Tensor, r: float, batch_x: Optional[Tensor],
+               batch_y: Optional[Tensor], max_num_neighbors: Optional[int], num_workers: int,
+               batch_size: Optional[int], backend: str) -> Tensor:
+    return radius(x, y, r, batch_x, batch_y, max_num_neighbors, num_workers, batch_size,
+                  backend=backend)
+
+
+@_radius_op.register_fake
+def _(x, y, r, batch_x, batch_y, max_num_neighbors, num_workers, batch_size, backend):
+    return x.new_empty((2, torch.library.get_ctx().new_dynamic_size()), dtype=torch.long)
+
+
+@torch.library.custom_op("org_pyg::radius_graph", mutates_args=())
+def _radius_graph_op(x: Tensor, r: float, batch: Optional[Tensor], loop: bool,
+                     max_num_neighbors: Optional[int], flow: str, num_workers: int,
+                     batch_size: Optional[int], backend: str) -> Tensor:
+    return radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size,
+                        backend=backend)
+
+
+@_radius_graph_op.register_fake
+def _(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size, backend):
+    return x.new_empty((2, torch.library.get_ctx().new_dynamic_size()), dtype=torch.long)
