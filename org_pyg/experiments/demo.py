@@ -106,9 +106,12 @@ def model_overrides(name: str, backbone: str, backbone_weights: Optional[str]) -
 def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: int,
                 image_size: int, batch_size: int, backbone: str,
                 backbone_weights: Optional[str], seed: int, progress: bool,
-                paper: bool = False, graph_weights: Optional[str] = None):
+                paper: bool = False, graph_weights: Optional[str] = None,
+                detections_root: Optional[str] = None):
     """The :class:`~org_pyg.train.config.TrainConfig` of one demo model: the
-    recipe (:data:`RECIPE`), or the paper's settings with ``paper=True``."""
+    recipe (:data:`RECIPE`), or the paper's settings with ``paper=True``; the
+    graphs are read from ``detections_root`` when given (the detector's), else
+    from beside the images (the oracle's)."""
     from org_pyg.train.config import load_config
 
     # A random-init backbone learns nothing at the paper's 1e-4 in a few epochs.
@@ -122,11 +125,42 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
         f"output={out / name}", "val_every=0", f"checkpoint_every={max(epochs, 1)}",
         f"progress={'true' if progress else 'false'}", "log_every=10", "eval.batch_size=32",
     ] + model_overrides(name, backbone, backbone_weights)
+    if detections_root:
+        overrides.append(f"dataset.kwargs.detections_root={detections_root}")
     if not paper:
         overrides += recipe_overrides(name)
         if graph_weights and name == "orgposenet":
             overrides.append(f"model.graph_weights={graph_weights}")
     return load_config(None, overrides)
+
+
+#: What each ``--detections`` source is, in the printed lines and ``table.md``.
+DETECTION_LABELS = {
+    "detector": "detector: FCOS trained on the training frames' static-object boxes, run "
+                "on every frame (it sees the shifted split's fog, blur and lighting too)",
+    "oracle": "oracle: the renderer's visible-object boxes with simulated noise, the same "
+              "on every split (appearance change does not reach the graph; not a detector)",
+}
+
+
+def detector_lines(det: Optional[dict]) -> List[str]:
+    """The detector's section of ``table.md``: its settings and a table of AP, AP50,
+    detections and static objects per frame on each test split."""
+    if not det:
+        return []
+    w, h = det["input_size"]
+    lines = [f"FCOS {det['backbone']}, input {w} x {h}, {det['epochs']} epochs "
+             f"({det['steps']} steps), trained in {det['train_seconds']:.0f} s"
+             + (" (reused from an earlier run)" if det.get("reused") else "")
+             + "; AP from pycocotools at score 0.05, detections per frame at the "
+               "detector's own threshold.", "",
+             "| split | COCO AP | AP50 | detections / frame | static objects / frame |",
+             "|---|---:|---:|---:|---:|"]
+    for s in SPLITS:
+        r = det["splits"][s]
+        lines.append(f"| {s} | {_fmt(r['ap'], 3)} | {_fmt(r['ap50'], 3)} | "
+                     f"{r['detections_per_frame']:.1f} | {r['objects_per_frame']:.1f} |")
+    return lines
 
 
 def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str]:
@@ -151,6 +185,7 @@ def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str
         "ORG widths : as in the paper (4 layers 64-64-128-256, k = 5, 1024-d x_g); "
         f"detections of {'/'.join(DYNAMIC)} dropped",
         f"device     : CPU, {args.jobs} model(s) trained at a time, in {precision}",
+        f"graphs     : {DETECTION_LABELS[args.detections]} (paper: a detector)",
     ]
     if args.paper_recipe:
         return lines + ["recipe     : the paper's (gamma -3, no augmentation, the head's lr "
@@ -307,6 +342,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="torch CPU threads per process (default: 1 with several jobs, "
                         "else torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars or lines")
+    p.add_argument("--detections", default="detector", choices=tuple(DETECTION_LABELS),
+                   help="where the object graphs come from: detector (default; an FCOS "
+                        "detector trained on the training frames, cached beside the scene) "
+                        "or oracle (the renderer's boxes with simulated noise)")
+    p.add_argument("--detector-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a train-detector setting of the detector, e.g. epochs=3 "
+                        "(repeatable; a changed setting trains and caches another detector)")
 
 
 def _schedule(models: List[str], warm_start: bool) -> Dict[str, Optional[str]]:
@@ -352,6 +394,19 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] scene at {root} ({frames['train']} train / {frames['in_distribution']} "
           f"in-distribution / {frames['shifted']} shifted frames, "
           f"{time.perf_counter() - t0:.0f} s)")
+    print(f"[demo] graphs: {DETECTION_LABELS[args.detections]}", flush=True)
+    detector = None
+    if args.detections == "detector":
+        from org_pyg.train.config import ConfigError
+
+        from .demo_detector import ensure_detections
+
+        try:
+            det_root, detector = ensure_detections(root, SPLITS, args.detector_set, progress)
+        except (ConfigError, OSError, ValueError) as e:
+            print(f"org-pyg demo: error: detector: {e}", file=sys.stderr)
+            return 1
+        common["detections_root"] = str(det_root)
     notes = reductions(args, epochs, frames)
     print("[demo] reduced from the paper to fit a few CPU minutes:")
     for line in notes:
@@ -378,9 +433,12 @@ def run(args: argparse.Namespace) -> int:
               f"({frames['in_distribution']} frames, held-out walks under the training "
               f"appearance) and appearance-shifted test split ({frames['shifted']} frames); "
               f"median errors of the camera centre (m) and orientation (°); time per frame = "
-              f"network forward on the CPU, batch 32, {rows[0]['threads']} thread(s).")
+              f"network forward on the CPU, batch 32, {rows[0]['threads']} thread(s). "
+              f"Graphs: {DETECTION_LABELS[args.detections]}.")
     scales = _plot_trajectories([r for r in rows if r["model"] != CONSTANT], out)
-    text = (header + "\n\n" + table + "\n\n## Targets\n\n" + format_targets(rows)
+    det_text = ("\n\n## Detector\n\n" + "\n".join(detector_lines(detector))
+                if detector else "")
+    text = (header + "\n\n" + table + det_text + "\n\n## Targets\n\n" + format_targets(rows)
             + "\n\nThe trajectory plots of one split share one colour scale (error in m): "
             + ", ".join(f"{s} 0 to {hi:.2f}" for s, (_, hi) in scales.items())
             + "; the same colour is the same error in every model's plot."
@@ -388,7 +446,8 @@ def run(args: argparse.Namespace) -> int:
             + f"\n\nTotal wall time: {total:.0f} s\n")
     atomic_write(out / "table.md", text)
     atomic_write_json(out / "table.json",
-                      {"seed": args.seed, "preset": args.preset, "rows": rows,
+                      {"seed": args.seed, "preset": args.preset,
+                       "detections": args.detections, "detector": detector, "rows": rows,
                        "targets": targets, "target_summary": summary,
                        "trajectory_error_range": scales, "reductions": notes,
                        "wall_seconds": total},
@@ -399,6 +458,10 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(header)
     print(table)
+    if detector:
+        print("\nDetector (the graphs' source):")
+        for line in detector_lines(detector):
+            print("   " + line)
     print(f"\nTargets ({summary}):")
     for t in targets:
         print("   " + t)

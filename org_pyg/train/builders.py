@@ -96,7 +96,7 @@ def ensure_synthetic(cfg: DatasetConfig, progress: bool = False) -> Tuple[Path, 
     and any :class:`~org_pyg.data.datasets.synthetic.SyntheticConfig` field."""
     from org_pyg.data.datasets import synthetic
 
-    kwargs = dict(cfg.kwargs)
+    kwargs = {k: v for k, v in cfg.kwargs.items() if k not in SYNTHETIC_DATASET_KWARGS}
     seed = int(kwargs.pop("seed", 0))
     try:
         root = synthetic.build_synthetic(cfg.scene, seed, root=cfg.root or None,
@@ -131,6 +131,9 @@ def resolve_pose_stats(cfg: DatasetConfig):
     return _POSE_STATS_CACHE[key]
 
 
+#: ``dataset.kwargs`` of the synthetic scene passed to the dataset (the others
+#: describe the build).
+SYNTHETIC_DATASET_KWARGS = ("detections_root",)
 #: Split names a per-split dataset argument may be keyed by.
 SPLIT_NAMES = ("train", "val", "test")
 
@@ -141,7 +144,7 @@ def _dataset_kwargs(cfg: DatasetConfig, split: str) -> dict:
     FULL1}``) gives each split its own value; a split it does not name gets the
     dataset's default."""
     if cfg.name == "synthetic":
-        return {}
+        return {k: v for k, v in cfg.kwargs.items() if k in SYNTHETIC_DATASET_KWARGS}
     out = {}
     for key, value in cfg.kwargs.items():
         if isinstance(value, dict) and value and set(value) <= set(SPLIT_NAMES):

@@ -1,20 +1,45 @@
 """`org-pyg demo` end to end on the tiny synthetic scene, and its target lines."""
 import json
+from pathlib import Path
 
 import pytest
+import torch
 
 from org_pyg.cli import main
+from org_pyg.train.builders import build_dataset
+from org_pyg.train.config import load_config
 from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, SPLITS, format_targets,
                                      target_lines, target_summary)
 
 
+#: A detector of a few steps on the tiny scene's 80 x 60 images.
+TINY_DETECTOR = ["epochs=1", "model.min_size=60", "model.max_size=80", "model.fpn_channels=32",
+                 "model.head_convs=0", "optim.warmup_steps=1"]
+
+
+def _demo(tmp_path, out, *extra):
+    args = ["demo", "--preset", "tiny", "--epochs", "1", "--out", str(out), "--data-root",
+            str(tmp_path / "scene"), "--jobs", "2", "--threads", "1", "--no-progress"]
+    for setting in TINY_DETECTOR:
+        args += ["--detector-set", setting]
+    return main(args + list(extra))
+
+
+def _files(root: Path) -> dict:
+    return {p: p.read_bytes() for p in sorted(root.rglob("*.npz")) if p.is_file()}
+
+
 @pytest.mark.slow
 def test_demo_tiny_end_to_end(tmp_path, capsys):
+    from org_pyg.data.datasets.synthetic import SCENE, build_synthetic
+
+    scene = build_synthetic("tiny", 0, root=tmp_path / "scene")
+    oracle = _files(scene / SCENE)
     out = tmp_path / "demo"
-    rc = main(["demo", "--preset", "tiny", "--epochs", "1", "--out", str(out),
-               "--data-root", str(tmp_path / "scene"), "--jobs", "2", "--threads", "1"])
-    assert rc == 0
+    assert _demo(tmp_path, out) == 0  # --detections detector, the default
     printed = capsys.readouterr().out
+    assert "[demo] detector: training FCOS (resnet18" in printed
+    assert "[demo] graphs: detector: FCOS trained on the training frames" in printed
     assert "reduced from the paper" in printed and "short side 64 px (paper: 256)" in printed
     assert "recipe     : rotation weight initialised at gamma = -1" in printed
     table = (out / "table.md").read_text()
@@ -54,6 +79,56 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
         for kind in ("translation", "rotation"):
             assert (out / f"cdf_{kind}_{split}.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "object_graph.png").read_bytes()[:4] == b"\x89PNG"
+
+    # the detector: measured on both test splits, its files in a tree of their own
+    det = data["detector"]
+    assert data["detections"] == "detector" and det["backbone"] == "resnet18"
+    assert det["input_size"] == [80, 60] and det["train_seconds"] > 0 and not det["reused"]
+    for split in SPLITS:
+        s = det["splits"][split]
+        assert 0 <= s["ap"] <= s["ap50"] <= 1 and s["detections_per_frame"] >= 0
+        assert s["objects_per_frame"] > 1 and s["frames"] == 12
+        assert f"| {split} | {s['ap']:.3f} | {s['ap50']:.3f} |" in table
+    assert "## Detector" in table and "Graphs: detector: FCOS" in table
+    det_root = Path(det["detections_root"])
+    weights = Path(det["weights"])
+    assert weights.parent.parent == scene / "detector" and weights.is_file()
+    written = _files(det_root)
+    assert len(written) == 48 and all(p.is_relative_to(det_root) for p in written)
+    assert _files(scene / SCENE) == oracle  # the renderer's files are untouched
+    # the graph models read the detector's files: graphs unlike the oracle's
+    cfg = load_config(out / "orgonly" / "config.yaml")
+    assert cfg.dataset.kwargs["detections_root"] == str(det_root)
+    ds = build_dataset(cfg, "shifted")
+    assert all(Path(p) in written for p in ds.detection_paths)
+    graphs = [ds[i].graph.x for i in range(len(ds))]
+    plain = build_dataset(load_config(None, [f"{k}={v}" for k, v in (
+        ("dataset.name", "synthetic"), ("dataset.root", tmp_path / "scene"),
+        ("dataset.scene", "tiny"), ("model.name", "orgonly"))]), "shifted")
+    assert any(g.shape != plain[i].graph.x.shape or not torch.equal(g, plain[i].graph.x)
+               for i, g in enumerate(graphs))
+
+    # a second run reuses the detector and its detections
+    stamp = weights.stat().st_mtime_ns
+    assert _demo(tmp_path, tmp_path / "again", "--models", "orgonly") == 0
+    assert "[demo] detector: reusing " in capsys.readouterr().out
+    again = json.loads((tmp_path / "again" / "table.json").read_text())
+    assert again["detector"]["reused"] and weights.stat().st_mtime_ns == stamp
+    assert again["detector"]["splits"] == det["splits"] and _files(det_root) == written
+
+    # the oracle: the renderer's boxes, said so; no detector
+    assert _demo(tmp_path, tmp_path / "oracle", "--models", "orgonly",
+                 "--detections", "oracle") == 0
+    printed = capsys.readouterr().out
+    assert "[demo] graphs: oracle: the renderer's visible-object boxes" in printed
+    assert "graphs     : oracle: " in printed and "Detector (the graphs' source)" not in printed
+    table = (tmp_path / "oracle" / "table.md").read_text()
+    assert "Graphs: oracle: the renderer's" in table and "## Detector" not in table
+    data = json.loads((tmp_path / "oracle" / "table.json").read_text())
+    assert data["detections"] == "oracle" and data["detector"] is None
+    cfg = load_config(tmp_path / "oracle" / "orgonly" / "config.yaml")
+    assert "detections_root" not in cfg.dataset.kwargs
+    assert build_dataset(cfg, "shifted").detection_paths == plain.detection_paths
 
 
 def _row(model, ind_t, ind_r, sh_t, sh_r):

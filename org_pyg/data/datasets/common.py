@@ -241,6 +241,11 @@ class RelocDataset(Dataset):
             see only the detections, e.g. ORGOnly) returns an empty ``[3, 0, 0]``
             image and reads only the image file's header for the size the boxes
             are normalised by. (default: ``True``)
+        detections_root (str or Path, optional): read the detection files from this
+            folder instead, whose tree mirrors ``root``'s (what ``org-pyg detect
+            --images ROOT --out DIR`` writes, see
+            :func:`~org_pyg.detect.fcos.output_path`): the frame ``ROOT/a/b.png``
+            has ``DIR/a.npz/b.npz``. (default: beside the images)
 
     Attributes:
         poses (np.ndarray): float64 ``[N, 4, 4]`` camera-to-world poses as read
@@ -267,7 +272,8 @@ class RelocDataset(Dataset):
                  transform: Optional[Callable[[Data], Data]] = None,
                  image_transform: Optional[Callable[[Tensor], Tensor]] = None,
                  pose_stats: PoseStatsArg = "auto", pixel_stats: PixelStatsArg = "auto",
-                 stats_dir: Optional[PathLike] = None, load_images: bool = True):
+                 stats_dir: Optional[PathLike] = None, load_images: bool = True,
+                 detections_root: Optional[PathLike] = None):
         super().__init__()
         if split not in self.splits:
             raise ValueError(f"{self.name}: unknown split {split!r}; expected one of "
@@ -303,6 +309,9 @@ class RelocDataset(Dataset):
         self.depth_paths: Optional[List[str]] = (None if index.depth_paths is None
                                                  else [str(p) for p in index.depth_paths])
         det_images = index.detection_image_paths or self.image_paths
+        if detections_root is not None:
+            det_images = [Path(detections_root) / Path(p).relative_to(self.root)
+                          for p in det_images]
         self.detection_paths: List[str] = [str(detection_path(p)) for p in det_images]
 
         self.stats_dir = Path(stats_dir) if stats_dir is not None else self.default_stats_dir()

@@ -1,0 +1,142 @@
+r"""The detector of ``org-pyg demo --detections detector``: an FCOS detector
+(:func:`~org_pyg.train.detector.train_detector`, the defaults of
+``org-pyg train-detector``) trained on the static-class boxes of the scene's
+training frames (``train.coco.json``), run on every frame of every split, its
+detections written as ``.npz`` files into a tree of their own that mirrors the
+build (the renderer's files beside the images stay as they are), and measured
+(COCO AP, AP50) on the two test splits.
+
+Everything lives beside the scene build, in ``<build>/detector/<fingerprint>/``
+(``detector.pt`` and the training run, ``detections/``, ``detector.json``), the
+fingerprint being that of the detector's configuration; a finished folder is
+reused.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Dict, Sequence, Tuple
+
+from .._io import atomic_write_json
+
+#: The detector folders of a build: ``<build>/detector/<fingerprint>/``.
+DETECTOR_DIR = "detector"
+#: Written once the detector is trained, detected and measured.
+SUMMARY_FILE = "detector.json"
+#: Written once the training has finished.
+TRAINED_FILE = "trained.json"
+#: Score threshold of the AP measurement (that of ``org-pyg eval-detector``).
+AP_SCORE_THRESHOLD = 0.05
+#: The configuration keys that do not change the detector (left out of the fingerprint).
+NOT_FINGERPRINTED = ("data", "output", "progress", "threads", "num_workers", "device",
+                     "log_every", "checkpoint_every", "val_every")
+
+
+def detector_config(root: Path, overrides: Sequence[str] = (), progress: bool = True):
+    """The :class:`~org_pyg.train.detector_config.DetectorConfig` of the demo's
+    detector of the build at ``root``: ``train-detector``'s defaults and
+    ``overrides`` (``key=value``), trained on ``train.coco.json``."""
+    from org_pyg.data.datasets.synthetic import SCENE
+    from org_pyg.data.datasets.synthetic.coco import coco_path
+    from org_pyg.train.detector_config import load_detector_config
+
+    cfg = load_detector_config(None, list(overrides))
+    cfg.data.images = str(Path(root) / SCENE)
+    cfg.data.annotations = str(coco_path(root, "train"))
+    cfg.progress = progress
+    return cfg
+
+
+def fingerprint(cfg) -> str:
+    """12 hex digits of the settings that make the detector what it is."""
+    from org_pyg.train.config import config_to_dict
+
+    d = {k: v for k, v in config_to_dict(cfg).items() if k not in NOT_FINGERPRINTED}
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str] = (),
+                      progress: bool = True, log=print) -> Tuple[Path, Dict]:
+    """Trains the demo's detector of the build at ``root`` (or reuses it), writes its
+    detections of every frame and measures it on ``splits``.
+
+    Returns:
+        ``(detections root, summary)``: the folder whose tree mirrors ``root`` (the
+        ``dataset.kwargs.detections_root`` of the graph models) and
+        ``{"backbone", "input_size", "train_seconds", "epochs", "steps", "weights",
+        "reused", "splits": {split: {"ap", "ap50", "detections_per_frame",
+        "objects_per_frame", "frames"}}}``.
+    """
+    from org_pyg.train.detector import WEIGHTS_FILE, train_detector
+
+    root = Path(root)
+    cfg = detector_config(root, overrides, progress)
+    run_dir = root / DETECTOR_DIR / fingerprint(cfg)
+    out = run_dir / "detections"
+    summary_path = run_dir / SUMMARY_FILE
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        log(f"[demo] detector: reusing {run_dir / WEIGHTS_FILE} (trained in "
+            f"{summary['train_seconds']:.0f} s) and its detections under {out}")
+        return out, dict(summary, reused=True)
+
+    trained_path = run_dir / TRAINED_FILE
+    if not trained_path.is_file():
+        cfg.output = str(run_dir)
+        log(f"[demo] detector: training FCOS ({cfg.model.backbone}, FPN {cfg.model.fpn_channels}"
+            f" ch P{cfg.model.min_level}-P{cfg.model.max_level}, input "
+            f"{cfg.model.max_size}x{cfg.model.min_size}, {cfg.epochs} epochs, batch "
+            f"{cfg.batch_size}) on {cfg.data.annotations} into {run_dir} ...", flush=True)
+        t0 = time.perf_counter()
+        result = train_detector(cfg, overwrite=True)
+        atomic_write_json(trained_path, {"train_seconds": time.perf_counter() - t0,
+                                         "epochs": result["epochs"],
+                                         "steps": result["steps"]})
+    trained = json.loads(trained_path.read_text())
+    log(f"[demo] detector: trained in {trained['train_seconds']:.0f} s "
+        f"({trained['steps']} steps); detecting every frame into {out} ...", flush=True)
+    summary = {"backbone": cfg.model.backbone,
+               "input_size": [cfg.model.max_size, cfg.model.min_size],
+               **trained, "weights": str(run_dir / WEIGHTS_FILE),
+               "detections_root": str(out),
+               "splits": measure(run_dir / WEIGHTS_FILE, root, out, splits, progress, log)}
+    atomic_write_json(summary_path, summary, indent=2)
+    return out, dict(summary, reused=False)
+
+
+def measure(weights: Path, root: Path, out: Path, splits: Sequence[str], progress: bool,
+            log=print) -> Dict[str, dict]:
+    """Writes the detections of every frame of the build at ``root`` under ``out``
+    (mirroring ``root``), then measures them per split: AP and AP50 (pycocotools, at
+    :data:`AP_SCORE_THRESHOLD`) against ``<split>.coco.json``, the detections per
+    frame written (at the detector's own threshold) and the static objects per frame."""
+    import numpy as np
+
+    from org_pyg.data.datasets.synthetic import SCENE
+    from org_pyg.data.datasets.synthetic.coco import coco_path
+    from org_pyg.data.detections import load_npz
+    from org_pyg.detect.coco import evaluate_detector, read_coco
+    from org_pyg.detect.fcos import FCOSDetector, detect_folder, output_path
+
+    detector = FCOSDetector(weights, batch_size=16, device="cpu")
+    detect_folder(detector, root, out, pattern="*.color.png", progress=progress)
+    scoring = FCOSDetector(weights, batch_size=16, device="cpu",
+                           score_threshold=AP_SCORE_THRESHOLD)
+    result = {}
+    for split in splits:
+        coco = read_coco(coco_path(root, split), root / SCENE)
+        report = evaluate_detector(scoring, coco, progress=progress)
+        counts = [len(load_npz(output_path(im.path, root, out))) for im in coco.images]
+        result[split] = {"ap": report["AP"], "ap50": report["AP50"],
+                         "detections_per_frame": float(np.mean(counts)),
+                         "objects_per_frame": float(np.mean([len(im.labels)
+                                                             for im in coco.images])),
+                         "frames": len(coco.images)}
+        r = result[split]
+        ap, ap50 = (("n/a" if v is None else f"{v:.3f}") for v in (r["ap"], r["ap50"]))
+        log(f"[demo] detector on {split}: AP {ap}, AP50 {ap50}, "
+            f"{r['detections_per_frame']:.1f} detections / frame for "
+            f"{r['objects_per_frame']:.1f} static objects", flush=True)
+    return result
