@@ -5,6 +5,11 @@ relocalization more robust to appearance change, in a few minutes on a CPU?
    walks of 3 routes, and two test splits of 2 walks each, ``in_distribution``
    (held-out walks under the training appearance) and ``shifted`` (other
    lighting, fog, blur, noise and more moving people / cars);
+   then, with ``--detections detector`` (the default), trains an FCOS detector on
+   its training frames' static-object boxes, or reuses the one cached beside the
+   build, and writes its detections of every frame into a tree of their own, the
+   graph models' input (:mod:`.demo_detector`); ``--detections oracle`` reads the
+   renderer's boxes with simulated noise beside the images instead;
 2. trains PoseNet, ORGPoseNet and ORGOnly with one recipe (:data:`RECIPE`, the
    same augmentation, epochs, image size and schedule for every model; the graph
    models add the graph), in parallel processes;
