@@ -28,3 +28,37 @@ def _private_scene_cache(tmp_path_factory):
         os.environ.pop("ORG_PYG_CACHE", None)
     else:
         os.environ["ORG_PYG_CACHE"] = before
+
+
+@pytest.fixture(scope="session")
+def sfm_walk(tmp_path_factory):
+    """The first 40 frames of one walk of the `small` synthetic scene, upscaled 2x (at
+    160x120 SIFT finds too little), and the model pycolmap reconstructs from the images
+    alone, made once for the tests that need a real reconstruction:
+    ``{"build", "images" (holding seq-01/...), "K", "model", "truth" (image name →
+    4x4 renderer pose), "up"}``. Tests copy what they change."""
+    import json
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    from org_pyg.data.datasets.synthetic import build_synthetic
+    from tests.data.test_colmap import run_sfm
+
+    tmp = tmp_path_factory.mktemp("sfm_walk")
+    build = build_synthetic("small", root=tmp / "synth", train_sequences=1,
+                            test_sequences=1, in_distribution_sequences=0)
+    meta = json.loads((build / "synthetic/synthetic.json").read_text())["intrinsics"]
+    up, images, truth = 2, tmp / "images", {}
+    for p in sorted((build / "synthetic/seq-01").glob("frame-*.color.png"))[:40]:
+        name = f"seq-01/{p.name}"
+        (images / "seq-01").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(images / name), cv2.resize(cv2.imread(str(p)), None, fx=up, fy=up,
+                                                   interpolation=cv2.INTER_CUBIC))
+        truth[name] = np.loadtxt(str(p).replace(".color.png", ".pose.txt"))
+    # the renderer's pixel (i, j) covers [j, j+1) as COLMAP's does: K scales by `up`
+    K = up * np.array([[meta["fx"], 0, meta["cx"]], [0, meta["fy"], meta["cy"]], [0, 0, 1 / up]])
+    model = run_sfm(images, tmp / "sfm", K)
+    yield {"build": build, "images": images, "K": K, "model": model, "truth": truth, "up": up}
+    shutil.rmtree(tmp, ignore_errors=True)

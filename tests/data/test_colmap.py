@@ -2,7 +2,6 @@
 with pycolmap's own API from known camera-to-world poses, in binary and text form."""
 import json
 import shutil
-import time
 from pathlib import Path
 
 import cv2
@@ -286,31 +285,18 @@ def run_sfm(images: Path, work: Path, K: np.ndarray) -> Path:
 
 
 @pytest.mark.slow  # about 20 s on 2 cores: rendering 160 frames, SfM on 40
-def test_a_reconstruction_pycolmap_made_from_rendered_images(tmp_path):
+def test_a_reconstruction_pycolmap_made_from_rendered_images(tmp_path, sfm_walk):
     """The first 40 frames of one walk of the synthetic scene (the `small` preset's
     160x120 frames, upscaled 2x: at 160x120 SIFT finds too little and the geometry
-    is wrong), reconstructed by pycolmap from the images alone, read by the dataset;
-    its camera centres agree with the renderer's after a similarity alignment."""
+    is wrong), reconstructed by pycolmap from the images alone (the `sfm_walk`
+    fixture), read by the dataset; its camera centres agree with the renderer's
+    after a similarity alignment."""
     from org_pyg.data.datasets.colmap import prepare_colmap
-    from org_pyg.data.datasets.synthetic import build_synthetic
 
-    root = build_synthetic("small", root=tmp_path / "synth", train_sequences=1,
-                           test_sequences=1, in_distribution_sequences=0)
-    meta = json.loads((root / "synthetic/synthetic.json").read_text())["intrinsics"]
-    up = 2
     scene = tmp_path / "colmap" / "walk"
-    truth = {}
-    for p in sorted((root / "synthetic/seq-01").glob("frame-*.color.png"))[:40]:
-        name = f"seq-01/{p.name}"
-        out = scene / "images" / name
-        out.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(out), cv2.resize(cv2.imread(str(p)), None, fx=up, fy=up,
-                                         interpolation=cv2.INTER_CUBIC))
-        truth[name] = np.loadtxt(str(p).replace(".color.png", ".pose.txt"))
-    # the renderer's pixel (i, j) covers [j, j+1) as COLMAP's does: K scales by `up`
-    K = up * np.array([[meta["fx"], 0, meta["cx"]], [0, meta["fy"], meta["cy"]], [0, 0, 1 / up]])
-    model = run_sfm(scene / "images", tmp_path / "sfm", K)
-    shutil.copytree(model, scene / "sparse/0")
+    shutil.copytree(sfm_walk["images"], scene / "images")
+    shutil.copytree(sfm_walk["model"], scene / "sparse/0")
+    truth, K = sfm_walk["truth"], sfm_walk["K"]
     report = prepare_colmap(scene.parent, "walk", test_every=5, image_size=None)
     registered = report["registered"]
     ds = [Colmap(scene.parent, "walk", s, image_size=None) for s in ("train", "test")]

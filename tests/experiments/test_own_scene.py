@@ -7,14 +7,12 @@ import json
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from org_pyg.cli import main
 from org_pyg.data import load_npz
 from org_pyg.detect import output_path
-from tests.data.test_colmap import run_sfm
 
 UP = 2  # SIFT needs the small scene's 160x120 frames upscaled (tests/data/test_colmap.py)
 FRAMES = 40
@@ -50,23 +48,15 @@ def few_annotated(build: Path, images: Path, names, out: Path) -> Path:
 
 
 @pytest.mark.slow  # about 50 s on 2 cores: rendering, SfM on 40 frames, the stages
-def test_from_images_to_a_trained_model(tmp_path, capsys):
+def test_from_images_to_a_trained_model(tmp_path, capsys, sfm_walk):
     from org_pyg.data.datasets.colmap import Colmap
-    from org_pyg.data.datasets.synthetic import build_synthetic
 
-    build = build_synthetic("small", root=tmp_path / "synth", train_sequences=1,
-                            test_sequences=1, in_distribution_sequences=0)
-    meta = json.loads((build / "synthetic/synthetic.json").read_text())["intrinsics"]
+    build = sfm_walk["build"]
     root = tmp_path / "data"
     images = root / "walk" / "images"
-    for p in sorted((build / "synthetic/seq-01").glob("frame-*.color.png"))[:FRAMES]:
-        out = images / "seq-01" / p.name
-        out.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(out), cv2.resize(cv2.imread(str(p)), None, fx=UP, fy=UP,
-                                         interpolation=cv2.INTER_CUBIC))
-    # 1. SfM: the known camera, fixed (the same function as the slow colmap test)
-    K = UP * np.array([[meta["fx"], 0, meta["cx"]], [0, meta["fy"], meta["cy"]], [0, 0, 1 / UP]])
-    shutil.copytree(run_sfm(images, tmp_path / "sfm", K), root / "walk/sparse/0")
+    shutil.copytree(sfm_walk["images"], images)
+    # 1. SfM from the images alone, the known camera fixed (the `sfm_walk` fixture)
+    shutil.copytree(sfm_walk["model"], root / "walk/sparse/0")
 
     # 2. prepare colmap
     assert main(["prepare", "colmap", "--root", str(root), "--scene", "walk", "--test-every",

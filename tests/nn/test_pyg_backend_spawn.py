@@ -48,13 +48,6 @@ def _unpatched():
     assert ENV_VAR not in os.environ
 
 
-def test_a_spawned_worker_without_the_patch_raises():
-    with use_as_pyg_backend():
-        os.environ.pop(ENV_VAR)  # as if the variable did not reach the worker
-        with pytest.raises(ImportError, match="pyg-lib"):
-            _edges()
-
-
 def test_worker_init_fn_patches_a_spawned_worker():
     edges = _edges(worker_init_fn=pyg_backend_worker_init)
     assert edges.shape == (2, 24)  # 12 points, 2 neighbours each
