@@ -50,6 +50,7 @@ from .._io import atomic_open
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "find_checkpoint",
            "upgrade_checkpoint", "check_training_state", "load_weights", "to_plain",
+           "load_resume_state",
            "LAST", "PREV"]
 
 MAGIC = b"org_pyg-checkpoint "
@@ -364,6 +365,25 @@ def _keep_as(path: Path, prev: Path) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def load_resume_state(spec, run_dir: PathLike, keys: Mapping[str, type]):
+    """``(path, state)`` of the checkpoint a ``--resume`` names (see
+    :func:`find_checkpoint`), checked for ``keys``.
+
+    Raises:
+        CheckpointError: ``cannot resume: ...`` naming the file, and ``prev.pt`` beside
+            it when that one is there to resume from instead.
+    """
+    path = find_checkpoint(spec, run_dir)
+    try:
+        state = load_checkpoint(path)
+    except CheckpointError as e:
+        prev = path.with_name(PREV)
+        hint = (f"; the previous checkpoint {prev} is kept: resume from it with "
+                f"--resume {prev}" if prev.exists() and prev != path else "")
+        raise CheckpointError(f"cannot resume: {e}{hint}") from e
+    return path, check_training_state(state, path, keys)
 
 
 def find_checkpoint(spec: Optional[PathLike], run_dir: PathLike) -> Path:

@@ -29,11 +29,10 @@ from ..detect.coco import evaluate_detector, read_coco
 from ..detect.fcos import FCOSDetector
 from ..detect.model import build_detector, save_detector
 from ..detect.train import DetectionImages, collate, detection_loss
-from .checkpoint import (LAST, CheckpointError, check_training_state, find_checkpoint,
-                         load_checkpoint, load_weights, save_checkpoint)
+from .checkpoint import LAST, load_resume_state, load_weights, save_checkpoint
 from .config import ConfigError, config_to_dict
 from .detector_config import SHAPE_KEYS, DetectorConfig, architecture_of, dump_config
-from .engine import MetricsLog, rng_state, seed_everything, set_rng_state
+from .engine import MetricsLog, restore_rng_state, rng_state, seed_everything
 from .loop import EpochLoop, StopFlag
 from .runs import (changed_settings, prepare_new_run, record_resume_changes,
                    remove_stray_temporaries)
@@ -139,12 +138,7 @@ class DetectorTrainer(EpochLoop):
         return path
 
     def _resume(self, spec) -> None:
-        path = find_checkpoint(spec, self.run_dir)
-        try:
-            state = load_checkpoint(path)
-        except CheckpointError as e:
-            raise CheckpointError(f"cannot resume: {e}") from e
-        check_training_state(state, path, RESUME_KEYS)
+        path, state = load_resume_state(spec, self.run_dir, RESUME_KEYS)
         saved = state["architecture"]
         for key in SHAPE_KEYS + ("num_classes",):
             if saved.get(key) != self.architecture[key]:
@@ -162,11 +156,7 @@ class DetectorTrainer(EpochLoop):
         self.epoch, self.step_in_epoch = state["epoch"], state["step_in_epoch"]
         self.global_step = state["global_step"]
         self.last_val = dict(state.get("val") or {})
-        try:
-            set_rng_state(state["rng"])
-        except (IndexError, KeyError, TypeError, ValueError, RuntimeError) as e:
-            raise CheckpointError(f"{path}: key 'rng' does not hold the generator states "
-                                  f"of a run ({type(e).__name__}: {e})") from None
+        restore_rng_state(state["rng"], path)
         if self.step_in_epoch >= self.steps_per_epoch:
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
         self.changes = changed_settings(state.get("config"), config_to_dict(self.cfg))

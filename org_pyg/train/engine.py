@@ -53,7 +53,8 @@ from . import ddp
 from .builders import (build_criterion, build_dataset, build_model_from_config,
                        build_optimizer, build_train_dataset, collate_fn)
 from .checkpoint import (LAST, RESUME_KEYS, CheckpointError, check_training_state,
-                         find_checkpoint, load_checkpoint, load_weights, save_checkpoint)
+                         find_checkpoint, load_checkpoint, load_resume_state, load_weights,
+                         save_checkpoint)
 from .runs import (architecture, check_resume, prepare_new_run, record_resume_changes,
                    remove_stray_temporaries)
 from .._amp import AMP_DTYPES, autocast, resolve_amp
@@ -96,6 +97,17 @@ def set_rng_state(state: Dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def restore_rng_state(state, path) -> None:
+    """:func:`set_rng_state` of a checkpoint's entry (``state``: the states, or a
+    function giving them), or a :class:`CheckpointError` naming ``path`` and the key
+    ``rng`` when they are not the generator states of a run."""
+    try:
+        set_rng_state(state() if callable(state) else state)
+    except (IndexError, KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: key 'rng' does not hold the generator states "
+                              f"of a run ({type(e).__name__}: {e})") from None
 
 
 # --------------------------------------------------------------------------- logging
@@ -335,15 +347,7 @@ class Trainer(EpochLoop):
         return path
 
     def _resume(self, spec) -> None:
-        path = find_checkpoint(spec, self.run_dir)
-        try:
-            state = load_checkpoint(path)
-        except CheckpointError as e:
-            prev = path.with_name("prev.pt")
-            hint = (f"; the previous checkpoint {prev} is kept: resume from it with "
-                    f"--resume {prev}" if prev.exists() and prev != path else "")
-            raise CheckpointError(f"cannot resume: {e}{hint}") from e
-        check_training_state(state, path, RESUME_KEYS)
+        path, state = load_resume_state(spec, self.run_dir, RESUME_KEYS)
         self.changes = check_resume(self.cfg, state, path)
         load_weights(self.model, state["model"], path, "model", self.cfg.model.name)
         load_weights(self.criterion, state["criterion"], path, "criterion")
@@ -358,11 +362,7 @@ class Trainer(EpochLoop):
         self.last_val = dict(state.get("val") or {})
         rngs = state["rng"]
         same = state.get("world_size") == self.dist.world_size and len(rngs) > self.dist.rank
-        try:
-            set_rng_state(rngs[self.dist.rank] if same else rngs[0])
-        except (IndexError, KeyError, TypeError, ValueError, RuntimeError) as e:
-            raise CheckpointError(f"{path}: key 'rng' does not hold the generator states "
-                                  f"of a run ({type(e).__name__}: {e})") from None
+        restore_rng_state(lambda: rngs[self.dist.rank] if same else rngs[0], path)
         if self.step_in_epoch >= self.steps_per_epoch:
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
         self.log.write("resume", self.global_step, epoch=self.epoch,
