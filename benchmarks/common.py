@@ -15,8 +15,8 @@ from org_pyg import _optional
 from org_pyg._io import atomic_write
 
 
-def machine() -> str:
-    """CPU model, torch thread count, Python / torch versions and optional accelerators."""
+def _cpu():
+    """CPU model name and flag set from /proc/cpuinfo (empty flags where unreadable)."""
     cpu = platform.processor() or "unknown CPU"
     flags: set = set()
     try:
@@ -27,6 +27,22 @@ def machine() -> str:
                 flags = set(line.split(":", 1)[1].split())
     except OSError:
         pass
+    return cpu, flags
+
+
+def bf16_hardware() -> str:
+    """Which bf16 matmul hardware this CPU has, in words."""
+    flags = _cpu()[1]
+    if "amx_bf16" in flags or "amx_tile" in flags:
+        return "this CPU has AMX"
+    if "avx512_bf16" in flags:
+        return "this CPU has AVX-512 BF16, no AMX"
+    return "this CPU has neither, so bf16 matmuls are emulated and the target does not apply"
+
+
+def machine() -> str:
+    """CPU model, torch thread count, Python / torch versions and optional accelerators."""
+    cpu, flags = _cpu()
     if flags:  # what decides the precision `auto` picks and the kernels' speed
         found = [name for flag, name in (("amx_tile", "AMX"), ("avx512_bf16", "AVX-512 BF16"),
                                          ("avx512f", "AVX-512"), ("avx2", "AVX2"))

@@ -1,239 +1,244 @@
-"""``torch.compile`` of ObjectRelationGraph on batches whose node count changes.
+"""``torch.compile`` of ObjectRelationGraph against eager mode and stock PyG.
 
-At the paper's widths (channels 64-64-128-256, fuse 1024, out 1024, k = 5) and
-batches of ``--graphs`` (64) detection graphs with sizes uniform in
-``[0, --max-nodes]`` (``[0, 32]``), several different batches (so the node count
-``N`` changes from batch to batch), this measures for each mode (``eval``: forward
-under ``torch.no_grad`` in eval mode; ``train``: forward, backward and an SGD step
-in train mode) and each compile variant
+At the paper's widths (channels 64-64-128-256, fuse 1024, out 1024, k = 5), on
+``--batches`` different batches of ``--graphs`` (64) detection graphs with sizes
+uniform in ``[0, --max-nodes]`` (``[0, 32]``), so the node count changes from batch
+to batch, in float32 and under bf16 autocast, for the forward pass (eval mode, no
+gradient) and the training step (forward, backward, SGD step in train mode):
 
-* ``default``: ``torch.compile(model)`` (dynamo marks a size dynamic after the
-  first recompile it causes);
-* ``dynamic=True``: ``torch.compile(model, dynamic=True)``;
-* ``mark_dynamic(x)``: ``torch.compile(model)`` with
-  ``torch._dynamo.mark_dynamic(x, 0)`` (the node dimension) on every batch;
-* ``mark_dynamic(x, batch)``: the same, and ``mark_dynamic(batch, 0)``;
+* ``eager``: the module as it runs without compiling (the hand-fused max path);
+* ``eager, tensor-op max``: the same with ``conv.fused = False``, i.e. the max path
+  that ``torch.compile`` traces, run eagerly (the row that decides whether the
+  hand-fused path earns its place);
+* ``compiled``: ``torch.compile(model, dynamic=True, fullgraph=True)``;
+* ``stock PyG``: the same architecture from stock PyG layers (``EdgeConv`` on a kNN
+  graph, ``global_max_pool`` / ``global_mean_pool``; ``benchmarks/layer_speed.py``).
 
-the wall time of the first call (compiling included) and of the first pass over
-all batches, the number of graphs dynamo compiled after each batch of the first
-pass (``torch._dynamo.utils.counters["stats"]["unique_graphs"]``) and after a
-second pass, the graph breaks, whether the recompile limit was hit, the largest
-difference to the eager output (eval), and the steady-state time against eager,
-timed interleaved (eager and compiled alternate, batch by batch, rep by rep; the
-ratio is the median of the per-pair eager / compiled ratios).
-
-Each variant starts from ``torch._dynamo.reset()`` with fresh inductor caches in a
-temporary directory (within one run the variants share it).
+Per row: the median milliseconds per batch, timed interleaved (all variants of a
+precision and mode in turns, batch by batch, rep by rep, the order reversed every
+other rep), the speed against ``eager`` and against stock PyG in float32, and for
+``compiled`` the compile time (first pass over the batches minus the steady-state
+time of that pass), the graphs compiled and the graph breaks.
 
 Usage::
 
     python benchmarks/compile_speed.py                      # print the table
-    python benchmarks/compile_speed.py --quick              # small sizes, one variant
+    python benchmarks/compile_speed.py --quick              # small sizes, dynamo only
     python benchmarks/compile_speed.py --write docs/benchmarks.md
 """
 from __future__ import annotations
 
 import argparse
-import logging
+import copy
 import os
 import statistics
 import sys
 import tempfile
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List, Optional
 
 os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", tempfile.mkdtemp(prefix="org_compile_"))
 
 import torch  # noqa: E402
-from torch_geometric.data import Batch, Data  # noqa: E402
+from torch._dynamo.utils import counters  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402  (benchmarks/common.py)
+import layer_speed  # noqa: E402  (the stock PyG composition)
 
-from org_pyg.nn import ObjectRelationGraph  # noqa: E402
+from org_pyg.nn import ObjectRelationConv, ObjectRelationGraph  # noqa: E402
 
 NAME = "compile_speed"
-VARIANTS = ("default", "dynamic=True", "mark_dynamic(x)", "mark_dynamic(x, batch)")
-MODES = ("eval", "train")
+PRECISIONS = ("float32", "bf16")
+MODES = ("forward", "train step")
+VARIANTS = ("eager", "eager, tensor-op max", "compiled", "stock PyG")
 
 
 @dataclass
 class Row:
+    precision: str
     mode: str
     variant: str
-    first_s: float = float("nan")
-    pass_s: float = float("nan")
-    graphs: List[int] = field(default_factory=list)  # unique graphs after each batch
-    graphs_second: int = 0
-    breaks: int = 0
-    limit_hit: bool = False
-    max_diff: Optional[float] = None
-    eager_ms: float = float("nan")
-    compiled_ms: float = float("nan")
-    ratio: float = float("nan")
-    error: str = ""
+    ms: float
+    vs_eager: float  # eager ms / this ms
+    vs_stock: Optional[float]  # stock PyG float32 ms / this ms
+    compile_s: Optional[float] = None
+    graphs: Optional[int] = None
+    breaks: Optional[int] = None
 
 
-class _LimitHits(logging.Handler):
-    """Counts dynamo's 'hit config.recompile_limit' warnings."""
-
-    def __init__(self):
-        super().__init__()
-        self.hits = 0
-
-    def emit(self, record):
-        if "recompile_limit" in record.getMessage() or "cache_size_limit" in record.getMessage():
-            self.hits += 1
-
-
-def make_batches(args) -> List[Batch]:
-    """``args.batches`` batches of ``args.graphs`` detection graphs, sizes uniform in
-    ``[0, args.max_nodes]``, rows ``[cx, cy, w, h, class]``."""
-    out = []
-    for seed in range(args.batches):
-        g = torch.Generator().manual_seed(seed)
-        sizes = torch.randint(0, args.max_nodes + 1, (args.graphs,), generator=g).tolist()
-        graphs = []
-        for n in sizes:
-            box = torch.rand(n, 4, generator=g)
-            cls = torch.randint(0, 20, (n, 1), generator=g).float()
-            graphs.append(Data(x=torch.cat([box, cls], 1), num_nodes=n))
-        out.append(Batch.from_data_list(graphs))
-    return out
+def make_batches(args):
+    gen = torch.Generator().manual_seed(0)
+    batches = []
+    for _ in range(args.batches):
+        sizes = torch.randint(0, args.max_nodes + 1, (args.graphs,), generator=gen)
+        batch = torch.repeat_interleave(torch.arange(args.graphs), sizes)
+        batches.append((torch.rand(len(batch), 5, generator=gen), batch, args.graphs))
+    return batches
 
 
 def build(args) -> ObjectRelationGraph:
     torch.manual_seed(0)
-    return ObjectRelationGraph(channels=args.channels, fuse_channels=args.fuse,
+    return ObjectRelationGraph(channels=tuple(args.channels), fuse_channels=args.fuse,
                                out_channels=args.out, k=args.k)
 
 
-def step_fn(model, mode: str, opt):
-    """One call on batch ``b``: eval forward, or a training step."""
-    if mode == "eval":
-        def run(fn, b):
-            with torch.no_grad():
-                return fn(b.x, b.batch, b.num_graphs)
-        return run
+def stock(args) -> torch.nn.Module:
+    torch.manual_seed(0)
+    model = layer_speed.StockORG(k=args.k)
+    if tuple(args.channels) != layer_speed.CHANNELS or args.fuse != 1024 or args.out != 1024:
+        model = _small_stock(args)
+    return model
 
-    def run(fn, b):
-        out = fn(b.x, b.batch, b.num_graphs)
-        out.square().mean().backward()
+
+def _small_stock(args) -> torch.nn.Module:
+    """The stock composition at the widths of ``--quick``."""
+    from torch_geometric.nn import EdgeConv
+
+    block = layer_speed._block
+    model = layer_speed.StockORG(k=args.k)
+    widths = (64,) + tuple(args.channels)
+    model.convs = torch.nn.ModuleList(EdgeConv(block(2 * i, o), aggr="max")
+                                      for i, o in zip(widths[:-1], widths[1:]))
+    model.fuse = block(sum(args.channels), args.fuse)
+    model.head = block(2 * args.fuse, args.out)
+    return model
+
+
+def runner(model: torch.nn.Module, fn: Callable, mode: str, low: bool) -> Callable:
+    """One call on a batch: a forward pass, or a training step with SGD."""
+    if mode == "forward":
+        model.eval()
+
+        def forward(batch):
+            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=low):
+                fn(*batch)
+        return forward
+    model.train()
+    opt = torch.optim.SGD(model.parameters(), lr=1e-4)
+
+    def step(batch):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=low):
+            out = fn(*batch)
+        out.float().square().mean().backward()
         opt.step()
         opt.zero_grad(set_to_none=True)
-        return out
-    return run
+    return step
 
 
-def measure(mode: str, variant: str, batches: List[Batch], args) -> Row:
-    from torch._dynamo.utils import counters
-
-    row = Row(mode, variant)
+def measure(precision: str, mode: str, batches, args,
+            stock_ms: Dict[str, float]) -> List[Row]:
+    low = precision == "bf16"
+    ours = build(args)
+    tensor_op = copy.deepcopy(ours)
+    for conv in tensor_op.modules():
+        if isinstance(conv, ObjectRelationConv):
+            conv.fused = False
+    compiled_model = copy.deepcopy(ours)
     torch._dynamo.reset()
     counters.clear()
-    model = build(args).train(mode == "train")
-    opt = torch.optim.SGD(model.parameters(), lr=1e-4)
-    run = step_fn(model, mode, opt)
-    compiled = torch.compile(model, dynamic=True if variant == "dynamic=True" else None,
+    compiled = torch.compile(compiled_model, dynamic=True, fullgraph=True,
                              backend=args.backend)
-    mark = variant.startswith("mark_dynamic")
-    # fresh tensors per variant, so marks of one variant do not leak into another
-    batches = [Batch.from_data_list(b.to_data_list()) for b in batches]
-    if mark:
-        for b in batches:
-            torch._dynamo.mark_dynamic(b.x, 0)
-            if "batch" in variant:
-                torch._dynamo.mark_dynamic(b.batch, 0)
-    hits = _LimitHits()
-    log = logging.getLogger("torch._dynamo")
-    log.addHandler(hits)
-    try:
-        t0 = time.perf_counter()
-        for i, b in enumerate(batches):
-            t = time.perf_counter()
-            out = run(compiled, b)
-            if i == 0:
-                row.first_s = time.perf_counter() - t
-            row.graphs.append(int(counters["stats"]["unique_graphs"]))
-            if mode == "eval":
-                diff = float((out - run(model, b)).abs().max()) if out.numel() else 0.0
-                row.max_diff = max(row.max_diff or 0.0, diff)
-        row.pass_s = time.perf_counter() - t0
-        for b in batches:
-            run(compiled, b)
-        row.graphs_second = int(counters["stats"]["unique_graphs"])
-        row.breaks = int(sum(counters["graph_break"].values()))
-        row.limit_hit = hits.hits > 0
-        pairs, eager_t, comp_t = [], [], []
-        for rep in range(args.reps):
-            for i, b in enumerate(batches):
-                order = [(model, eager_t), (compiled, comp_t)]
-                if (rep + i) % 2:
-                    order.reverse()
-                times = {}
-                for fn, sink in order:
-                    t = time.perf_counter()
-                    run(fn, b)
-                    dt = time.perf_counter() - t
-                    sink.append(dt)
-                    times[fn is model] = dt
-                pairs.append(times[True] / times[False])
-        row.eager_ms = 1e3 * statistics.median(eager_t)
-        row.compiled_ms = 1e3 * statistics.median(comp_t)
-        row.ratio = statistics.median(pairs)
-    except Exception as e:  # a variant that fails is reported, not fatal
-        row.error = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200]}"
-    finally:
-        log.removeHandler(hits)
-    return row
+    base = stock(args)
+    fns = {"eager": runner(ours, ours, mode, low),
+           "eager, tensor-op max": runner(tensor_op, tensor_op, mode, low),
+           "compiled": runner(compiled_model, compiled, mode, low),
+           "stock PyG": runner(base, base, mode, low)}
+    t0 = time.perf_counter()
+    for batch in batches:
+        fns["compiled"](batch)
+    first_pass = time.perf_counter() - t0
+    graphs = int(counters["stats"]["unique_graphs"])
+    breaks = sum(counters["graph_break"].values())
+    for fn in fns.values():  # warm-up
+        fn(batches[0])
+    times: Dict[str, List[float]] = {name: [] for name in fns}
+    order = list(fns)
+    for rep in range(args.reps):
+        for batch in batches:
+            for name in (order if rep % 2 == 0 else order[::-1]):
+                t = time.perf_counter()
+                fns[name](batch)
+                times[name].append(time.perf_counter() - t)
+    ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
+    if precision == "float32":
+        stock_ms[mode] = ms["stock PyG"]
+    compile_s = max(first_pass - len(batches) * ms["compiled"] / 1e3, 0.0)
+    rows = []
+    for name in VARIANTS:
+        reference = stock_ms.get(mode)
+        rows.append(Row(precision, mode, name, ms[name], ms["eager"] / ms[name],
+                        None if reference is None else reference / ms[name],
+                        *((compile_s, graphs, breaks) if name == "compiled" else ())))
+    return rows
 
 
 def run(args) -> List[Row]:
     batches = make_batches(args)
-    rows = []
-    for mode in args.modes:
-        for variant in args.variants:
-            row = measure(mode, variant, batches, args)
-            print(f"# {mode} {variant}: first {row.first_s:.1f} s, graphs {row.graphs} "
-                  f"-> {row.graphs_second}, ratio {row.ratio:.2f} {row.error}",
-                  file=sys.stderr, flush=True)
-            rows.append(row)
+    rows: List[Row] = []
+    stock_ms: Dict[str, float] = {}
+    for precision in args.precisions:
+        for mode in args.modes:
+            got = measure(precision, mode, batches, args, stock_ms)
+            for r in got:
+                print(f"# {precision} {mode} {r.variant}: {r.ms:.1f} ms, {r.vs_eager:.2f}x eager",
+                      file=sys.stderr, flush=True)
+            rows += got
     return rows
 
 
-def format_table(rows: List[Row], args, batches: List[Batch]) -> str:
-    sizes = ", ".join(str(b.num_nodes) for b in batches)
+def _ratio(value: Optional[float]) -> str:
+    return "" if value is None else f"{value:.2f}×"
+
+
+def format_table(rows: List[Row], args, batches) -> str:
+    nodes = ", ".join(str(b[0].size(0)) for b in batches)
     lines = [f"ObjectRelationGraph, channels {tuple(args.channels)}, fuse {args.fuse}, "
-             f"out {args.out}, k = {args.k}, random weights; backend `{args.backend}`; {args.batches} batches of "
+             f"out {args.out}, k = {args.k}, random weights; {args.batches} batches of "
              f"{args.graphs} graphs with sizes uniform in [0, {args.max_nodes}] "
-             f"(N = {sizes} nodes); {torch.get_num_threads()} torch thread(s), CPU. "
-             f"eval: forward under `torch.no_grad`; train: forward + backward + SGD step. "
-             f"Graphs compiled: dynamo's `unique_graphs` after each batch of the first "
-             f"pass, then after a second pass over the same batches. Steady state: "
-             f"median ms per batch over {args.reps} interleaved reps per batch; "
-             f"ratio = median of eager / compiled per pair (> 1: compiled faster).", "",
-             "| mode | variant | first call s | first pass s | graphs compiled per batch "
-             "| after 2nd pass | graph breaks | recompile limit hit | max abs diff "
-             "| eager ms | compiled ms | ratio |",
-             "|---|---|---:|---:|---|---:|---:|---|---:|---:|---:|---:|"]
+             f"(N = {nodes} nodes); {torch.get_num_threads()} torch thread(s), CPU; "
+             f"compile backend `{args.backend}`, `dynamic=True, fullgraph=True`. forward: "
+             f"eval mode under `torch.no_grad`; train step: forward + backward + SGD. "
+             f"ms: median per batch over {args.reps} interleaved reps of every batch. "
+             f"compile s: the first pass over the batches less its steady-state time.", "",
+             "| precision | mode | variant | ms / batch | vs eager | vs stock PyG float32 "
+             "| compile s | graphs compiled | graph breaks |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        if r.error:
-            lines.append(f"| {r.mode} | {r.variant} | failed: {r.error} "
-                         f"| | | | | | | | | |")
-            continue
-        diff = "" if r.max_diff is None else f"{r.max_diff:.1e}"
-        lines.append(f"| {r.mode} | {r.variant} | {r.first_s:.1f} | {r.pass_s:.1f} | "
-                     f"{' → '.join(map(str, r.graphs))} | {r.graphs_second} | {r.breaks} | "
-                     f"{'yes' if r.limit_hit else 'no'} | {diff} | {r.eager_ms:.1f} | "
-                     f"{r.compiled_ms:.1f} | {r.ratio:.2f}× |")
-    lines += ["", f"- inductor caches: fresh in a temporary directory per run "
-              f"(`TORCHINDUCTOR_CACHE_DIR`), shared by the variants of the run; "
-              f"`torch._dynamo.config.recompile_limit` = "
-              f"{torch._dynamo.config.recompile_limit}."]
+        extra = ("| | |" if r.compile_s is None else
+                 f"| {r.compile_s:.1f} | {r.graphs} | {r.breaks} |")
+        lines.append(f"| {r.precision} | {r.mode} | {r.variant} | {r.ms:.1f} | "
+                     f"{_ratio(r.vs_eager)} | {_ratio(r.vs_stock)} {extra}")
+    lines += ["", "Targets:", ""] + [f"- {t}" for t in targets(rows)]
     return "\n".join(lines)
+
+
+def targets(rows: List[Row]) -> List[str]:
+    """The issue's targets, met or not, on this run."""
+    out = []
+    by = {(r.precision, r.mode, r.variant): r for r in rows}
+    for precision in PRECISIONS:
+        row = by.get((precision, "train step", "compiled"))
+        if row is not None:
+            out.append(f"{precision}: compiled training step {row.vs_eager:.2f}× eager "
+                       f"(target ≥ 1.2×: {'met' if row.vs_eager >= 1.2 else 'not met'})")
+    compiled = [r for r in rows if r.variant == "compiled"]
+    if compiled:
+        worst = min(compiled, key=lambda r: r.vs_eager)
+        out.append(f"compiled never slower than eager: slowest row {worst.precision} "
+                   f"{worst.mode} at {worst.vs_eager:.2f}× "
+                   f"({'met' if worst.vs_eager >= 1.0 else 'not met'})")
+    step = [r for r in rows if r.precision == "bf16" and r.mode == "train step"
+            and r.variant in ("eager", "compiled") and r.vs_stock is not None]
+    if step:
+        best = max(step, key=lambda r: r.vs_stock)
+        out.append(f"bf16 training step against stock PyG float32: {best.vs_stock:.2f}× "
+                   f"({best.variant}; target 3× on CPUs with AVX-512 BF16 or AMX: "
+                   f"{common.bf16_hardware()})")
+    return out
 
 
 def parse_args(argv=None):
@@ -246,20 +251,20 @@ def parse_args(argv=None):
     p.add_argument("--max-nodes", type=int, default=32, help="largest graph (default: 32)")
     p.add_argument("--batches", type=int, default=3, help="different batches (default: 3)")
     p.add_argument("--reps", type=int, default=4, help="timed reps per batch (default: 4)")
+    p.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS)
     p.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
-    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     p.add_argument("--backend", default="inductor",
                    help="torch.compile backend (default: inductor)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
     p.add_argument("--quick", action="store_true",
                    help="smoke-test size: widths 8-8, 16-d, 2 batches of 4 graphs of "
-                        "0-6 nodes, one rep, eval, default variant, backend 'eager' (dynamo only)")
+                        "0-6 nodes, one rep, float32, backend 'eager' (dynamo only)")
     p.add_argument("--write", type=Path, help="Markdown file to update")
     args = p.parse_args(argv)
     if args.quick:
         args.channels, args.fuse, args.out, args.k = [8, 8], 16, 16, 3
         args.graphs, args.max_nodes, args.batches, args.reps = 4, 6, 2, 1
-        args.modes, args.variants, args.backend = ["eval"], ["default"], "eager"
+        args.precisions, args.backend = ["float32"], "eager"
     return args
 
 

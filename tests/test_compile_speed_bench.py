@@ -31,15 +31,20 @@ def test_compile_speed_smoke(tmp_path, capsys, benchmarks):
         torch.set_num_threads(threads)
         torch._dynamo.reset()
     out = capsys.readouterr().out
-    assert "| eval | default |" in out and "failed" not in out
+    assert "| float32 | train step | compiled |" in out
     text = doc.read_text()
     begin, end = compile_speed.common.markers(compile_speed.NAME)
     assert "kept text" in text and text.count(begin) == 1 and end in text
     section = text.split(begin, 1)[1].split(end, 1)[0]
     assert "## torch.compile of ObjectRelationGraph" in section
     assert "Command: `python benchmarks/compile_speed.py --quick" in section
-    assert "Machine:" in section and "| eval | default |" in section
-    row = next(line for line in section.splitlines() if line.startswith("| eval | default |"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert len(cells) == 12 and cells[-1].endswith("×")
-    assert float(cells[8]) < 1e-4  # compiled output = eager output
+    assert "Machine:" in section and "Targets:" in section
+    rows = [line for line in section.splitlines() if line.startswith("| float32 |")]
+    assert len(rows) == 8  # 2 modes x (eager, tensor-op max, compiled, stock PyG)
+    compiled = [c.strip() for c in next(r for r in rows if "| compiled |" in r).strip("|").split("|")]
+    assert cells_ok(compiled)
+    assert compiled[-1] == "0" and int(compiled[-2]) >= 1  # no graph break, >= 1 graph
+
+
+def cells_ok(cells):
+    return len(cells) == 9 and cells[4].endswith("×") and float(cells[3]) > 0

@@ -17,7 +17,7 @@ import json
 import os
 import pathlib
 from dataclasses import dataclass
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+from typing import Any, Dict, List, Mapping, Sequence, Union
 
 import numpy as np
 
@@ -270,6 +270,57 @@ def coco_evaluate(coco: CocoBoxes, results: Sequence[Mapping[str, Any]]) -> Dict
             "per_class": per_class, "images": len(coco), "detections": len(results)}
 
 
+def best_f1_threshold(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
+                      iou: float = 0.5) -> Dict[str, Any]:
+    """The score threshold at which ``results`` have the best F1 against ``coco``
+    (a detection is right when ``pycocotools`` matches it to a box of its class at
+    IoU >= ``iou``, area ``all``, 100 detections per image).
+
+    Returns:
+        ``{"score_threshold", "f1", "precision", "recall"}`` (threshold ``None`` and
+        zeros when nothing is annotated, or no detection is right at any threshold).
+    """
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    none = {"score_threshold": None, "f1": 0.0, "precision": 0.0, "recall": 0.0}
+    annotations = [dict(a, id=i + 1, area=a.get("area", a["bbox"][2] * a["bbox"][3]),
+                        iscrowd=a.get("iscrowd", 0))
+                   for i, a in enumerate(coco.data["annotations"])]
+    if not results or not annotations:
+        return none
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = COCO()
+        gt.dataset = {"images": coco.data["images"], "categories": coco.data["categories"],
+                      "annotations": annotations}
+        gt.createIndex()
+        ev = COCOeval(gt, gt.loadRes([dict(r) for r in results]), iouType="bbox")
+        ev.params.iouThrs = np.array([iou])
+        ev.params.areaRng, ev.params.areaRngLbl = [ev.params.areaRng[0]], ["all"]
+        ev.evaluate()
+    scores, hits, positives = [], [], 0
+    for entry in ev.evalImgs:
+        if entry is None:
+            continue
+        positives += int((~np.asarray(entry["gtIgnore"], dtype=bool)).sum())
+        keep = ~np.asarray(entry["dtIgnore"][0], dtype=bool)
+        scores.extend(np.asarray(entry["dtScores"])[keep])
+        hits.extend(np.asarray(entry["dtMatches"][0])[keep] > 0)
+    if not scores or not positives:
+        return none
+    order = np.argsort(-np.asarray(scores), kind="stable")
+    scores, hits = np.asarray(scores)[order], np.asarray(hits)[order]
+    tp = np.cumsum(hits)
+    precision, recall = tp / np.arange(1, len(hits) + 1), tp / positives
+    f1 = 2 * precision * recall / np.maximum(precision + recall, 1e-12)
+    last = np.r_[scores[1:] != scores[:-1], True]  # a threshold keeps all of its ties
+    best = int(np.flatnonzero(last)[np.argmax(f1[last])])
+    if not hits[best]:  # no right detection at all: no threshold is better than another
+        return none
+    return {"score_threshold": float(scores[best]), "f1": float(f1[best]),
+            "precision": float(precision[best]), "recall": float(recall[best])}
+
+
 def detection_results(coco: CocoBoxes, detections: Mapping[int, Any],
                       class_names: Sequence[str]) -> List[Dict[str, Any]]:
     """COCO result entries of :class:`~org_pyg.data.Detections` keyed by image id;
@@ -296,9 +347,9 @@ def detection_results(coco: CocoBoxes, detections: Mapping[int, Any],
     return out
 
 
-def evaluate_detector(detector, coco: CocoBoxes, progress: bool = False) -> Dict[str, Any]:
+def detect_coco(detector, coco: CocoBoxes, progress: bool = False) -> Dict[int, Any]:
     """Runs ``detector`` (an :class:`~org_pyg.detect.FCOSDetector`) on every image of
-    ``coco`` and measures it with :func:`coco_evaluate`.
+    ``coco``: its :class:`~org_pyg.data.Detections` keyed by image id.
 
     Raises:
         DataFileError: naming an image whose file cannot be read or whose size
@@ -313,4 +364,11 @@ def evaluate_detector(detector, coco: CocoBoxes, progress: bool = False) -> Dict
                                 f"{det.image_size[0]}x{det.image_size[1]}, its entry says "
                                 f"{im.width}x{im.height}")
         detections[im.id] = det
+    return detections
+
+
+def evaluate_detector(detector, coco: CocoBoxes, progress: bool = False) -> Dict[str, Any]:
+    """Runs ``detector`` on every image of ``coco`` (:func:`detect_coco`) and measures
+    it with :func:`coco_evaluate`."""
+    detections = detect_coco(detector, coco, progress)
     return coco_evaluate(coco, detection_results(coco, detections, detector.class_names))

@@ -158,7 +158,7 @@ def detector_lines(det: Optional[dict]) -> List[str]:
              f"({det['steps']} steps), trained in {det['train_seconds']:.0f} s"
              + (" (reused from an earlier run)" if det.get("reused") else "")
              + "; AP from pycocotools at score 0.05, detections per frame at the "
-               "detector's own threshold.", "",
+               "graphs' threshold" + _threshold_text(det.get("score_threshold")) + ".", "",
              "| split | COCO AP | AP50 | detections / frame | static objects / frame |",
              "|---|---:|---:|---:|---:|"]
     for s in SPLITS:
@@ -166,6 +166,16 @@ def detector_lines(det: Optional[dict]) -> List[str]:
         lines.append(f"| {s} | {_fmt(r['ap'], 3)} | {_fmt(r['ap50'], 3)} | "
                      f"{r['detections_per_frame']:.1f} | {r['objects_per_frame']:.1f} |")
     return lines
+
+
+def _threshold_text(choice: Optional[dict]) -> str:
+    if not choice:
+        return ""
+    if choice["chosen_on"] != "train":
+        return f" {choice['value']:.3f}, the detector's default (none of its training-frame boxes is right)"
+    return (f" {choice['value']:.3f}, chosen on the training frames (best F1 at IoU 0.5: "
+            f"{choice['f1']:.3f}, precision {choice['precision']:.3f}, recall "
+            f"{choice['recall']:.3f})")
 
 
 def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str]:
@@ -655,6 +665,8 @@ def _plot_graph(cfg, out: Path) -> None:
     pick = max(range(min(10, len(ds))), key=lambda i: ds[i].graph.num_nodes)
     graph = ds[pick].graph
     if graph.num_nodes < 2:
+        print(f"[demo] object_graph.png: not drawn, none of the first ten "
+              f"in-distribution frames has two detections", flush=True)
         return
     k = min(5, graph.num_nodes - 1)
     edges = knn_graph(graph.x, k=k)

@@ -4,7 +4,10 @@ r"""The detector of ``org-pyg demo --detections detector``: an FCOS detector
 training frames (``train.coco.json``), run on every frame of every split, its
 detections written as ``.npz`` files into a tree of their own that mirrors the
 build (the renderer's files beside the images stay as they are), and measured
-(COCO AP, AP50) on the two test splits.
+(COCO AP, AP50) on the two test splits. The score threshold of the graphs'
+detections is chosen on the training frames: the one of the best F1 at IoU 0.5
+(:func:`~org_pyg.detect.coco.best_f1_threshold`), so the graphs hold what the
+detector finds reliably and few of its guesses; the test splits play no part.
 
 Everything lives beside the scene build, in ``<build>/detector/<fingerprint>/``
 (``detector.pt`` and the training run, ``detections/``, ``detector.json``), the
@@ -23,8 +26,9 @@ from .._io import atomic_write_json
 
 #: The detector folders of a build: ``<build>/detector/<fingerprint>/``.
 DETECTOR_DIR = "detector"
-#: Written once the detector is trained, detected and measured.
-SUMMARY_FILE = "detector.json"
+#: Written once the detector is trained, its threshold chosen, every frame detected
+#: and the detector measured.
+SUMMARY_FILE = "detections.json"
 #: Written once the training has finished.
 TRAINED_FILE = "trained.json"
 #: Score threshold of the AP measurement (that of ``org-pyg eval-detector``).
@@ -66,7 +70,8 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
         ``(detections root, summary)``: the folder whose tree mirrors ``root`` (the
         ``dataset.kwargs.detections_root`` of the graph models) and
         ``{"backbone", "input_size", "train_seconds", "epochs", "steps", "weights",
-        "reused", "splits": {split: {"ap", "ap50", "detections_per_frame",
+        "reused", "score_threshold": {"value", "f1", "precision", "recall",
+        "chosen_on"}, "splits": {split: {"ap", "ap50", "detections_per_frame",
         "objects_per_frame", "frames"}}}``.
     """
     from org_pyg.train.detector import WEIGHTS_FILE, train_detector
@@ -97,34 +102,54 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
     trained = json.loads(trained_path.read_text())
     log(f"[demo] detector: trained in {trained['train_seconds']:.0f} s "
         f"({trained['steps']} steps); detecting every frame into {out} ...", flush=True)
+    measured = measure(run_dir / WEIGHTS_FILE, root, out, splits, progress, log)
     summary = {"backbone": cfg.model.backbone,
                "input_size": [cfg.model.max_size, cfg.model.min_size],
                **trained, "weights": str(run_dir / WEIGHTS_FILE),
                "detections_root": str(out),
-               "splits": measure(run_dir / WEIGHTS_FILE, root, out, splits, progress, log)}
+               "score_threshold": measured.pop("score_threshold"), "splits": measured}
     atomic_write_json(summary_path, summary, indent=2)
     return out, dict(summary, reused=False)
 
 
 def measure(weights: Path, root: Path, out: Path, splits: Sequence[str], progress: bool,
             log=print) -> Dict[str, dict]:
-    """Writes the detections of every frame of the build at ``root`` under ``out``
-    (mirroring ``root``), then measures them per split: AP and AP50 (pycocotools, at
-    :data:`AP_SCORE_THRESHOLD`) against ``<split>.coco.json``, the detections per
-    frame written (at the detector's own threshold) and the static objects per frame."""
+    """Chooses the score threshold on the training frames (best F1), writes the
+    detections of every frame of the build at ``root`` under ``out`` (mirroring
+    ``root``) at that threshold, then measures them per split: AP and AP50
+    (pycocotools, at :data:`AP_SCORE_THRESHOLD`) against ``<split>.coco.json``, the
+    detections per frame written and the static objects per frame. The result
+    holds ``"score_threshold": {"value", "f1", "precision", "recall"}`` besides
+    the splits."""
     import numpy as np
 
     from org_pyg.data.datasets.synthetic import SCENE
     from org_pyg.data.datasets.synthetic.coco import coco_path
     from org_pyg.data.detections import load_npz
-    from org_pyg.detect.coco import evaluate_detector, read_coco
+    from org_pyg.detect.coco import (best_f1_threshold, detect_coco, detection_results,
+                                     evaluate_detector, read_coco)
     from org_pyg.detect.fcos import FCOSDetector, detect_folder, output_path
 
-    detector = FCOSDetector(weights, batch_size=16, device="cpu")
-    detect_folder(detector, root, out, pattern="*.color.png", progress=progress)
     scoring = FCOSDetector(weights, batch_size=16, device="cpu",
                            score_threshold=AP_SCORE_THRESHOLD)
-    result = {}
+    train = read_coco(coco_path(root, "train"), root / SCENE)
+    log(f"[demo] detector: choosing its score threshold on the {len(train)} training "
+        f"frames ...", flush=True)
+    choice = best_f1_threshold(train, detection_results(
+        train, detect_coco(scoring, train, progress), scoring.class_names))
+    threshold = choice["score_threshold"]
+    detector = FCOSDetector(weights, batch_size=16, device="cpu", score_threshold=threshold)
+    log(f"[demo] detector: score threshold {detector.score_threshold:.3f} ("
+        + ("its default: no detection on the training frames is right"
+           if threshold is None else
+           f"training frames: F1 {choice['f1']:.3f}, precision {choice['precision']:.3f}, "
+           f"recall {choice['recall']:.3f} at IoU 0.5") + ")", flush=True)
+    detect_folder(detector, root, out, pattern="*.color.png", overwrite=True,
+                  progress=progress)
+    result = {"score_threshold": {
+        "value": detector.score_threshold, "f1": choice["f1"],
+        "precision": choice["precision"], "recall": choice["recall"],
+        "chosen_on": "default" if threshold is None else "train"}}
     for split in splits:
         coco = read_coco(coco_path(root, split), root / SCENE)
         report = evaluate_detector(scoring, coco, progress=progress)

@@ -38,6 +38,78 @@ def make_norm(norm: NormSpec, channels: int, **kwargs: Any) -> Optional[torch.nn
                      f"got {norm!r}")
 
 
+def plain_batch_norm(norm: Optional[torch.nn.Module]) -> Optional[torch.nn.BatchNorm1d]:
+    """The :class:`torch.nn.BatchNorm1d` behind ``norm`` (PyG's wrapper or the module
+    itself) when it is a per-channel affine batch norm with running statistics, else
+    ``None``."""
+    module = getattr(norm, "module", norm)
+    if (isinstance(module, torch.nn.BatchNorm1d) and module.affine
+            and module.track_running_stats):
+        return module
+    return None
+
+
+def masked_batch_norm(bn: torch.nn.BatchNorm1d, x: Tensor,
+                      mask: Optional[Tensor] = None) -> Tensor:
+    r"""``bn`` over the rows of ``x`` where ``mask`` is set (all rows with ``None``),
+    with the values, gradients and running-statistics update of
+    ``BatchNorm(allow_single_element=True)`` on ``x[mask]``: a training batch with
+    fewer than two rows uses the running statistics and updates nothing. Rows
+    outside ``mask`` get some finite value. Every step is a tensor operation (no
+    boolean indexing, no sync), so it traces as one graph for any mask; bf16 / fp16
+    ``x`` is normalised in float32 and returned in its own dtype.
+
+    Shapes:
+        - **input:** ``x`` :math:`(R, C)`, ``mask`` :math:`(R)` bool
+        - **output:** :math:`(R, C)`
+    """
+    dtype = x.dtype
+    x = x.float() if dtype in _LOW else x
+    mean = var = count = None
+    if bn.training:
+        if mask is None:
+            count = x.new_full((), x.size(0))
+            mean = x.mean(0)
+            var = (x - mean).square().mean(0)
+        else:
+            w = mask.to(x.dtype)[:, None]
+            count = w.sum()
+            mean = (x * w).sum(0) / count.clamp(min=1)
+            var = ((x - mean).square() * w).sum(0) / count.clamp(min=1)
+    return normalize_with(bn, x, mean, var, count).to(dtype)
+
+
+def normalize_with(bn: torch.nn.BatchNorm1d, x: Tensor, mean: Optional[Tensor],
+                   var: Optional[Tensor], count: Optional[Tensor]) -> Tensor:
+    r"""``bn``'s affine normalisation of ``x`` by the batch moments ``mean``, ``var``
+    (biased, ``[C]``) of ``count`` rows when ``bn`` is training and ``count > 1``,
+    updating its running statistics as :class:`torch.nn.BatchNorm1d` does; else by
+    the running statistics (``mean`` ``None`` in eval mode). Tensor operations only
+    (``count`` a 0-d tensor): it traces as one graph.
+
+    Shapes:
+        - **input:** ``x`` :math:`(R, C)`; ``mean``, ``var`` :math:`(C)`
+        - **output:** :math:`(R, C)`, ``x``'s dtype
+    """
+    weight, bias = bn.weight.to(x.dtype), bn.bias.to(x.dtype)
+    running_mean, running_var = bn.running_mean.to(x.dtype), bn.running_var.to(x.dtype)
+    by_running = (x - running_mean) * (torch.rsqrt(running_var + bn.eps) * weight) + bias
+    if mean is None:
+        return by_running
+    by_batch = (x - mean) * (torch.rsqrt(var + bn.eps) * weight) + bias
+    use = count > 1
+    with torch.no_grad():
+        bn.num_batches_tracked.add_(use.long())
+        factor = bn.momentum
+        if factor is None:  # cumulative moving average
+            factor = 1.0 / bn.num_batches_tracked.clamp(min=1).to(x.dtype)
+        factor = torch.where(use, factor, 0.0).to(bn.running_mean.dtype)
+        unbiased = var * count / (count - 1).clamp(min=1)
+        bn.running_mean.lerp_(mean.detach().to(bn.running_mean.dtype), factor)
+        bn.running_var.lerp_(unbiased.detach().to(bn.running_var.dtype), factor)
+    return torch.where(use, by_batch, by_running)
+
+
 def make_act(act: ActSpec, act_kwargs: Optional[dict] = None) -> torch.nn.Module:
     """An activation module by name (any :mod:`torch.nn` activation PyG resolves)."""
     if act is None or act == "none":
@@ -136,10 +208,16 @@ class LinearBlock(torch.nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.post(self.lin(x))
 
-    def post(self, x: Tensor) -> Tensor:
-        """The norm and activation of the block, on rows of the linear map's output."""
+    def post(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+        """The norm and activation of the block, on rows of the linear map's output;
+        with a ``mask`` ``[R]`` the batch statistics see its rows only (others get
+        some finite value), without indexing: the form ``torch.compile`` traces."""
         if self.norm is not None:
-            x = self.norm(x)
+            bn = plain_batch_norm(self.norm)
+            if bn is not None and (mask is not None or torch.compiler.is_compiling()):
+                x = masked_batch_norm(bn, x, mask)
+            else:
+                x = self.norm(x)
         return self.act(x)
 
     def __repr__(self) -> str:

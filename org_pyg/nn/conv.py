@@ -9,13 +9,23 @@ from torch_geometric.nn.conv import MessagePassing
 from torch_geometric.nn.inits import reset
 
 from .blocks import (ActSpec, NormSpec, float_input, init_linear, make_act, make_norm,
-                     param_dtype)
-from .fast_max import batch_norm_of, is_monotone, max_of_monotone
+                     masked_batch_norm, normalize_with, param_dtype,
+                     plain_batch_norm)
 from .fused_max import fused_slope, relation_max
 from .knn import NeighborTable, knn, knn_table
 
 PairTensor = Tuple[Tensor, Tensor]
 _AGGRS = ("max", "sum", "add", "mean")
+_MONOTONE = (torch.nn.Identity, torch.nn.ReLU, torch.nn.ReLU6, torch.nn.ELU, torch.nn.CELU,
+             torch.nn.SELU, torch.nn.Sigmoid, torch.nn.Tanh, torch.nn.Softplus,
+             torch.nn.Hardtanh, torch.nn.Hardsigmoid)
+
+
+def is_monotone(act: torch.nn.Module) -> bool:
+    """Whether ``act`` is non-decreasing, so that it commutes with a max."""
+    if isinstance(act, torch.nn.LeakyReLU):
+        return act.negative_slope >= 0
+    return isinstance(act, _MONOTONE)
 
 
 class ObjectRelationConv(MessagePassing):
@@ -86,6 +96,9 @@ class ObjectRelationConv(MessagePassing):
         self.norm = make_norm(norm, out_channels)
         self.lin = torch.nn.Linear(2 * in_channels, out_channels, bias=self.norm is None)
         self.act = make_act(act, act_kwargs)
+        #: the max path of eager mode: the hand-fused autograd function where it
+        #: applies (``True``), else the tensor operations ``torch.compile`` traces
+        self.fused = True
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -96,12 +109,21 @@ class ObjectRelationConv(MessagePassing):
 
     def neighbors(self, x: Tensor, batch: Optional[Tensor] = None) -> NeighborTable:
         """The kNN graph this layer builds from ``x``, as a :class:`NeighborTable`;
-        pass it back as ``edge_index`` to reuse it (a static graph)."""
+        pass it back as ``edge_index`` to reuse it (a static graph). Under
+        ``torch.compile`` the table has exactly ``k`` columns (padding masked), so
+        its shape does not depend on the data."""
         return knn_table(x, None, self.k, batch, loop=self.loop, cosine=self.cosine,
-                         backend=self.knn_backend)
+                         backend=self.knn_backend, pad=torch.compiler.is_compiling())
 
-    def forward(self, x: Tensor, batch: Optional[Tensor] = None,
+    def forward(self, x: Tensor, batch: Union[Tensor, NeighborTable, None] = None,
                 edge_index: Union[Tensor, NeighborTable, None] = None) -> Tensor:
+        """``conv(x, batch)`` builds the kNN graph of ``x`` (dynamic);
+        ``conv(x, edge_index)``, as for PyG's ``EdgeConv``, or
+        ``conv(x, batch, edge_index=...)`` uses the given ``[2, E]`` graph or
+        :class:`NeighborTable` (static)."""
+        if edge_index is None and (isinstance(batch, NeighborTable)
+                                   or (isinstance(batch, Tensor) and batch.dim() == 2)):
+            batch, edge_index = None, batch  # the PyG form: conv(x, edge_index)
         x = float_input(x, self.lin.weight.dtype, type(self).__name__)
         if x.dim() != 2 or x.size(1) != self.in_channels:
             raise ValueError(f"x must have shape [num_nodes, {self.in_channels}], "
@@ -109,71 +131,105 @@ class ObjectRelationConv(MessagePassing):
         if isinstance(edge_index, Tensor):
             return self.propagate(edge_index, x=x)
         table = self.neighbors(x, batch) if edge_index is None else edge_index
-        return self._packed(x, table)
-
-    def message(self, x_i: Tensor, x_j: Tensor) -> Tensor:
-        return self._post(self.lin(torch.cat([x_i, x_j - x_i], dim=-1)))
-
-    def _post(self, h: Tensor) -> Tensor:
-        if self.norm is not None:
-            h = self.norm(h)
-        return self.act(h)
-
-    def _packed(self, x: Tensor, table: NeighborTable) -> Tensor:
         num_nodes, width = table.index.shape
         if num_nodes != x.size(0):
             raise ValueError(f"the neighbour table has {num_nodes} rows but x has "
                              f"{x.size(0)} nodes")
-        c = self.out_channels
         if num_nodes == 0 or width == 0:
-            return x.new_zeros(num_nodes, c)
+            return x.new_zeros(num_nodes, self.out_channels)
         w_i, w_d = self.lin.weight[:, :self.in_channels], self.lin.weight[:, self.in_channels:]
         # One matmul for both per-node terms: (W1 - W2) x_i and W2 x_j.
         both = x @ torch.cat([w_i - w_d, w_d], dim=0).t()
-        out_dtype = both.dtype
-        bn = batch_norm_of(self.norm)
-        fast = self.aggr == "max" and is_monotone(self.act) and bn is not False
-        slope = fused_slope(self.act) if fast and bn is not None else None
-        if slope is not None:  # the whole max path in one autograd function
-            return relation_max(both, table, bn, slope, self.training)
-        if fast and out_dtype in (torch.float16, torch.bfloat16):
-            # Under autocast: the matmul ran in low precision; the max, the edge
-            # statistics, the norm and their gradients run on one float32 copy
-            # (one cast each way instead of one per mixed-precision op), and the
-            # output goes back to the low precision for the next layer's matmul.
-            both = both.float()
-        center, neighbor = both.split(c, dim=1)
-        if self.lin.bias is not None:  # in the matmul's dtype (bf16 / fp16 under autocast)
+        bn = plain_batch_norm(self.norm)
+        if self.aggr == "max" and is_monotone(self.act) and (bn is not None or self.norm is None):
+            slope = fused_slope(self.act)
+            if (self.fused and bn is not None and slope is not None
+                    and not torch.compiler.is_compiling()):
+                return relation_max(both, table, bn, slope, self.training)
+            return self._identity_max(both, table, bn)
+        return self._gathered(both, table)
+
+    def message(self, x_i: Tensor, x_j: Tensor) -> Tensor:
+        h = self.lin(torch.cat([x_i, x_j - x_i], dim=-1))
+        if self.norm is not None:
+            bn = plain_batch_norm(self.norm)
+            if bn is not None and torch.compiler.is_compiling():
+                h = masked_batch_norm(bn, h)  # no guard on the edge count
+            else:
+                h = self.norm(h)
+        return self.act(h)
+
+    def _identity_max(self, both: Tensor, table: NeighborTable,
+                      bn: Optional[torch.nn.BatchNorm1d]) -> Tensor:
+        r"""The max path in tensor operations (what ``torch.compile`` traces): with a
+        monotone activation and a per-channel batch norm of scale :math:`s` (or none),
+        :math:`\max_j \sigma(\mathrm{BN}(c_i + n_j)) = \sigma(\mathrm{BN}(c_i +
+        \epsilon \max_j \epsilon n_j))` (:math:`\epsilon = \mathrm{sign}(s)`),
+        and the edges' moments come from per-node sums over the neighbours; the
+        compiler fuses each gather into its reduction, so no ``[N, k, C]`` block is
+        stored. Same values and statistics as :func:`~org_pyg.nn.fused_max.relation_max`."""
+        c = self.out_channels
+        work = both.float() if both.dtype in (torch.float16, torch.bfloat16) else both
+        center, neighbor = work.split(c, dim=1)
+        if self.lin.bias is not None:
             center = center + self.lin.bias.to(center.dtype)
-
-        if fast:
-            out = max_of_monotone(center, neighbor, table, bn, self.act, self.training,
-                                  source_dtype=out_dtype)
-            return out.to(out_dtype)
-
-        msg = center.unsqueeze(1) + neighbor[table.index]  # [N, k, C]
-        mask = table.mask
-        full = bool(mask.all())
-        if full:
-            msg = self._post(msg.reshape(-1, c)).view(num_nodes, width, c)
+        sign = (torch.ones((), dtype=work.dtype, device=work.device) if bn is None else
+                torch.where(bn.weight < 0, -1.0, 1.0).to(work.dtype).detach())
+        # padded slots repeat a real neighbour: the max needs no mask
+        if torch.is_grad_enabled():
+            with torch.no_grad():
+                slot = (neighbor * sign)[table.index].argmax(dim=1)  # [N, C]
+            # the gradient goes to the chosen neighbour only: an [N, C] scatter
+            pre = center + neighbor.gather(0, table.index.gather(1, slot))
         else:
-            mask3 = mask.unsqueeze(-1)
-            valid = self._post(msg[mask])
-            msg = msg.to(valid.dtype).masked_scatter(mask3, valid)
+            pre = center + (neighbor * sign)[table.index].amax(dim=1) * sign
+        mean = var = count = None
+        if bn is not None and bn.training:
+            w = table.mask.to(work.dtype)
+            deg = w.sum(1, keepdim=True)  # [N, 1]
+            in_deg = torch.zeros_like(deg).index_add_(0, table.index.flatten(),
+                                                      w.view(-1, 1))
+            count = deg.sum().clamp(min=1)
+            mean_c, mean_n = (deg * center).sum(0) / count, (in_deg * neighbor).sum(0) / count
+            # centred terms (c0_i + n0_j = m_ij - mean) keep the float rounding small
+            c0, n0 = center - mean_c, neighbor - mean_n
+            s0 = (n0[table.index] * w[..., None]).sum(1)  # the compiler fuses the gather
+            var = ((deg * c0 * c0 + 2 * c0 * s0).sum(0) + (in_deg * n0 * n0).sum(0)) / count
+            mean, var, count = mean_c + mean_n, var.clamp(min=0), deg.sum()
+        out = self.act(pre if bn is None else normalize_with(bn, pre, mean, var, count))
+        return out.masked_fill(~table.mask.any(dim=1, keepdim=True), 0.0).to(both.dtype)
 
+    def _gathered(self, both: Tensor, table: NeighborTable) -> Tensor:
+        """The messages of every table slot as one ``[N, k, C]`` block, normed over
+        the real ones, activated and reduced: tensor operations only, so it traces as
+        one graph. Under autocast the bf16 / fp16 matmul output is worked on in
+        float32 and the result returned in the matmul's dtype (the next layer's)."""
+        num_nodes, width = table.index.shape
+        c = self.out_channels
+        work = both.float() if both.dtype in (torch.float16, torch.bfloat16) else both
+        center, neighbor = work.split(c, dim=1)
+        if self.lin.bias is not None:
+            center = center + self.lin.bias.to(center.dtype)
+        msg = (center.unsqueeze(1) + neighbor[table.index]).reshape(-1, c)
+        mask = table.mask.reshape(-1)
+        if self.norm is not None:
+            bn = plain_batch_norm(self.norm)
+            if bn is not None:
+                msg = masked_batch_norm(bn, msg, mask)
+            elif isinstance(self.norm, torch.nn.LayerNorm):  # row by row
+                msg = self.norm(msg)
+            else:  # a norm over rows sees the real edges only
+                msg = msg.masked_scatter(mask[:, None], self.norm(msg[mask]))
+        msg = self.act(msg).view(num_nodes, width, c)
+        real = table.mask.unsqueeze(-1)
         if self.aggr == "max":
-            if not full:
-                msg = msg.masked_fill(~mask3, float("-inf"))
-            out = msg.amax(dim=1)
-            if not full:
-                out = out.masked_fill(~mask.any(dim=1, keepdim=True), 0.0)
-            return out
-        if not full:
-            msg = msg.masked_fill(~mask3, 0.0)
-        out = msg.sum(dim=1)
-        if self.aggr == "mean":
-            out = out / mask.sum(dim=1, keepdim=True).clamp(min=1).to(out.dtype)
-        return out
+            out = msg.masked_fill(~real, float("-inf")).amax(dim=1)
+            out = out.masked_fill(~table.mask.any(dim=1, keepdim=True), 0.0)
+        else:
+            out = msg.masked_fill(~real, 0.0).sum(dim=1)
+            if self.aggr == "mean":
+                out = out / table.mask.sum(dim=1, keepdim=True).clamp(min=1).to(out.dtype)
+        return out.to(both.dtype)
 
     def __repr__(self) -> str:
         norm = None if self.norm is None else self.norm.__class__.__name__

@@ -1,25 +1,24 @@
-r"""The fused fast path of :class:`~org_pyg.nn.ObjectRelationConv`: for max aggregation,
-a per-channel batch norm and a (leaky) ReLU, everything after the layer's matmul in
+r"""The fast path of :class:`~org_pyg.nn.ObjectRelationConv`: for max aggregation, a
+per-channel batch norm and a (leaky) ReLU, everything after the layer's matmul in
 one autograd function.
 
 With the per-node terms :math:`c_i, n_j` of the linear map (messages
-:math:`m_{ij} = c_i + n_j`), :mod:`~org_pyg.nn.fast_max` shows that
+:math:`m_{ij} = c_i + n_j`), a per-channel affine norm :math:`y = s\,m + t` and a
+non-decreasing activation :math:`\sigma`,
 
 .. math::
     \max_{j} \sigma(s(c_i + n_j) + t) = \sigma\big(s\,p_i + t\big), \qquad
     p_i = c_i + \max_j n_j \quad (s \ge 0;\ \text{a min where } s < 0)
 
-and that the norm's statistics over all edges come from node-level sums. Here one
-pass over the neighbour slots finds the max, the neighbour attaining it and the
-neighbour sums :math:`S_i = \sum_{j \in \mathcal{N}(i)} n_j` together; the moments,
-the affine map and the activation follow. The backward pass writes the gradients of
-:math:`c` and :math:`n` with one row scatter per slot and one element scatter for the
-max: no edge-sized tensor, no sparse matrix, no gradient accumulated between
-separate functions. Against the composition of
-:func:`~org_pyg.nn.fast_max.max_of_monotone` (neighbour max, edge moments, norm and
-activation as separate autograd nodes) it reads and writes fewer ``[N, C]`` tensors,
-which is what a training step on small graphs spends its time on
-(``benchmarks/layer_speed.py``).
+and the norm's statistics over all edges come from node-level sums. One pass over
+the neighbour slots finds the max, the neighbour attaining it and the neighbour sums
+:math:`S_i = \sum_{j \in \mathcal{N}(i)} n_j` together; the moments, the affine map
+and the activation follow. The backward pass writes the gradients of :math:`c` and
+:math:`n` with one row scatter per slot and one element scatter for the max: no
+edge-sized tensor, no sparse matrix. Against the layer's general path (the
+``[N, k, C]`` block of all messages, which ``torch.compile`` traces) it reads and
+writes far fewer tensors, which is what a training step on small graphs spends its
+time on (``benchmarks/layer_speed.py``, ``benchmarks/compile_speed.py``).
 
 All arithmetic is in float32 for bf16 / fp16 input (float64 input stays float64),
 with autocast off inside; the output has the input's dtype. The activation's
@@ -35,8 +34,22 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from .fast_max import FREE_BITS, _apply, stats_dtype, update_running_stats
+from ._autograd import FREE_BITS, apply, stats_dtype
 from .knn import NeighborTable
+
+
+def update_running_stats(bn: torch.nn.BatchNorm1d, mean: Tensor, var: Tensor,
+                         count: int) -> None:
+    """The running-statistics update of :class:`torch.nn.BatchNorm1d` (in the dtype
+    of the running statistics, float32 under autocast)."""
+    mean, var = mean.to(bn.running_mean.dtype), var.to(bn.running_var.dtype)
+    with torch.no_grad():
+        bn.num_batches_tracked.add_(1)
+        momentum = bn.momentum
+        if momentum is None:  # cumulative moving average
+            momentum = 1.0 / float(bn.num_batches_tracked)
+        bn.running_mean.lerp_(mean, momentum)
+        bn.running_var.lerp_(var * (count / (count - 1)), momentum)
 
 
 def fused_slope(act: torch.nn.Module) -> Optional[float]:
@@ -337,7 +350,7 @@ def relation_max(both: Tensor, table: NeighborTable, bn: torch.nn.BatchNorm1d,
                            or bn.bias.requires_grad),
                        self_first=torch.equal(table.index[:, 0], torch.arange(
                            both.size(0), device=both.device)))
-    out = _apply(_RelationMax, both, bn.weight, bn.bias, table.index, mask, deg,
+    out = apply(_RelationMax, both, bn.weight, bn.bias, table.index, mask, deg,
                  in_deg, bn.running_mean, bn.running_var, setting)
     if not batch_stats:
         return out

@@ -97,6 +97,18 @@ class NeighborTable(NamedTuple):
         out[1 if flow == "source_to_target" else 0] = query
         return out
 
+    def padded(self, width: int) -> "NeighborTable":
+        """The same neighbourhoods in ``width >=`` :attr:`index`'s columns: the new
+        slots are padding (``mask`` ``False``, ``index`` the row's first entry)."""
+        rows, have = self.index.shape
+        if have >= width:
+            return self
+        first = (self.index[:, :1] if have else
+                 torch.zeros(rows, 1, dtype=torch.long, device=self.index.device))
+        index = torch.cat([self.index, first.expand(rows, width - have)], dim=1)
+        mask = torch.cat([self.mask, self.mask.new_zeros(rows, width - have)], dim=1)
+        return NeighborTable(index, mask)
+
 
 def _float_points(x: Tensor) -> Tensor:
     """Points in a dtype the external backends rank exactly: integers become float64
@@ -533,7 +545,8 @@ def _external_edges(backend: str, x: Tensor, y: Tensor, k: int, batch_x: Tensor,
 def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] = None,
               batch_y: Optional[Tensor] = None, *, loop: bool = True,
               cosine: bool = False, batch_size: Optional[int] = None,
-              backend: str = "auto", num_workers: int = 1) -> NeighborTable:
+              backend: str = "auto", num_workers: int = 1,
+              pad: bool = False) -> NeighborTable:
     r"""The ``k`` nearest points of ``x`` for each point of ``y``, as a table.
 
     With ``y=None`` the query set is ``x`` itself (a kNN graph); ``loop`` then says
@@ -552,18 +565,26 @@ def knn_table(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor] 
         backend (str): one of :data:`BACKENDS`.
         num_workers (int): CPU threads for the ``torch_cluster`` and ``scipy``
             backends.
+        pad (bool): return exactly ``k`` columns, padding included, so that the
+            table's shape does not depend on the data (what the relation layers use
+            under ``torch.compile``).
 
     Neighbour sets are exact (up to ties, which go to the lower index) for the
     float64 squared distances :math:`\sum_f (x_{jf} - y_{if})^2` of the given
     values with the ``"torch"`` and ``"scipy"`` backends.
 
     Shapes:
-        - **output:** ``index`` and ``mask`` of shape :math:`(M, \min(k, n_{max}))`
+        - **output:** ``index`` and ``mask`` of shape :math:`(M, \min(k, n_{max}))`,
+          :math:`(M, k)` with ``pad=True``
     """
     if torch.compiler.is_compiling():  # one opaque operator in the traced graph
         return NeighborTable(*torch.ops.org_pyg.knn_table(
             _detached(x), _detached(y), k, batch_x, batch_y, loop, cosine, batch_size,
-            backend, num_workers))
+            backend, num_workers, pad))
+    if pad:
+        return knn_table(x, y, k, batch_x, batch_y, loop=loop, cosine=cosine,
+                         batch_size=batch_size, backend=backend,
+                         num_workers=num_workers).padded(k)
     x = check_points("x", x)
     num_workers = check_workers(num_workers)
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
@@ -692,16 +713,18 @@ def _detached(x):
 @torch.library.custom_op("org_pyg::knn_table", mutates_args=())
 def _knn_table_op(x: Tensor, y: Optional[Tensor], k: int, batch_x: Optional[Tensor],
                   batch_y: Optional[Tensor], loop: bool, cosine: bool,
-                  batch_size: Optional[int], backend: str,
-                  num_workers: int) -> tuple[Tensor, Tensor]:
+                  batch_size: Optional[int], backend: str, num_workers: int,
+                  pad: bool) -> tuple[Tensor, Tensor]:
     table = knn_table(x, y, k, batch_x, batch_y, loop=loop, cosine=cosine,
-                      batch_size=batch_size, backend=backend, num_workers=num_workers)
+                      batch_size=batch_size, backend=backend, num_workers=num_workers,
+                      pad=pad)
     return table.index.clone(), table.mask.clone()
 
 
 @_knn_table_op.register_fake
-def _(x, y, k, batch_x, batch_y, loop, cosine, batch_size, backend, num_workers):
-    width = torch.library.get_ctx().new_dynamic_size(max=k)
+def _(x, y, k, batch_x, batch_y, loop, cosine, batch_size, backend, num_workers, pad):
+    # padded: a static width, so the layers need no dynamic output shapes
+    width = k if pad else torch.library.get_ctx().new_dynamic_size(max=k)
     rows = (x if y is None else y).size(0)
     return (x.new_empty((rows, width), dtype=torch.long),
             x.new_empty((rows, width), dtype=torch.bool))

@@ -10,8 +10,8 @@ from torch_geometric.data import Data
 from .blocks import ActSpec, NormSpec, LinearBlock, float_input, param_dtype
 from .conv import ObjectRelationConv
 from .encoder import DetectionEncoder
-from .knn import knn_table
-from .pool import _max_mean_pool, check_graph_count
+from .knn import NeighborTable, knn_table
+from .pool import _max_mean_pool, check_graph_count, graph_sizes
 
 ConvFactory = Callable[[int, int], torch.nn.Module]
 
@@ -169,8 +169,13 @@ class ObjectRelationGraph(torch.nn.Module):
         if isinstance(layer, ObjectRelationConv):
             return layer(x, batch, edge_index=graph)
         if graph is None:
-            graph = knn_table(x, None, self.k, batch, loop=self.loop, backend=self.knn_backend)
+            graph = self._neighbors(x, batch)
         return layer(x, graph.to_edge_index())
+
+    def _neighbors(self, x: Tensor, batch: Tensor) -> NeighborTable:
+        # k columns under torch.compile: a shape that does not depend on the data
+        return knn_table(x, None, self.k, batch, loop=self.loop, backend=self.knn_backend,
+                         pad=torch.compiler.is_compiling())
 
     def relation_features(self, x: Tensor, batch: Optional[Tensor] = None) -> List[Tensor]:
         """The encoder output followed by each relation layer's output,
@@ -180,7 +185,7 @@ class ObjectRelationGraph(torch.nn.Module):
         h = self.encoder(x) if self.encoder is not None else x
         graph = None
         if not self.dynamic and self.convs:
-            graph = knn_table(h, None, self.k, batch, loop=self.loop, backend=self.knn_backend)
+            graph = self._neighbors(h, batch)
         outs = [h]
         for layer in self.convs:
             h = self._conv(layer, h, batch, graph)
@@ -222,7 +227,10 @@ class ObjectRelationGraph(torch.nn.Module):
         # in float32 (the max is exact in any dtype).
         top, mean = _max_mean_pool(h, batch, num_graphs)
         pooled = torch.cat([top, mean], dim=-1)
-        nonempty = torch.bincount(batch, minlength=num_graphs) > 0
+        nonempty = graph_sizes(batch, num_graphs) > 0
+        if torch.compiler.is_compiling():  # the same without a sync or indexing
+            rows = self.head.post(self.head.lin(pooled), nonempty)
+            return rows.masked_fill(~nonempty[:, None], 0.0)
         if bool(nonempty.all()):
             return self.head(pooled)
         # The linear map runs on every row (an empty graph's zeros cost nothing and

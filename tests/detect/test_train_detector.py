@@ -13,7 +13,7 @@ import torch
 from org_pyg.cli import main
 from org_pyg.data import load_npz
 from org_pyg.detect import FCOSDetector, output_path
-from org_pyg.detect.coco import evaluate_detector, read_coco
+from org_pyg.detect.coco import best_f1_threshold, evaluate_detector, read_coco
 from org_pyg.detect.model import build_detector, save_detector
 from org_pyg.train.config import ConfigError
 from org_pyg.train.detector_config import load_detector_config
@@ -120,6 +120,26 @@ def test_eval_matches_classes_by_name_not_position(fixture):
     names = ["blue_box", "red_box", "other"]
     report = evaluate_detector(FCOSDetector(model=Oracle(names[:2]), class_names=names), coco)
     assert report["AP"] == pytest.approx(1.0)
+
+
+def test_best_f1_threshold_keeps_the_true_boxes_and_drops_the_false_ones(fixture):
+    """Every true box at score 0.9 and a false one per image at 0.4 (and one at
+    0.95): F1 is best at 0.9, where precision and recall are 6/7 and 1."""
+    images, ann = fixture
+    coco = read_coco(ann, images)
+    results = [{"image_id": a["image_id"], "category_id": a["category_id"],
+                "bbox": a["bbox"], "score": 0.9} for a in coco.data["annotations"]]
+    far = {"category_id": 3, "bbox": [0.0, 0.0, 3.0, 3.0]}
+    results += [dict(far, image_id=im.id, score=0.4) for im in coco.images]
+    results.append(dict(far, image_id=coco.images[0].id, score=0.95))
+    best = best_f1_threshold(coco, results)
+    positives = len(coco.data["annotations"])
+    assert best["score_threshold"] == pytest.approx(0.9)
+    assert best["recall"] == pytest.approx(1.0)
+    assert best["precision"] == pytest.approx(positives / (positives + 1))
+    assert best_f1_threshold(coco, [])["score_threshold"] is None
+    # nothing right at any threshold: no threshold to choose
+    assert best_f1_threshold(coco, results[positives:])["score_threshold"] is None
 
 
 @pytest.mark.slow

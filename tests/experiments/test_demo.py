@@ -78,7 +78,9 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     for split in SPLITS:
         for kind in ("translation", "rotation"):
             assert (out / f"cdf_{kind}_{split}.png").read_bytes()[:4] == b"\x89PNG"
-    assert (out / "object_graph.png").read_bytes()[:4] == b"\x89PNG"
+    # a detector of a few steps may find fewer than two boxes a frame: then it says so
+    if "[demo] object_graph.png: not drawn" not in printed:
+        assert (out / "object_graph.png").read_bytes()[:4] == b"\x89PNG"
 
     # the detector: measured on both test splits, its files in a tree of their own
     det = data["detector"]
@@ -90,6 +92,14 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
         assert s["objects_per_frame"] > 1 and s["frames"] == 12
         assert f"| {split} | {s['ap']:.3f} | {s['ap50']:.3f} |" in table
     assert "## Detector" in table and "Graphs: detector: FCOS" in table
+    # the graphs' score threshold: chosen on the training frames where the detector
+    # gets any box right there (a detector of a few steps does not: its default)
+    choice = det["score_threshold"]
+    assert choice["chosen_on"] in ("train", "default") and 0 < choice["value"] < 1
+    assert 0 <= choice["precision"] <= 1 and 0 <= choice["recall"] <= 1
+    said = ("chosen on the training frames" if choice["chosen_on"] == "train"
+            else "the detector's default")
+    assert f"threshold {choice['value']:.3f}, {said}" in table
     det_root = Path(det["detections_root"])
     weights = Path(det["weights"])
     assert weights.parent.parent == scene / "detector" and weights.is_file()
@@ -126,6 +136,7 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     assert "Graphs: oracle: the renderer's" in table and "## Detector" not in table
     data = json.loads((tmp_path / "oracle" / "table.json").read_text())
     assert data["detections"] == "oracle" and data["detector"] is None
+    assert (tmp_path / "oracle" / "object_graph.png").read_bytes()[:4] == b"\x89PNG"
     cfg = load_config(tmp_path / "oracle" / "orgonly" / "config.yaml")
     assert "detections_root" not in cfg.dataset.kwargs
     assert build_dataset(cfg, "shifted").detection_paths == plain.detection_paths

@@ -9,7 +9,7 @@ import torch
 from torch_geometric.data import Batch, Data
 
 from org_pyg.nn import DynamicEdgeConv, ObjectRelationConv, ObjectRelationGraph
-from org_pyg.nn import fast_max
+from org_pyg.nn import _autograd, pool
 from org_pyg.nn.knn import knn_table
 
 from .helpers import batch_of
@@ -89,9 +89,13 @@ def test_fast_path_equals_propagate_under_autocast(device, dtype, aggr, norm):
         g_ref = _grads(ref, [x, *twin.parameters()])
         assert rel_err(torch.cat([g.flatten() for g in g_fast]),
                        torch.cat([g.flatten() for g in g_ref])) < 0.1
+        # LayerNorm centres each message, which magnifies the bf16 rounding of the
+        # two per-node terms c_i + n_j of the fast path (each about 0.07 in relative
+        # L2 from the float32 gradients, the propagate path's 0.01-0.05)
+        share = 0.75 if norm == "layer_norm" else 0.9
         for a, b in zip(g_fast, g_ref):
             assert a.dtype == b.dtype
-            assert_mostly_close(a, b)
+            assert_mostly_close(a, b, share=share)
         for p in conv.parameters():
             assert p.dtype == torch.float32
         if norm == "batch_norm":  # same float32 running statistics
@@ -121,30 +125,20 @@ def test_layer_under_autocast_is_close_to_float32(device, dtype):
 
 
 def test_custom_functions_declare_their_autocast_behaviour():
-    """Edge moments run in float32 (inputs cast, autocast off inside); the neighbour
-    max runs in its inputs' low precision and accumulates its gradient in float32."""
+    """The neighbour max (of the max pool) runs in its inputs' low precision and
+    accumulates its gradient in float32."""
     torch.manual_seed(0)
     data = batch_of(SIZES, channels=4)
     table = knn_table(data.x, None, 3, data.batch)
-    center = torch.randn(data.num_nodes, 8, dtype=torch.bfloat16, requires_grad=True)
     neighbor = torch.randn(data.num_nodes, 8, dtype=torch.bfloat16, requires_grad=True)
-    num_edges = int(table.mask.sum())
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        mean, var = fast_max.edge_moments(center, neighbor, table, num_edges)
-        best = fast_max._apply(fast_max._MaxNeighbor, neighbor, table.index, None)
-    assert mean.dtype == var.dtype == torch.float32
+        best = _autograd.apply(pool._MaxNeighbor, neighbor, table.index, None)
     assert best.dtype == torch.bfloat16
-    # the float32 moments of the bf16 values, computed edge by edge
-    rows = torch.arange(data.num_nodes)[:, None].expand_as(table.index)[table.mask]
-    msg = center.detach().float()[rows] + neighbor.detach().float()[table.index[table.mask]]
-    torch.testing.assert_close(mean, msg.mean(0), atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(var, msg.var(0, unbiased=False), atol=1e-5, rtol=1e-5)
     # the max is exact: the largest neighbour value, bit for bit
     gathered = neighbor.detach()[table.index].amax(1)
     assert torch.equal(best, gathered)
-    g_c, g_n = torch.autograd.grad(var.sum() + best.float().sum(), [center, neighbor])
-    assert g_c.dtype == g_n.dtype == torch.bfloat16  # cast back to the inputs' dtype
-    assert torch.isfinite(g_c.float()).all() and torch.isfinite(g_n.float()).all()
+    (g_n,) = torch.autograd.grad(best.float().sum(), [neighbor])
+    assert g_n.dtype == torch.bfloat16  # cast back to the input's dtype
     # a node chosen by many neighbours gets their summed gradient (in float32, then
     # rounded once): here the gradient of best.sum() per node is its choice count
     counts = torch.zeros(data.num_nodes, 8)
@@ -153,7 +147,7 @@ def test_custom_functions_declare_their_autocast_behaviour():
     counts.scatter_add_(0, chosen, torch.ones_like(counts))
     neighbor2 = neighbor.detach().requires_grad_()
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        best2 = fast_max._apply(fast_max._MaxNeighbor, neighbor2, table.index, None)
+        best2 = _autograd.apply(pool._MaxNeighbor, neighbor2, table.index, None)
     (g_only,) = torch.autograd.grad(best2.float().sum(), [neighbor2])
     torch.testing.assert_close(g_only.float(), counts)
 
@@ -268,8 +262,8 @@ def test_packed_max_equals_the_generic_max():
         for sgn in (None, sign):
             a = values.clone().requires_grad_()
             b = values.clone().requires_grad_()
-            fast = fast_max._apply(fast_max._MaxNeighbor, a, table.index, sgn, bits)
-            ref = fast_max._apply(fast_max._MaxNeighbor, b, table.index, sgn, 0)
+            fast = _autograd.apply(pool._MaxNeighbor, a, table.index, sgn, bits)
+            ref = _autograd.apply(pool._MaxNeighbor, b, table.index, sgn, 0)
             assert torch.equal(fast, ref)
             gathered = values[table.index] * (1 if sgn is None else sgn)
             expected = gathered.amax(1) * (1 if sgn is None else sgn)

@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from org_pyg.nn import ObjectRelationConv, ObjectRelationGraph, fused_max
-from org_pyg.nn.fast_max import max_of_monotone
 from org_pyg.nn.knn import NeighborTable, knn_table
 from org_pyg.nn.pool import _max_mean_pool, global_max_pool, global_mean_pool
 
@@ -33,14 +32,24 @@ def test_which_activations_are_fused():
     assert fused_max.fused_slope(torch.nn.LeakyReLU(-0.1)) is None  # not monotone
 
 
-def _fused_vs_composed(both, table, bn, source_dtype=None):
-    """relation_max against max_of_monotone on the same float32 inputs (train mode)."""
+def _edge_by_edge(both, table, bn, slope):
+    """The relation max computed edge by edge: every message c_i + n_j of the table's
+    real slots, torch's BatchNorm1d over them, the activation, a max per node."""
     c = both.size(1) // 2
+    msg = both[:, :c].unsqueeze(1) + both[:, c:][table.index]  # [N, k, C]
+    h = torch.nn.functional.leaky_relu(bn(msg[table.mask]), slope)
+    block = msg.new_full(msg.shape, float("-inf")).masked_scatter(table.mask[..., None], h)
+    return block.amax(1).masked_fill(~table.mask.any(1, keepdim=True), 0.0)
+
+
+def _fused_vs_composed(both, table, bn, source_dtype=None):
+    """relation_max against the edge-by-edge composition on the same float32 inputs
+    (train mode)."""
     bn_a, bn_b = copy.deepcopy(bn), copy.deepcopy(bn)
     a = both.clone().requires_grad_()
     b = both.clone().requires_grad_()
     out_a = fused_max.relation_max(a, table, bn_a, 0.2, True, source_dtype=source_dtype)
-    out_b = max_of_monotone(b[:, :c], b[:, c:], table, bn_b, torch.nn.LeakyReLU(0.2), True)
+    out_b = _edge_by_edge(b, table, bn_b, 0.2)
     torch.testing.assert_close(out_a, out_b, atol=1e-5, rtol=1e-5)
     (ga, gwa), (gb, gwb) = (_grads(out_a, [a, bn_a.weight]), _grads(out_b, [b, bn_b.weight]))
     torch.testing.assert_close(gwa, gwb, atol=1e-4, rtol=1e-4)

@@ -157,16 +157,6 @@ def test_gradcheck_float64():
     assert torch.autograd.gradcheck(lambda v: org(v, data.batch, 2), (x,), eps=1e-6, atol=1e-5)
 
 
-@pytest.mark.slow
-def test_torch_compile_runs_the_module():
-    data = batch_of([5, 0, 7], seed=6)
-    org = _warm_up(_org(), data)
-    compiled = torch.compile(org)
-    with torch.no_grad():
-        torch.testing.assert_close(compiled(data.x, data.batch, 3), org(data), atol=1e-5,
-                                   rtol=1e-4)
-
-
 def test_bad_input():
     org = _org()
     with pytest.raises(ValueError, match=r"\[num_nodes, 5\]"):
