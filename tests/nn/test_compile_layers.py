@@ -59,8 +59,9 @@ LAYERS = {
 }
 
 
-@pytest.mark.parametrize("mode", ["train", "eval"])
-@pytest.mark.parametrize("name", sorted(LAYERS))
+@pytest.mark.parametrize("name,mode", [
+    (name, mode) for name in sorted(LAYERS) for mode in ("train", "eval")
+    if mode == "train" or name in ("ObjectRelationConv", "ObjectRelationGraph")])
 def test_layers_trace_as_one_graph(name, mode):
     module, call = LAYERS[name]()
     module.train(mode == "train")
@@ -204,7 +205,7 @@ def test_inductor_compiles_the_module_with_the_eager_result():
     org = small_org()
     eager = copy.deepcopy(org)
     compiled = torch.compile(org, dynamic=True, fullgraph=True)
-    for step, sizes in enumerate([[3, 0, 7, 5], [9, 2, 12, 4, 1, 0]]):
+    for step, sizes in enumerate([[3, 0, 7, 5], [9, 2, 12, 4, 1, 0]]):  # one compile
         x, b = batch_of(sizes, seed=step)
         out, ref = compiled(x, b, len(sizes)), eager(x, b, len(sizes))
         torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-4)

@@ -50,7 +50,8 @@ def _fused_vs_composed(both, table, bn, source_dtype=None):
     b = both.clone().requires_grad_()
     out_a = fused_max.relation_max(a, table, bn_a, 0.2, True, source_dtype=source_dtype)
     out_b = _edge_by_edge(b, table, bn_b, 0.2)
-    torch.testing.assert_close(out_a, out_b, atol=1e-5, rtol=1e-5)
+    # float32 moments over up to 45 000 edges, summed in other orders
+    torch.testing.assert_close(out_a, out_b, atol=1e-4, rtol=1e-4)
     (ga, gwa), (gb, gwb) = (_grads(out_a, [a, bn_a.weight]), _grads(out_b, [b, bn_b.weight]))
     torch.testing.assert_close(gwa, gwb, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(bn_a.running_var, bn_b.running_var)
