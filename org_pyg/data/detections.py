@@ -192,6 +192,12 @@ class Detections:
 
     __hash__ = None
 
+    def above(self, min_score: float) -> "Detections":
+        """The detections scoring at least ``min_score``, in the same order."""
+        keep = self.scores >= min_score
+        return Detections(self.boxes[keep], self.class_ids[keep], self.scores[keep],
+                          [n for n, k in zip(self.class_names, keep) if k], self.image_size)
+
     @classmethod
     def empty(cls, image_size: Sequence[int] = AUTHORS_FRAME) -> "Detections":
         """No detections in an image of ``image_size = (width, height)`` pixels."""

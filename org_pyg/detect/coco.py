@@ -216,6 +216,25 @@ def coco_dict(images: Sequence[Mapping[str, Any]], class_names: Sequence[str]) -
 
 
 # --------------------------------------------------------------------------- evaluation
+def _ground_truth(coco: CocoBoxes) -> dict:
+    """The COCO dataset dict pycocotools indexes: annotations numbered from 1, with
+    an area and a crowd flag where the file has none."""
+    return {"images": coco.data["images"], "categories": coco.data["categories"],
+            "annotations": [dict(a, id=i + 1, area=a.get("area", a["bbox"][2] * a["bbox"][3]),
+                                 iscrowd=a.get("iscrowd", 0))
+                            for i, a in enumerate(coco.data["annotations"])]}
+
+
+def _pycocotools_index(gt_data: dict):
+    """A ``pycocotools.coco.COCO`` over ``gt_data`` (call with stdout redirected)."""
+    from pycocotools.coco import COCO
+
+    gt = COCO()
+    gt.dataset = gt_data
+    gt.createIndex()
+    return gt
+
+
 def coco_evaluate(coco: CocoBoxes, results: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
     """Detection quality from ``pycocotools``' ``COCOeval`` (box IoU).
 
@@ -230,21 +249,15 @@ def coco_evaluate(coco: CocoBoxes, results: Sequence[Mapping[str, Any]]) -> Dict
         (area ``all``, 100 detections per image); a class without ground truth has
         ``None``.
     """
-    from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
 
-    gt_data = {"images": coco.data["images"], "categories": coco.data["categories"],
-               "annotations": [dict(a, id=i + 1, area=a.get("area", a["bbox"][2] * a["bbox"][3]),
-                                    iscrowd=a.get("iscrowd", 0))
-                               for i, a in enumerate(coco.data["annotations"])]}
+    gt_data = _ground_truth(coco)
     counts = {c: 0 for c in coco.category_ids}
     for a in gt_data["annotations"]:
         if not a["iscrowd"]:
             counts[a["category_id"]] += 1
     with contextlib.redirect_stdout(io.StringIO()):  # pycocotools prints its progress
-        gt = COCO()
-        gt.dataset = gt_data
-        gt.createIndex()
+        gt = _pycocotools_index(gt_data)
         per_class = {n: {"AP": None, "AP50": None, "instances": counts[c]}
                      for n, c in zip(coco.class_names, coco.category_ids)}
         if not results or not gt_data["annotations"]:
@@ -280,20 +293,14 @@ def best_f1_threshold(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
         ``{"score_threshold", "f1", "precision", "recall"}`` (threshold ``None`` and
         zeros when nothing is annotated, or no detection is right at any threshold).
     """
-    from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
 
     none = {"score_threshold": None, "f1": 0.0, "precision": 0.0, "recall": 0.0}
-    annotations = [dict(a, id=i + 1, area=a.get("area", a["bbox"][2] * a["bbox"][3]),
-                        iscrowd=a.get("iscrowd", 0))
-                   for i, a in enumerate(coco.data["annotations"])]
-    if not results or not annotations:
+    gt_data = _ground_truth(coco)
+    if not results or not gt_data["annotations"]:
         return none
     with contextlib.redirect_stdout(io.StringIO()):
-        gt = COCO()
-        gt.dataset = {"images": coco.data["images"], "categories": coco.data["categories"],
-                      "annotations": annotations}
-        gt.createIndex()
+        gt = _pycocotools_index(gt_data)
         ev = COCOeval(gt, gt.loadRes([dict(r) for r in results]), iouType="bbox")
         ev.params.iouThrs = np.array([iou])
         ev.params.areaRng, ev.params.areaRngLbl = [ev.params.areaRng[0]], ["all"]
@@ -352,15 +359,29 @@ def detect_coco(detector, coco: CocoBoxes, progress: bool = False) -> Dict[int, 
     ``coco``: its :class:`~org_pyg.data.Detections` keyed by image id.
 
     Raises:
-        DataFileError: naming an image whose file cannot be read or whose size
-            differs from its entry.
+        DataFileError: as :func:`detections_by_id`.
     """
-    by_path = {im.path: im for im in coco.images}
+    found = detector.detect_files([im.path for im in coco.images], progress=progress)
+    return detections_by_id(coco, dict(found))
+
+
+def detections_by_id(coco: CocoBoxes, found: Mapping[Any, Any]) -> Dict[int, Any]:
+    """The detections of ``coco``'s images, keyed by image id, from ``found``
+    (:class:`~org_pyg.data.Detections` keyed by image path; images it lacks are
+    left out).
+
+    Raises:
+        DataFileError: naming an image whose detections are of another size than
+            its entry.
+    """
+    found = {pathlib.Path(p).resolve(): det for p, det in found.items()}
     detections = {}
-    for path, det in detector.detect_files([im.path for im in coco.images], progress=progress):
-        im = by_path[path]
+    for im in coco.images:
+        det = found.get(pathlib.Path(im.path).resolve())
+        if det is None:
+            continue
         if tuple(det.image_size) != (im.width, im.height):
-            raise DataFileError(f"{coco.path}: images: image {im.id} ({path}) is "
+            raise DataFileError(f"{coco.path}: images: image {im.id} ({im.path}) is "
                                 f"{det.image_size[0]}x{det.image_size[1]}, its entry says "
                                 f"{im.width}x{im.height}")
         detections[im.id] = det

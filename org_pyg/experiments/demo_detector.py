@@ -10,7 +10,7 @@ detections is chosen on the training frames: the one of the best F1 at IoU 0.5
 detector finds reliably and few of its guesses; the test splits play no part.
 
 Everything lives beside the scene build, in ``<build>/detector/<fingerprint>/``
-(``detector.pt`` and the training run, ``detections/``, ``detector.json``), the
+(``detector.pt`` and the training run, ``detections/``, ``detections.json``), the
 fingerprint being that of the detector's configuration; a finished folder is
 reused.
 """
@@ -101,7 +101,7 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
                                          "steps": result["steps"]})
     trained = json.loads(trained_path.read_text())
     log(f"[demo] detector: trained in {trained['train_seconds']:.0f} s "
-        f"({trained['steps']} steps); detecting every frame into {out} ...", flush=True)
+        f"({trained['steps']} steps)", flush=True)
     measured = measure(run_dir / WEIGHTS_FILE, root, out, splits, progress, log)
     summary = {"backbone": cfg.model.backbone,
                "input_size": [cfg.model.max_size, cfg.model.min_size],
@@ -114,46 +114,56 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
 
 def measure(weights: Path, root: Path, out: Path, splits: Sequence[str], progress: bool,
             log=print) -> Dict[str, dict]:
-    """Chooses the score threshold on the training frames (best F1), writes the
-    detections of every frame of the build at ``root`` under ``out`` (mirroring
-    ``root``) at that threshold, then measures them per split: AP and AP50
-    (pycocotools, at :data:`AP_SCORE_THRESHOLD`) against ``<split>.coco.json``, the
-    detections per frame written and the static objects per frame. The result
-    holds ``"score_threshold": {"value", "f1", "precision", "recall"}`` besides
-    the splits."""
+    """Detects every frame of the build at ``root`` once, at
+    :data:`AP_SCORE_THRESHOLD`; chooses the graphs' score threshold on the training
+    frames (best F1); writes the detections above it under ``out`` (mirroring
+    ``root``); and measures each split: AP and AP50 (pycocotools, from all the
+    detections) against ``<split>.coco.json``, the detections per frame written and
+    the static objects per frame. The result holds ``"score_threshold": {"value",
+    "f1", "precision", "recall", "chosen_on"}`` besides the splits."""
     import numpy as np
 
     from org_pyg.data.datasets.synthetic import SCENE
     from org_pyg.data.datasets.synthetic.coco import coco_path
-    from org_pyg.data.detections import load_npz
-    from org_pyg.detect.coco import (best_f1_threshold, detect_coco, detection_results,
-                                     evaluate_detector, read_coco)
-    from org_pyg.detect.fcos import FCOSDetector, detect_folder, output_path
+    from org_pyg.data.detections import save_npz
+    from org_pyg.detect.coco import (best_f1_threshold, coco_evaluate, detection_results,
+                                     detections_by_id, read_coco)
+    from org_pyg.detect.fcos import FCOSDetector, find_images, output_path
 
     scoring = FCOSDetector(weights, batch_size=16, device="cpu",
                            score_threshold=AP_SCORE_THRESHOLD)
+    frames = find_images(root, "*.color.png")
+    log(f"[demo] detector: detecting all {len(frames)} frames at score "
+        f"{AP_SCORE_THRESHOLD} ...", flush=True)
+    found = dict(scoring.detect_files(frames, progress=progress))
+    names = scoring.class_names
+
+    def results(coco, min_score=None):
+        dets = detections_by_id(coco, found)
+        if min_score is not None:
+            dets = {i: d.above(min_score) for i, d in dets.items()}
+        return dets, detection_results(coco, dets, names)
+
     train = read_coco(coco_path(root, "train"), root / SCENE)
-    log(f"[demo] detector: choosing its score threshold on the {len(train)} training "
-        f"frames ...", flush=True)
-    choice = best_f1_threshold(train, detection_results(
-        train, detect_coco(scoring, train, progress), scoring.class_names))
-    threshold = choice["score_threshold"]
-    detector = FCOSDetector(weights, batch_size=16, device="cpu", score_threshold=threshold)
-    log(f"[demo] detector: score threshold {detector.score_threshold:.3f} ("
-        + ("its default: no detection on the training frames is right"
-           if threshold is None else
-           f"training frames: F1 {choice['f1']:.3f}, precision {choice['precision']:.3f}, "
-           f"recall {choice['recall']:.3f} at IoU 0.5") + ")", flush=True)
-    detect_folder(detector, root, out, pattern="*.color.png", overwrite=True,
-                  progress=progress)
+    choice = best_f1_threshold(train, results(train)[1])
+    chosen = choice["score_threshold"] is not None
+    threshold = (choice["score_threshold"] if chosen
+                 else FCOSDetector(weights, device="cpu").score_threshold)
+    log(f"[demo] detector: score threshold {threshold:.3f} ("
+        + (f"{len(train)} training frames: F1 {choice['f1']:.3f}, precision "
+           f"{choice['precision']:.3f}, recall {choice['recall']:.3f} at IoU 0.5" if chosen
+           else "its default: no detection on the training frames is right")
+        + f"); writing the detections above it into {out}", flush=True)
+    for path, det in found.items():
+        save_npz(output_path(path, root, out), det.above(threshold))
     result = {"score_threshold": {
-        "value": detector.score_threshold, "f1": choice["f1"],
-        "precision": choice["precision"], "recall": choice["recall"],
-        "chosen_on": "default" if threshold is None else "train"}}
+        "value": threshold, "f1": choice["f1"], "precision": choice["precision"],
+        "recall": choice["recall"], "chosen_on": "train" if chosen else "default"}}
     for split in splits:
         coco = read_coco(coco_path(root, split), root / SCENE)
-        report = evaluate_detector(scoring, coco, progress=progress)
-        counts = [len(load_npz(output_path(im.path, root, out))) for im in coco.images]
+        report = coco_evaluate(coco, results(coco)[1])
+        kept = results(coco, threshold)[0]
+        counts = [len(kept[im.id]) if im.id in kept else 0 for im in coco.images]
         result[split] = {"ap": report["AP"], "ap50": report["AP50"],
                          "detections_per_frame": float(np.mean(counts)),
                          "objects_per_frame": float(np.mean([len(im.labels)

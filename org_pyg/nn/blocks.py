@@ -9,6 +9,8 @@ from torch import Tensor
 from torch_geometric.nn.norm import BatchNorm
 from torch_geometric.nn.resolver import activation_resolver
 
+from ._autograd import stats_dtype
+
 NormSpec = Union[str, None, Callable[[int], torch.nn.Module]]
 ActSpec = Union[str, None, Callable[..., torch.nn.Module]]
 
@@ -64,7 +66,7 @@ def masked_batch_norm(bn: torch.nn.BatchNorm1d, x: Tensor,
         - **output:** :math:`(R, C)`
     """
     dtype = x.dtype
-    x = x.float() if dtype in _LOW else x
+    x = x.to(stats_dtype(dtype))
     mean = var = count = None
     if bn.training:
         if mask is None:
@@ -77,6 +79,21 @@ def masked_batch_norm(bn: torch.nn.BatchNorm1d, x: Tensor,
             mean = (x * w).sum(0) / count.clamp(min=1)
             var = ((x - mean).square() * w).sum(0) / count.clamp(min=1)
     return normalize_with(bn, x, mean, var, count).to(dtype)
+
+
+def norm_rows(norm: torch.nn.Module, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+    """``norm`` (a module of :func:`make_norm`) on the rows of ``x``; with ``mask``
+    ``[R]`` a norm over rows sees the masked rows only (others get some finite
+    value). A plain batch norm takes :func:`masked_batch_norm` with a mask and while
+    ``torch.compile`` traces (no sync, no guard on the row count), else runs as
+    itself; a row-wise LayerNorm needs no mask; another norm runs on ``x[mask]``."""
+    bn = plain_batch_norm(norm)
+    if bn is not None and (mask is not None or torch.compiler.is_compiling()):
+        return masked_batch_norm(bn, x, mask)
+    if mask is None or isinstance(norm, torch.nn.LayerNorm):
+        return norm(x)
+    rows = norm(x[mask])
+    return x.to(rows.dtype).masked_scatter(mask[:, None], rows)
 
 
 def normalize_with(bn: torch.nn.BatchNorm1d, x: Tensor, mean: Optional[Tensor],
@@ -213,11 +230,7 @@ class LinearBlock(torch.nn.Module):
         with a ``mask`` ``[R]`` the batch statistics see its rows only (others get
         some finite value), without indexing: the form ``torch.compile`` traces."""
         if self.norm is not None:
-            bn = plain_batch_norm(self.norm)
-            if bn is not None and (mask is not None or torch.compiler.is_compiling()):
-                x = masked_batch_norm(bn, x, mask)
-            else:
-                x = self.norm(x)
+            x = norm_rows(self.norm, x, mask)
         return self.act(x)
 
     def __repr__(self) -> str:

@@ -8,9 +8,9 @@ from torch import Tensor
 from torch_geometric.nn.conv import MessagePassing
 from torch_geometric.nn.inits import reset
 
+from ._autograd import stats_dtype
 from .blocks import (ActSpec, NormSpec, float_input, init_linear, make_act, make_norm,
-                     masked_batch_norm, normalize_with, param_dtype,
-                     plain_batch_norm)
+                     norm_rows, normalize_with, param_dtype, plain_batch_norm)
 from .fused_max import fused_slope, relation_max
 from .knn import NeighborTable, knn, knn_table
 
@@ -152,12 +152,16 @@ class ObjectRelationConv(MessagePassing):
     def message(self, x_i: Tensor, x_j: Tensor) -> Tensor:
         h = self.lin(torch.cat([x_i, x_j - x_i], dim=-1))
         if self.norm is not None:
-            bn = plain_batch_norm(self.norm)
-            if bn is not None and torch.compiler.is_compiling():
-                h = masked_batch_norm(bn, h)  # no guard on the edge count
-            else:
-                h = self.norm(h)
+            h = norm_rows(self.norm, h)
         return self.act(h)
+
+    def _terms(self, both: Tensor) -> Tuple[Tensor, Tensor]:
+        """The per-node terms ``c`` (bias included) and ``n`` of the matmul output
+        ``both``, in float32 for a bf16 / fp16 ``both`` (under autocast)."""
+        center, neighbor = both.to(stats_dtype(both.dtype)).split(self.out_channels, dim=1)
+        if self.lin.bias is not None:
+            center = center + self.lin.bias.to(center.dtype)
+        return center, neighbor
 
     def _identity_max(self, both: Tensor, table: NeighborTable,
                       bn: Optional[torch.nn.BatchNorm1d]) -> Tensor:
@@ -168,13 +172,9 @@ class ObjectRelationConv(MessagePassing):
         and the edges' moments come from per-node sums over the neighbours; the
         compiler fuses each gather into its reduction, so no ``[N, k, C]`` block is
         stored. Same values and statistics as :func:`~org_pyg.nn.fused_max.relation_max`."""
-        c = self.out_channels
-        work = both.float() if both.dtype in (torch.float16, torch.bfloat16) else both
-        center, neighbor = work.split(c, dim=1)
-        if self.lin.bias is not None:
-            center = center + self.lin.bias.to(center.dtype)
-        sign = (torch.ones((), dtype=work.dtype, device=work.device) if bn is None else
-                torch.where(bn.weight < 0, -1.0, 1.0).to(work.dtype).detach())
+        center, neighbor = self._terms(both)
+        sign = (center.new_ones(()) if bn is None else
+                torch.where(bn.weight < 0, -1.0, 1.0).to(center.dtype).detach())
         # padded slots repeat a real neighbour: the max needs no mask
         if torch.is_grad_enabled():
             with torch.no_grad():
@@ -185,7 +185,7 @@ class ObjectRelationConv(MessagePassing):
             pre = center + (neighbor * sign)[table.index].amax(dim=1) * sign
         mean = var = count = None
         if bn is not None and bn.training:
-            w = table.mask.to(work.dtype)
+            w = table.mask.to(center.dtype)
             deg = w.sum(1, keepdim=True)  # [N, 1]
             in_deg = torch.zeros_like(deg).index_add_(0, table.index.flatten(),
                                                       w.view(-1, 1))
@@ -206,20 +206,10 @@ class ObjectRelationConv(MessagePassing):
         float32 and the result returned in the matmul's dtype (the next layer's)."""
         num_nodes, width = table.index.shape
         c = self.out_channels
-        work = both.float() if both.dtype in (torch.float16, torch.bfloat16) else both
-        center, neighbor = work.split(c, dim=1)
-        if self.lin.bias is not None:
-            center = center + self.lin.bias.to(center.dtype)
+        center, neighbor = self._terms(both)
         msg = (center.unsqueeze(1) + neighbor[table.index]).reshape(-1, c)
-        mask = table.mask.reshape(-1)
-        if self.norm is not None:
-            bn = plain_batch_norm(self.norm)
-            if bn is not None:
-                msg = masked_batch_norm(bn, msg, mask)
-            elif isinstance(self.norm, torch.nn.LayerNorm):  # row by row
-                msg = self.norm(msg)
-            else:  # a norm over rows sees the real edges only
-                msg = msg.masked_scatter(mask[:, None], self.norm(msg[mask]))
+        if self.norm is not None:  # over the real edges only
+            msg = norm_rows(self.norm, msg, table.mask.reshape(-1))
         msg = self.act(msg).view(num_nodes, width, c)
         real = table.mask.unsqueeze(-1)
         if self.aggr == "max":

@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 import torch
 
+from org_pyg._errors import DataFileError
 from org_pyg.cli import main
-from org_pyg.data import load_npz
+from org_pyg.data import Detections, load_npz
 from org_pyg.detect import FCOSDetector, output_path
-from org_pyg.detect.coco import best_f1_threshold, evaluate_detector, read_coco
+from org_pyg.detect.coco import (best_f1_threshold, detections_by_id, evaluate_detector,
+                                  read_coco)
 from org_pyg.detect.model import build_detector, save_detector
 from org_pyg.train.config import ConfigError
 from org_pyg.train.detector_config import load_detector_config
@@ -140,6 +142,22 @@ def test_best_f1_threshold_keeps_the_true_boxes_and_drops_the_false_ones(fixture
     assert best_f1_threshold(coco, [])["score_threshold"] is None
     # nothing right at any threshold: no threshold to choose
     assert best_f1_threshold(coco, results[positives:])["score_threshold"] is None
+
+
+def test_detections_by_id_matches_paths_and_names_a_size_mismatch(fixture):
+    images, ann = fixture
+    coco = read_coco(ann, images)
+    first, second = coco.images[:2]
+    det = Detections(np.array([[0.5, 0.5, 0.2, 0.2], [0.2, 0.2, 0.1, 0.1]]), np.array([0, 1]),
+                     np.array([0.9, 0.2]), ["red_box", "blue_box"], (first.width, first.height))
+    # keyed by another spelling of the same path; images without detections left out
+    by_id = detections_by_id(coco, {images / ".." / images.name / first.path.name: det})
+    assert list(by_id) == [first.id] and by_id[first.id] == det
+    kept = det.above(0.5)
+    assert kept.scores.tolist() == pytest.approx([0.9]) and kept.class_names == ["red_box"]
+    wrong = Detections.empty((first.width + 1, first.height))
+    with pytest.raises(DataFileError, match=rf"image {second.id} .* is {first.width + 1}x"):
+        detections_by_id(coco, {second.path: wrong})
 
 
 @pytest.mark.slow

@@ -28,3 +28,25 @@ def pairs_of(edge_index, query_row):
     """Edges as a set of (query, neighbour) pairs."""
     q, n = edge_index[query_row].tolist(), edge_index[1 - query_row].tolist()
     return set(zip(q, n))
+
+
+class GraphCounter:
+    """A ``torch.compile`` backend that runs each graph dynamo hands it as it is and
+    counts them (``len(counter.graphs)``)."""
+
+    def __init__(self):
+        self.graphs = []
+
+    def __call__(self, gm, example_inputs):
+        self.graphs.append(gm)
+        return gm
+
+
+def random_sizes(gen, max_graphs=64, max_nodes=32, empty_share=0.0):
+    """Graph sizes of a random batch: 1..``max_graphs`` graphs of 0..``max_nodes``
+    nodes, about ``empty_share`` of them made empty."""
+    count = int(torch.randint(1, max_graphs + 1, (1,), generator=gen))
+    sizes = torch.randint(0, max_nodes + 1, (count,), generator=gen)
+    if empty_share:
+        sizes[torch.rand(count, generator=gen) < empty_share] = 0
+    return sizes.tolist()

@@ -11,6 +11,8 @@ from torch_geometric.data import Batch, Data
 from org_pyg.nn import DynamicEdgeConv, ObjectRelationConv, ObjectRelationGraph, knn_table
 from org_pyg.pose.models import ORGMapNet, ORGOnly, ORGPoseNet
 
+from .helpers import GraphCounter, random_sizes
+
 
 @pytest.fixture(autouse=True)
 def fresh_dynamo():
@@ -101,28 +103,16 @@ def test_pose_models_trace_as_one_graph(cls):
 
 
 # -------------------------------------------------------------- one compile, all shapes
-def random_sizes(gen):
-    count = int(torch.randint(1, 65, (1,), generator=gen))
-    sizes = torch.randint(0, 33, (count,), generator=gen)
-    sizes[torch.rand(count, generator=gen) < 0.2] = 0  # empty images
-    return sizes.tolist()
-
-
 def test_thirty_batch_shapes_compile_at_most_three_graphs():
     gen = torch.Generator().manual_seed(0)
-    frames = []
-
-    def counting(gm, example_inputs):
-        frames.append(gm)
-        return gm
-
+    counter = GraphCounter()
     org = small_org().train()
-    compiled = torch.compile(org, dynamic=True, fullgraph=True, backend=counting)
+    compiled = torch.compile(org, dynamic=True, fullgraph=True, backend=counter)
     for step in range(30):
-        sizes = random_sizes(gen)
+        sizes = random_sizes(gen, empty_share=0.2)  # empty images included
         x, b = batch_of(sizes, seed=step)
         compiled(x, b, len(sizes)).sum().backward()
-    assert 1 <= len(frames) <= 3
+    assert 1 <= len(counter.graphs) <= 3
 
 
 # ------------------------------------------------------------ compiled equals eager

@@ -8,6 +8,8 @@ import torch._dynamo as dynamo
 
 from org_pyg.nn import knn, knn_graph, knn_table, radius, radius_graph
 
+from .helpers import GraphCounter, random_sizes
+
 
 @pytest.fixture(autouse=True)
 def dynamic_output_shapes():
@@ -48,20 +50,14 @@ def test_one_graph_and_the_eager_result(name):
 
 def test_one_compile_for_thirty_batch_shapes():
     gen = torch.Generator().manual_seed(0)
-    frames = []
-
-    def count(gm, example_inputs):
-        frames.append(gm)
-        return gm
-
+    counter = GraphCounter()
     f = torch.compile(lambda x, b: knn_graph(x, 5, b, loop=True), dynamic=True,
-                      fullgraph=True, backend=count)
+                      fullgraph=True, backend=counter)
     for _ in range(30):
-        sizes = torch.randint(0, 33, (int(torch.randint(1, 65, (1,), generator=gen)),),
-                              generator=gen).tolist()
+        sizes = random_sizes(gen)
         x, b = torch.rand(sum(sizes), 5, generator=gen), batch_of(sizes)
         assert torch.equal(f(x, b), knn_graph(x, 5, b, loop=True))
-    assert 1 <= len(frames) <= 3
+    assert 1 <= len(counter.graphs) <= 3
 
 
 def test_inductor_compiles_a_search_with_the_eager_result():
