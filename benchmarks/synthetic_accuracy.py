@@ -38,9 +38,17 @@ resumes from its checkpoint. With ``--write`` the Markdown section is rewritten
 after every finished run, so an interrupted benchmark leaves the table of what is
 done.
 
+The graphs come, as in ``org-pyg demo``, from an FCOS detector trained on each
+scene's training frames (:mod:`org_pyg.experiments.demo_detector`, cached beside the
+scene; its detections on every split, the training frames included), or with
+``--detections oracle`` from the renderer's noisy visible-object boxes. The two
+sources write sections of their own (``synthetic_accuracy_detector`` and
+``synthetic_accuracy``) and keep their runs apart (``--out``/``<source>``).
+
 Usage::
 
     python benchmarks/synthetic_accuracy.py --write docs/benchmarks.md
+    python benchmarks/synthetic_accuracy.py --detections oracle --write docs/benchmarks.md
     python benchmarks/synthetic_accuracy.py --no-ablation        # main table only
     python benchmarks/synthetic_accuracy.py --quick              # tiny preset, 1 epoch, 1 seed
 """
@@ -62,7 +70,9 @@ if str(ROOT / "benchmarks") not in sys.path:
 
 from common import header, mean_std, write_section  # noqa: E402  (benchmarks/common.py)
 
-NAME = "synthetic_accuracy"
+#: The Markdown section of each graph source.
+SECTIONS = {"oracle": "synthetic_accuracy", "detector": "synthetic_accuracy_detector"}
+NAME = SECTIONS["oracle"]
 #: Table rows, in order.
 MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet", "orgonly")
 #: The demo model each MapNet takes its recipe and epochs from.
@@ -112,11 +122,13 @@ def batch_of(model: str) -> int:
 
 def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size: int,
                   backbone: str, out: str, data_root: str = "",
-                  graph_weights: Optional[str] = None) -> List[str]:
+                  graph_weights: Optional[str] = None,
+                  detections_root: Optional[str] = None) -> List[str]:
     """The ``--set`` overrides of one run: those of
     :func:`org_pyg.experiments.demo.demo_config` (whose config they reproduce for the demo's
     models) with the demo's recipe (the MapNets: their twin's, plus
-    :data:`MAPNET_RECIPE`), plus checkpoints for resuming and no DCRE."""
+    :data:`MAPNET_RECIPE`), plus checkpoints for resuming and no DCRE; the graphs
+    from ``detections_root`` (a detector's tree) when given."""
     from org_pyg.experiments.demo import model_overrides, recipe_overrides
 
     sets = ["dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
@@ -133,6 +145,8 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
         sets += list(MAPNET_RECIPE)
     if graph_weights and model in WARM_STARTED:
         sets.append(f"model.graph_weights={graph_weights}")
+    if detections_root:
+        sets.append(f"dataset.kwargs.detections_root={detections_root}")
     return sets
 
 
@@ -395,6 +409,29 @@ def check_lines(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) -> 
     return out
 
 
+def graphs_line(source: str, detectors: Dict[int, dict]) -> str:
+    """Where the graphs come from; for the detector, its AP50 and box counts per seed."""
+    if source == "oracle":
+        return ("Graphs: oracle: the renderer's visible-object boxes with simulated "
+                "jitter, misses and false positives, the same on every split (not a "
+                "detector).")
+    lines = ["Graphs: detector: FCOS trained on each scene's training frames (the "
+             "`train-detector` defaults of `org-pyg demo`), its detections on every split "
+             "at the score threshold of the best F1 on the training frames; AP from "
+             "pycocotools at score 0.05.", "",
+             "| seed | threshold | in_distribution AP50 | shifted AP50 | detections / "
+             "objects per frame, in_distribution | shifted |",
+             "|---:|---:|---:|---:|---:|---:|"]
+    for seed, det in sorted(detectors.items()):
+        sp = det["splits"]
+        ap50 = ["n/a" if sp[s]["ap50"] is None else f"{sp[s]['ap50']:.3f}" for s in SPLITS]
+        counts = [f"{sp[s]['detections_per_frame']:.1f} / {sp[s]['objects_per_frame']:.1f}"
+                  for s in SPLITS]
+        lines.append(f"| {seed} | {det['score_threshold']['value']:.3f} | {ap50[0]} | "
+                     f"{ap50[1]} | {counts[0]} | {counts[1]} |")
+    return "\n".join(lines)
+
+
 def ablation_table(cells, results: Dict[str, dict], tasks: Dict[str, str],
                    cell_list: bool = True) -> str:
     """One row per cell: both test splits' medians and the change of the median
@@ -453,7 +490,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--backbone", default="resnet18", choices=("resnet18", "resnet34"))
     p.add_argument("--jobs", type=int, default=2, help="runs at a time, one process each")
     p.add_argument("--threads", type=int, default=1, help="torch threads per process")
-    p.add_argument("--out", default="runs/bench/synthetic_accuracy")
+    p.add_argument("--detections", default="detector", choices=tuple(SECTIONS),
+                   help="the graphs' source: detector (default; FCOS trained on each "
+                        "scene's training frames, as in org-pyg demo) or oracle (the "
+                        "renderer's noisy boxes)")
+    p.add_argument("--detector-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a train-detector setting (repeatable)")
+    p.add_argument("--out", default="runs/bench/synthetic_accuracy",
+                   help="runs go to <out>/<detections>")
     p.add_argument("--data-root", default="", help="scene folder (default: the cache)")
     p.add_argument("--no-ablation", action="store_true", help="skip the ablation grid")
     p.add_argument("--cells", default=None,
@@ -482,18 +526,38 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         models.append("orgonly")  # the warm start needs it
     models = [m for m in MODELS if m in models]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-    out = Path(args.out)
+    out = Path(args.out) / args.detections
+    section_name = SECTIONS[args.detections]
     t_start = time.perf_counter()
+
+    # the scenes, and their detectors (cached beside each scene)
+    scene_roots, detectors = {}, {}
+    for s in seeds:
+        cfg = load_config(None, run_overrides(models[0], preset=args.preset, seed=s, epochs=1,
+                                              image_size=args.image_size,
+                                              backbone=args.backbone, out=str(out / "scene"),
+                                              data_root=args.data_root))
+        scene_roots[s], _ = ensure_synthetic(cfg.dataset, progress=False)
+        print(f"[accuracy] scene seed {s}: {scene_roots[s]}", flush=True)
+        if args.detections == "detector":
+            from org_pyg.experiments.demo_detector import ensure_detections
+
+            det_root, summary = ensure_detections(
+                scene_roots[s], SPLITS, args.detector_set, progress=False,
+                log=lambda m, **kw: print(m.replace("[demo]", f"[accuracy] seed {s}:"), **kw))
+            detectors[s] = dict(summary, detections_root=str(det_root))
 
     def run_dir(name: str) -> str:
         return str(out / "runs" / name)
 
     def sets_of(model: str, seed: int, out_dir: str, extra: Sequence[str] = (),
                 graph_weights: Optional[str] = None) -> List[str]:
+        det = detectors.get(seed)
         return run_overrides(model, preset=args.preset, seed=seed,
                              epochs=epochs_of(model, args.epochs), image_size=args.image_size,
                              backbone=args.backbone, out=out_dir, data_root=args.data_root,
-                             graph_weights=graph_weights) + list(extra)
+                             graph_weights=graph_weights,
+                             detections_root=det and det["detections_root"]) + list(extra)
 
     def task(name, model, seed, out_dir, extra=(), after=(), graph_weights=None, **kw):
         return {"name": name, "dir": out_dir, "threads": args.threads,
@@ -567,8 +631,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     frames = {}
     for s in seeds:
         cfg = load_config(None, sets_of(models[0], s, run_dir("scene")))
-        scene_root, _ = ensure_synthetic(cfg.dataset, progress=False)
-        print(f"[accuracy] scene seed {s}: {scene_root}", flush=True)
         for row, per_split in baselines(cfg).items():
             base_rows[row].append({"seed": s, "splits": per_split})
         if not frames:
@@ -617,7 +679,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 + (" Written with `--report-only` from the finished runs (a run not "
                    "finished is marked `not run`)."
                    if args.report_only else ""),
-                "", format_table(per_model, base_rows), "",
+                "", graphs_line(args.detections, detectors), "",
+                format_table(per_model, base_rows), "",
                 "Per seed (median translation, m):", "",
                 format_seeds(per_model, base_rows, seeds), "", "Checks:", ""]
         body += [f"- {line}" for line in check_lines(per_model, base_rows)]
@@ -644,7 +707,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     def on_done(results, failed):
         if args.write:
-            write_section(Path(args.write), render(results, failed), NAME)
+            write_section(Path(args.write), render(results, failed), section_name)
 
     if args.report_only:
         results = {}
@@ -661,8 +724,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         text = render(results, {n: "" for n in failed})
     print(text)
     if args.write:
-        write_section(Path(args.write), text, NAME)
-        print(f"[accuracy] wrote section '{NAME}' of {args.write}")
+        write_section(Path(args.write), text, section_name)
+        print(f"[accuracy] wrote section '{section_name}' of {args.write}")
     print(f"[accuracy] wall {time.perf_counter() - t_start:.0f} s", flush=True)
     return 0 if args.report_only or not failed else 1
 

@@ -107,15 +107,16 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
 
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n\nkept text\n")
-    out = tmp_path / "acc"
     argv = ["--quick", "--jobs", "1", "--models", "posenet,orgposenet", "--cells", "k3,keep0.6",
-            "--out", str(out), "--write", str(doc)]
+            "--detections", "oracle", "--out", str(tmp_path / "acc"), "--write", str(doc)]
     assert accuracy.main(argv) == 0
+    out = tmp_path / "acc" / "oracle"  # each graph source keeps its runs apart
     text = doc.read_text()
     assert "kept text" in text and text.count(BEGIN) == 1 and END in text
     section = text.split(BEGIN, 1)[1].split(END, 1)[0]
     assert "## Accuracy on the synthetic benchmark" in section
     assert "Command: `python benchmarks/synthetic_accuracy.py --quick" in section
+    assert "Graphs: oracle: the renderer's" in section
     # posenet, orgonly, orgposenet; k3: its ORGOnly and ORGPoseNet; keep0.6: two evaluations
     assert "7 of 7 runs finished" in section
 
@@ -187,3 +188,38 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     assert "Written with `--report-only`" in again and "--report-only" not in command
     assert "6 of 7 runs finished" in again and _table(again, "Machine:")["posenet"][1] == "0"
     assert _table(again, "### Ablation grid")["`k3`"] == abl["`k3`"]
+
+
+@pytest.mark.slow
+def test_synthetic_accuracy_on_detector_graphs(tmp_path, accuracy):
+    """The default source: a detector trained on the scene's training frames, its
+    detections the graph models' input, its AP50 in a section of its own."""
+    from org_pyg.train.builders import build_dataset
+    from org_pyg.train.config import load_config
+
+    from tests.experiments.test_demo import TINY_DETECTOR
+
+    doc = tmp_path / "benchmarks.md"
+    argv = ["--quick", "--jobs", "1", "--models", "orgonly", "--no-ablation",
+            "--data-root", str(tmp_path / "scene"), "--out", str(tmp_path / "acc"),
+            "--write", str(doc)]
+    for setting in TINY_DETECTOR:
+        argv += ["--detector-set", setting]
+    assert accuracy.main(argv) == 0
+    begin, end = "<!-- synthetic_accuracy_detector:begin -->", "<!-- synthetic_accuracy_detector:end -->"
+    text = doc.read_text()
+    assert BEGIN not in text  # the oracle's section is another one
+    section = text.split(begin, 1)[1].split(end, 1)[0]
+    assert "Graphs: detector: FCOS trained on each scene's training frames" in section
+    row = _table(section, "AP from pycocotools at score 0.05.")["0"]
+    run = tmp_path / "acc" / "detector" / "runs" / "orgonly-seed0"
+    result = json.loads((run / "result.json").read_text())
+    root = result["config"]["dataset"]["kwargs"]["detections_root"]
+    summary = json.loads((Path(root).parent / "detections.json").read_text())
+    assert row[1] == f"{summary['score_threshold']['value']:.3f}"
+    ap50 = summary["splits"]["shifted"]["ap50"]
+    assert row[3] == ("n/a" if ap50 is None else f"{ap50:.3f}")
+    # the runs read the detector's files, not the renderer's
+    cfg = load_config(run / "config.yaml")
+    paths = build_dataset(cfg, "shifted").detection_paths
+    assert paths and all(Path(p).is_relative_to(root) for p in paths)
