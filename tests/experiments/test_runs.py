@@ -152,3 +152,32 @@ def test_eval_of_a_corrupt_last_names_prev(scene, tmp_path, capsys):
     assert main(["eval", "--config", config, "--checkpoint", str(run)]) == 1
     err = capsys.readouterr().err
     assert "prev.pt" in err and "--checkpoint" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", ["train", "train-detector"])
+def test_both_trainers_refuse_resume_with_overwrite(command, tmp_path, capsys):
+    assert main([command, "--resume", "--overwrite"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"org-pyg {command}: error: --resume continues a run")
+
+
+@pytest.mark.parametrize("command", ["train", "train-detector"])
+def test_both_trainers_say_how_to_resume_after_ctrl_c(command, monkeypatch, capsys, tmp_path):
+    """One Ctrl-C saved a checkpoint: resume from it; a second one saved nothing."""
+    from org_pyg.train import detector, engine
+    from org_pyg.train.loop import TrainingAborted, TrainingInterrupted
+
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    args = [command, "--set", f"output={tmp_path / 'run'}"]
+    if command == "train-detector":
+        args += ["--images", str(tmp_path), "--annotations", str(tmp_path / "a.json")]
+    module, name = (engine, "train") if command == "train" else (detector, "train_detector")
+    for error, said in ((TrainingInterrupted(ckpt), f"interrupted; resume with --resume "
+                                                     f"(checkpoint {ckpt})"),
+                        (TrainingAborted(None), "aborted by a second Ctrl-C, nothing saved; "
+                                                "no checkpoint was written yet")):
+        def fail(*a, _error=error, **kw):
+            raise _error
+        monkeypatch.setattr(module, name, fail)
+        assert main(args) == 130
+        assert capsys.readouterr().err.strip() == f"org-pyg {command}: {said}"

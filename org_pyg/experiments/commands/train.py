@@ -4,7 +4,6 @@ its training curves into ``<output>/curves.png`` (as ``org-pyg plot`` does)."""
 from __future__ import annotations
 
 import os
-import sys
 
 HELP = "train a pose network from a YAML configuration (torchrun for several processes)"
 
@@ -28,32 +27,25 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from org_pyg.train import ddp
     from org_pyg.train.config import dump_config, load_config
-    from org_pyg.train.engine import TrainingAborted, TrainingInterrupted, train
+    from org_pyg.train.engine import train
 
+    from ._training import resume_conflict, run_interruptible
     from .plot import write_curves
 
-    if args.resume and args.overwrite:
-        print("org-pyg train: error: --resume continues a run and --overwrite starts it over; "
-              "give one of them", file=sys.stderr)
-        return 2
+    conflict = resume_conflict("train", args)
+    if conflict is not None:
+        return conflict
     cfg = load_config(args.config, args.overrides)
     if args.print_config:
         print(dump_config(cfg), end="")
         return 0
     try:
-        result = train(cfg, resume=args.resume, overwrite=args.overwrite)
-    except TrainingInterrupted as e:
-        print(f"org-pyg train: interrupted; resume with --resume (checkpoint {e.checkpoint})",
-              file=sys.stderr)
-        return 130
-    except TrainingAborted as e:
-        where = (f"resume from the last checkpoint with --resume ({e.checkpoint})"
-                 if e.checkpoint else "no checkpoint was written yet")
-        print(f"org-pyg train: aborted by a second Ctrl-C, nothing saved; {where}",
-              file=sys.stderr)
-        return 130
+        result, status = run_interruptible(
+            "train", lambda: train(cfg, resume=args.resume, overwrite=args.overwrite))
     finally:
         ddp.cleanup_distributed()
+    if status is not None:
+        return status
     if int(os.environ.get("RANK", "0")) != 0:
         return 0
     if result.get("finished_before"):

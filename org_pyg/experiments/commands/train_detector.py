@@ -2,8 +2,6 @@
 (:func:`org_pyg.train.detector.train_detector`)."""
 from __future__ import annotations
 
-import sys
-
 HELP = "train an FCOS detector on the boxes of a COCO JSON file (writes <out>/detector.pt)"
 
 
@@ -32,12 +30,12 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from org_pyg.train.detector import train_detector
     from org_pyg.train.detector_config import dump_config, load_detector_config
-    from org_pyg.train.engine import TrainingAborted, TrainingInterrupted
 
-    if args.resume and args.overwrite:
-        print("org-pyg train-detector: error: --resume continues a run and --overwrite starts "
-              "it over; give one of them", file=sys.stderr)
-        return 2
+    from ._training import resume_conflict, run_interruptible
+
+    conflict = resume_conflict("train-detector", args)
+    if conflict is not None:
+        return conflict
     given = [f"data.{k}={v}" for k, v in (("images", args.images),
                                           ("annotations", args.annotations)) if v is not None]
     if args.out is not None:
@@ -48,18 +46,11 @@ def run(args) -> int:
     if args.print_config:
         print(dump_config(cfg), end="")
         return 0
-    try:
-        result = train_detector(cfg, resume=args.resume, overwrite=args.overwrite)
-    except TrainingInterrupted as e:
-        print(f"org-pyg train-detector: interrupted; resume with --resume (checkpoint "
-              f"{e.checkpoint})", file=sys.stderr)
-        return 130
-    except TrainingAborted as e:
-        where = (f"resume from the last checkpoint with --resume ({e.checkpoint})"
-                 if e.checkpoint else "no checkpoint was written yet")
-        print(f"org-pyg train-detector: aborted by a second Ctrl-C, nothing saved; {where}",
-              file=sys.stderr)
-        return 130
+    result, status = run_interruptible(
+        "train-detector", lambda: train_detector(cfg, resume=args.resume,
+                                                 overwrite=args.overwrite))
+    if status is not None:
+        return status
     if result.get("finished_before"):
         print(f"nothing left to do: the run already trained its {result['epochs']} epochs "
               f"({result['weights']}); raise epochs to train on")
