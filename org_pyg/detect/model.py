@@ -82,6 +82,11 @@ def check_architecture(arch: Mapping[str, Any], where: str = "architecture") -> 
     return out
 
 
+#: Initial bias of the box-side outputs (strides): positive, so every side passes
+#: its ReLU at the start of training.
+REGRESSION_BIAS = 1.0
+
+
 def _no_extra_levels():
     """An FPN block that adds no level above the backbone's (torchvision adds a
     max-pool level by default)."""
@@ -131,6 +136,12 @@ def build_detector(arch: Mapping[str, Any], backbone_weights: Optional[PathLike]
     # (4x to 8x of it), which is the level's stride as in torchvision's FCOS
     anchors = AnchorGenerator(tuple((2 ** lv,) for lv in levels), ((1.0,),) * len(levels))
     head = FCOSHead(c, 1, a["num_classes"], num_convs=a["head_convs"])
+    # The box sides (in units of the level's stride) pass a ReLU, and torchvision
+    # starts them at a zero bias: a side whose output starts negative everywhere gets
+    # no gradient, and one such side gives every box zero area, where the GIoU loss
+    # is exactly 1 and no gradient is left at all (a random-init detector that never
+    # learns a box). Every side starts at one stride, alive.
+    torch.nn.init.constant_(head.regression_head.bbox_reg.bias, REGRESSION_BIAS)
     return FCOS(backbone, a["num_classes"], min_size=a["min_size"], max_size=a["max_size"],
                 anchor_generator=anchors, head=head, score_thresh=a["score_threshold"],
                 nms_thresh=a["nms_threshold"], detections_per_img=a["detections_per_img"])

@@ -33,6 +33,9 @@ SUMMARY_FILE = "detections.json"
 TRAINED_FILE = "trained.json"
 #: Score threshold of the AP measurement (that of ``org-pyg eval-detector``).
 AP_SCORE_THRESHOLD = 0.05
+#: Version of what builds a detector beyond its settings; a new one trains anew
+#: (2: the box-side outputs start at a positive bias, see org_pyg.detect.model).
+RECIPE = 2
 #: The configuration keys that do not change the detector (left out of the fingerprint).
 NOT_FINGERPRINTED = ("data", "output", "progress", "threads", "num_workers", "device",
                      "log_every", "checkpoint_every", "val_every")
@@ -54,10 +57,12 @@ def detector_config(root: Path, overrides: Sequence[str] = (), progress: bool = 
 
 
 def fingerprint(cfg) -> str:
-    """12 hex digits of the settings that make the detector what it is."""
+    """12 hex digits of the settings that make the detector what it is (and of
+    :data:`RECIPE`)."""
     from org_pyg.train.config import config_to_dict
 
     d = {k: v for k, v in config_to_dict(cfg).items() if k not in NOT_FINGERPRINTED}
+    d["recipe"] = RECIPE
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
 

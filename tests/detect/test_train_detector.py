@@ -223,6 +223,22 @@ def test_train_resume_protect_and_load(fixture, tmp_path, capsys):
     assert 0.0 <= report["AP"] <= report["AP50"] <= 1.0
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_every_box_side_of_a_new_detector_gets_a_gradient(seed):
+    """torchvision's zero bias left a side at 0 everywhere when its weights started
+    negative (ReLU: no gradient), and a zero side gives every box zero area, where
+    the GIoU loss is 1 with no gradient at all: a detector that never learned a box.
+    With the positive start every side is above 0 at every location."""
+    torch.manual_seed(seed)
+    model = build_detector({"num_classes": 2, "fpn_channels": 32, "head_convs": 1,
+                            "min_level": 3, "max_level": 5}).eval()
+    reg = model.head.regression_head
+    with torch.no_grad():
+        for feature in model.backbone(torch.rand(1, 3, 96, 128)).values():
+            sides = reg.bbox_reg(reg.conv(feature))  # before the ReLU
+            assert (sides > 0).all()
+
+
 @pytest.mark.slow
 def test_weights_file_rebuilds_its_architecture(tmp_path, fixture):
     """A weights file of another architecture than the default rebuilds to the same
