@@ -219,8 +219,9 @@ def run(args) -> dict:
     rows: Dict[str, dict] = {}
     t, q = mean_pose(train.poses)
     const = np.tile(np.asarray(tq_to_matrix(t, q)), (len(test), 1, 1))
-    rows[CONSTANT] = {"sfm": summarize(constant_pose_errors(train.poses, test.poses)),
-                      "aligned": summarize(aligned_errors(const, gt_test, sim)), "seconds": 0.0}
+    rows[CONSTANT] = {"sfm": summarize(constant_pose_errors(train.poses, test.poses)).to_dict(),
+                      "aligned": summarize(aligned_errors(const, gt_test, sim)).to_dict(),
+                      "seconds": 0.0}
     for model in args.models:
         run_dir = out / "runs" / model
         sets = train_overrides(model, root=root, out=run_dir, image_size=args.image_size,
@@ -240,9 +241,10 @@ def run(args) -> dict:
         pred = predicted_poses(ev / "errors.json")
         pred = np.stack([pred[n] for n in test.names])
         rows[model] = {"sfm": metrics["overall"], "units": metrics["units"],
-                       "aligned": summarize(aligned_errors(pred, gt_test, sim)),
+                       "aligned": summarize(aligned_errors(pred, gt_test, sim)).to_dict(),
                        "seconds": seconds}
-    rows[SFM] = {"sfm": None, "aligned": summarize(aligned_errors(test.poses, gt_test, sim)),
+    rows[SFM] = {"sfm": None,
+                 "aligned": summarize(aligned_errors(test.poses, gt_test, sim)).to_dict(),
                  "seconds": t_sfm}
     return {"rows": rows, "frames": len(truth), "registered": len(train) + len(test),
             "train": len(train), "test": len(test), "scale": sim[0],

@@ -11,8 +11,9 @@ training, so the three seeds are three scenes.
 Every model trains with the demo's recipe, imported from :mod:`org_pyg.experiments.demo` so the
 two cannot drift: :data:`~org_pyg.experiments.demo.RECIPE` for every model,
 :data:`~org_pyg.experiments.demo.GRAPH_RECIPE` for the graph models, and
-:data:`~org_pyg.experiments.demo.FUSION_RECIPE` (image dropout 0.25, warm start from the trained
-ORGOnly with ``model.graph_weights``) for ORGPoseNet and ORGMapNet alike.
+:data:`~org_pyg.experiments.demo.FUSION_RECIPE` (image dropout 0.25; the warm start of
+:data:`~org_pyg.experiments.demo.WARM_START`, the graph branch from the seed's trained ORGOnly
+and the ResNet trunk from its trained image-only twin) for ORGPoseNet and ORGMapNet alike.
 ResNet-18 from random weights at a 64 px short side, backbone lr 1e-3, batch 16
 frames, the demo's epochs (PoseNet / ORGPoseNet 30, ORGOnly 60). MapNet and
 ORGMapNet see as many frames: 10 epochs of 5 three-frame tuples (15 frames) per
@@ -77,8 +78,9 @@ NAME = SECTIONS["oracle"]
 MODELS = ("posenet", "orgposenet", "mapnet", "orgmapnet", "orgonly")
 #: The demo model each MapNet takes its recipe and epochs from.
 DEMO_TWIN = {"mapnet": "posenet", "orgmapnet": "orgposenet"}
-#: Models started from the trained ORGOnly (``model.graph_weights``).
-WARM_STARTED = ("orgposenet", "orgmapnet")
+#: Models warm-started (:data:`~org_pyg.experiments.demo.WARM_START`) → the image-only
+#: model whose trunk each starts from; the graph branch comes from ORGOnly.
+WARM_STARTED = {"orgposenet": "posenet", "orgmapnet": "mapnet"}
 #: The MapNets' addition to the demo's recipe (the demo trains no MapNet): the
 #: relative term's rotation weight starts at -1 like the absolute one
 #: (``loss.gamma=-1`` of :data:`~org_pyg.experiments.demo.RECIPE`), not at the config's -3, which
@@ -122,7 +124,7 @@ def batch_of(model: str) -> int:
 
 def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size: int,
                   backbone: str, out: str, data_root: str = "",
-                  graph_weights: Optional[str] = None,
+                  warm: Optional[Dict[str, str]] = None,
                   detections_root: Optional[str] = None) -> List[str]:
     """The ``--set`` overrides of one run: those of
     :func:`org_pyg.experiments.demo.demo_config` (whose config they reproduce for the demo's
@@ -130,6 +132,8 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     :data:`MAPNET_RECIPE`), plus checkpoints for resuming and no DCRE; the graphs
     from ``detections_root`` (a detector's tree) when given."""
     from org_pyg.experiments.demo import model_overrides, recipe_overrides
+
+    # (``warm``: config key of WARM_START → the run folder it starts from)
 
     sets = ["dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
             f"dataset.kwargs.seed={seed}", f"dataset.image_size={image_size}",
@@ -143,8 +147,8 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     sets += recipe_overrides(DEMO_TWIN.get(model, model))
     if model in DEMO_TWIN:
         sets += list(MAPNET_RECIPE)
-    if graph_weights and model in WARM_STARTED:
-        sets.append(f"model.graph_weights={graph_weights}")
+    if warm and model in WARM_STARTED:
+        sets += [f"{key}={run}" for key, run in warm.items()]
     if detections_root:
         sets.append(f"dataset.kwargs.detections_root={detections_root}")
     return sets
@@ -180,6 +184,7 @@ def run_task(task: dict) -> dict:
     ``<dir>/result.json``) its summary."""
     import torch
 
+    from org_pyg.eval.prediction import to_json
     from org_pyg.experiments.evaluate import evaluate
     from org_pyg.train.checkpoint import LAST
     from org_pyg.train.config import config_to_dict, load_config
@@ -209,15 +214,15 @@ def run_task(task: dict) -> dict:
                         overwrite=not ckpt.is_file())
         splits = SPLITS + (cfg.dataset.train_split,)
     train_s = time.perf_counter() - t0
-    metrics = {s: evaluate(cfg, ckpt, split=s, progress=False, out_dir=run_dir / f"eval-{s}")
-               for s in splits}
+    evaluations = {s: evaluate(cfg, ckpt, split=s, progress=False, out_dir=run_dir / f"eval-{s}")
+                   for s in splits}
     result = {"name": task["name"], "model": cfg.model.name, "seed": cfg.seed,
               "config": config, "epochs": trained["epochs"], "steps": trained["steps"],
               "train_seconds": train_s if not task.get("checkpoint_of") else 0.0,
               "eval_seconds": time.perf_counter() - t0 - train_s,
-              "splits": {s: m["overall"] for s, m in metrics.items()},
-              "frames": {s: m["frames"] for s, m in metrics.items()},
-              "ms_per_frame": metrics[SPLITS[0]]["ms_per_frame"]}
+              "splits": {s: to_json(e.overall.to_dict()) for s, e in evaluations.items()},
+              "frames": {s: e.frames for s, e in evaluations.items()},
+              "ms_per_frame": evaluations[SPLITS[0]].ms_per_frame}
     _write_json(result_path, result)
     print(f"[accuracy] {task['name']}: {trained['epochs']} epochs in {train_s:.0f} s; median "
           + ", ".join(f"{s} {result['splits'][s]['median_translation']:.3f} m / "
@@ -325,10 +330,10 @@ def baselines(cfg) -> Dict[str, Dict[str, dict]]:
     rows: Dict[str, Dict[str, dict]] = {CONSTANT: {}, NEAREST: {}}
     for split in SPLITS:
         ds = build_dataset(cfg, split, train=False)
-        rows[CONSTANT][split] = summarize(constant_pose_errors(train.poses, ds.poses))
+        rows[CONSTANT][split] = summarize(constant_pose_errors(train.poses, ds.poses)).to_dict()
         d = ((thumbs(ds)[:, None, :] - train_thumbs[None, :, :]) ** 2).sum(-1)
         nearest = train.poses[d.argmin(1)]
-        rows[NEAREST][split] = summarize(pose_errors(nearest, ds.poses))
+        rows[NEAREST][split] = summarize(pose_errors(nearest, ds.poses)).to_dict()
     return rows
 
 
@@ -522,8 +527,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     unknown = sorted(set(models) - set(MODELS))
     if unknown or not models:
         p.error(f"--models: unknown {unknown}; choose from {list(MODELS)}")
-    if any(m in WARM_STARTED for m in models) and "orgonly" not in models:
-        models.append("orgonly")  # the warm start needs it
+    for m in [m for m in models if m in WARM_STARTED]:
+        models += [d for d in ("orgonly", WARM_STARTED[m]) if d not in models]  # its donors
     models = [m for m in MODELS if m in models]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     out = Path(args.out) / args.detections
@@ -551,28 +556,37 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return str(out / "runs" / name)
 
     def sets_of(model: str, seed: int, out_dir: str, extra: Sequence[str] = (),
-                graph_weights: Optional[str] = None) -> List[str]:
+                warm: Optional[Dict[str, str]] = None) -> List[str]:
         det = detectors.get(seed)
         return run_overrides(model, preset=args.preset, seed=seed,
                              epochs=epochs_of(model, args.epochs), image_size=args.image_size,
                              backbone=args.backbone, out=out_dir, data_root=args.data_root,
-                             graph_weights=graph_weights,
+                             warm=warm,
                              detections_root=det and det["detections_root"]) + list(extra)
 
-    def task(name, model, seed, out_dir, extra=(), after=(), graph_weights=None, **kw):
+    def warm_start(model: str, seed: int, graph_run: Optional[str] = None):
+        """``(runs it waits for, warm)``: ``model`` of ``seed`` starts from the graph
+        branch of ``graph_run`` (default: the seed's ORGOnly) and the seed's image twin."""
+        if model not in WARM_STARTED:
+            return [], None
+        graph_run = graph_run or f"orgonly-seed{seed}"
+        image_run = f"{WARM_STARTED[model]}-seed{seed}"
+        return [graph_run, image_run], {"model.graph_weights": run_dir(graph_run),
+                                        "model.image_weights": run_dir(image_run)}
+
+    def task(name, model, seed, out_dir, extra=(), after=(), warm=None, **kw):
         return {"name": name, "dir": out_dir, "threads": args.threads,
-                "sets": sets_of(model, seed, out_dir, extra, graph_weights),
+                "sets": sets_of(model, seed, out_dir, extra, warm),
                 "after": list(after), "model": model, "seed": seed, **kw}
 
-    # the main table: seed by seed, ORGOnly first (the warm starts wait for it)
+    # the main table: seed by seed, ORGOnly first (the warm starts wait for it and
+    # for their image twin)
     tasks: List[dict] = []
     for s in seeds:
-        only = f"orgonly-seed{s}"
         for m in sorted(models, key=lambda m: 0 if m == "orgonly" else 1):
-            warm = m in WARM_STARTED
-            tasks.append(task(f"{m}-seed{s}", m, s, run_dir(f"{m}-seed{s}"),
-                              after=[only] if warm else [],
-                              graph_weights=run_dir(only) if warm else None))
+            after, warm = warm_start(m, s)
+            tasks.append(task(f"{m}-seed{s}", m, s, run_dir(f"{m}-seed{s}"), after=after,
+                              warm=warm))
     main_names = {t["name"] for t in tasks}
 
     # the ablation grid on the seed-0 ORGPoseNet
@@ -580,7 +594,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     cells, cell_task, cell_kind, only_task = [], {}, {}, {}
     if not args.no_ablation:
         base_cfg = load_config(None, sets_of("orgposenet", s0, run_dir(f"orgposenet-seed{s0}"),
-                                             graph_weights=run_dir(f"orgonly-seed{s0}")))
+                                             warm=warm_start("orgposenet", s0)[1]))
         chosen = [c.strip() for c in args.cells.split(",") if c.strip()] if args.cells else None
         cells = select_cells(default_grid(base_cfg), chosen)
         base_run, base_only = f"orgposenet-seed{s0}", f"orgonly-seed{s0}"
@@ -603,7 +617,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     name = f"ablation-{c.name}" + ("-orgonly" if model == "orgonly" else "")
                     folder = out / "ablation" / c.name / (model if model == "orgonly" else "")
                     tasks.append(task(name, model, s0, str(folder), extra=c.overrides,
-                                      after=[run], graph_weights=run_dir(base_only),
+                                      after=[run], warm=warm_start(model, s0)[1],
                                       checkpoint_of=run_dir(run)))
                     names[c.name] = name
                 cell_kind[c.name] = f"test time only: evaluates {base_run} and {base_only}"
@@ -619,10 +633,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                               extra=c.overrides))
             only_task[c.name] = f"ablation-{c.name}-orgonly"
         for c in graph_cells:
-            only_dir = str(out / "ablation" / c.name / "orgonly")
+            only = f"ablation-{c.name}-orgonly"
+            after, warm = warm_start("orgposenet", s0)
+            warm["model.graph_weights"] = str(out / "ablation" / c.name / "orgonly")
             tasks.append(task(f"ablation-{c.name}", "orgposenet", s0,
                               str(out / "ablation" / c.name / "orgposenet"), extra=c.overrides,
-                              after=[f"ablation-{c.name}-orgonly"], graph_weights=only_dir))
+                              after=[only, after[1]], warm=warm))
             cell_task[c.name] = f"ablation-{c.name}"
             cell_kind[c.name] = "trains its own ORGOnly, then ORGPoseNet from it"
 
@@ -664,8 +680,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 f"{frames['train']} training, {frames['in_distribution']} in-distribution and "
                 f"{frames['shifted']} appearance-shifted test frames per scene. The demo's "
                 f"recipe (`org_pyg.experiments.demo.RECIPE`, `GRAPH_RECIPE` for the graph models, "
-                f"`FUSION_RECIPE` with the warm start from the seed's ORGOnly for "
-                f"ORGPoseNet and ORGMapNet); {args.backbone} from random weights at a "
+                f"`FUSION_RECIPE` with the warm start from the seed's ORGOnly and image "
+                f"twin for ORGPoseNet and ORGMapNet); {args.backbone} from random weights at a "
                 f"{args.image_size} px short side; epochs {epochs} (batch {BATCH} frames, "
                 f"the MapNets {batch_of('mapnet')} tuples of {TUPLE_STEPS} frames: the same "
                 f"frames seen). {args.jobs} run(s) at a time with {args.threads} thread(s) "

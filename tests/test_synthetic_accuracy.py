@@ -27,17 +27,18 @@ def accuracy(monkeypatch):
 def test_runs_use_the_demo_config(accuracy, tmp_path, model):
     """The benchmark's run of a demo model is the demo's config (cosmetic settings
     such as the run folder and the checkpoint frequency aside)."""
-    from org_pyg.experiments.demo import EPOCHS, demo_config
+    from org_pyg.experiments.demo import EPOCHS, WARM_START, demo_config
     from org_pyg.experiments.ablate import fingerprint
     from org_pyg.train.config import config_to_dict, load_config
 
-    warm = str(tmp_path / "orgonly") if model == "orgposenet" else None
+    warm = ({key: str(tmp_path / donor) for key, donor in WARM_START.items()}
+            if model == "orgposenet" else None)
     ours = load_config(None, accuracy.run_overrides(
         model, preset="small", seed=2, epochs=accuracy.epochs_of(model), image_size=64,
-        backbone="resnet18", out=str(tmp_path / model), graph_weights=warm))
+        backbone="resnet18", out=str(tmp_path / model), warm=warm))
     demo = demo_config(model, preset="small", data_root="", out=tmp_path, epochs=EPOCHS[model],
                        image_size=64, batch_size=16, backbone="resnet18", backbone_weights=None,
-                       seed=2, progress=False, graph_weights=warm)
+                       seed=2, progress=False, warm=warm)
     assert fingerprint(config_to_dict(ours)) == fingerprint(config_to_dict(demo))
 
 
@@ -47,10 +48,12 @@ def test_mapnets_see_the_frames_of_their_twin(accuracy, tmp_path):
     sets = accuracy.run_overrides("orgmapnet", preset="small", seed=0,
                                   epochs=accuracy.epochs_of("orgmapnet"), image_size=64,
                                   backbone="resnet18", out=str(tmp_path),
-                                  graph_weights=str(tmp_path / "only"))
+                                  warm={"model.graph_weights": str(tmp_path / "only"),
+                                        "model.image_weights": str(tmp_path / "mapnet")})
     cfg = load_config(None, sets)
     assert (cfg.epochs, cfg.batch_size, cfg.tuples.steps) == (10, 5, 3)
     assert cfg.model.graph_weights == str(tmp_path / "only")
+    assert cfg.model.image_weights == str(tmp_path / "mapnet")
     assert cfg.model.kwargs["image_dropout"] == 0.25
     assert (cfg.loss.gamma, cfg.loss.rel_gamma) == (-1.0, -1.0)
     assert cfg.model.org.class_encoding == "onehot"
@@ -134,6 +137,7 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
         assert row[6] == f"{result['splits']['train']['median_translation']:.3f}"
     warm = json.loads((runs / "orgposenet-seed0" / "result.json").read_text())["config"]
     assert warm["model"]["graph_weights"] == str(runs / "orgonly-seed0")
+    assert warm["model"]["image_weights"] == str(runs / "posenet-seed0")
 
     cfg = load_config(None, accuracy.run_overrides(
         "posenet", preset="tiny", seed=0, epochs=1, image_size=32, backbone="resnet18",
@@ -141,8 +145,8 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     train = build_dataset(cfg, "train").poses
     for i, split in enumerate(("in_distribution", "shifted")):
         const = summarize(constant_pose_errors(train, build_dataset(cfg, split).poses))
-        assert main[accuracy.CONSTANT][2 + 2 * i] == f"{const['median_translation']:.3f}"
-        assert main[accuracy.CONSTANT][3 + 2 * i] == f"{const['median_rotation']:.1f}"
+        assert main[accuracy.CONSTANT][2 + 2 * i] == f"{const.median_translation:.3f}"
+        assert main[accuracy.CONSTANT][3 + 2 * i] == f"{const.median_rotation:.1f}"
         assert float(main[accuracy.NEAREST][2 + 2 * i]) >= 0
 
     abl = _table(section, "### Ablation grid on ORGPoseNet (seed 0)")
@@ -159,6 +163,7 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     only = json.loads((out / "ablation" / "k3" / "orgonly" / "result.json").read_text())
     assert k3["config"]["model"]["org"]["k"] == 3 == only["config"]["model"]["org"]["k"]
     assert k3["config"]["model"]["graph_weights"] == str(out / "ablation" / "k3" / "orgonly")
+    assert k3["config"]["model"]["image_weights"] == str(runs / "posenet-seed0")
     assert abl["`k3`"][3] == (f"{k3['splits']['in_distribution']['median_translation']:.3f} / "
                               f"{k3['splits']['in_distribution']['median_rotation']:.1f}")
     assert "`layers1`" not in abl and str(ROOT) not in section

@@ -10,10 +10,10 @@ from .._lazy import attach
 
 _METRICS = ("DCRE_THRESHOLDS", "INVALID_DEPTH", "OUTLIER_THRESHOLD", "THRESHOLDS", "dcre",
             "dcre_batch", "dcre_summary", "pose_errors", "summarize", "threshold_key",
-            "constant_pose_errors")
+            "ErrorSummary", "constant_pose_errors")
 _PLOTS = ("plot_trajectory", "shared_error_range", "plot_object_graph", "plot_error_cdf",
           "plot_training_curves", "read_metrics_log", "save_figure")
-_PREDICT = ("Predictions", "predict", "errors_report", "write_report")
+_PREDICT = ("Predictions", "Evaluation", "predict", "evaluate_predictions", "write_report")
 
 __getattr__, __dir__, __all__ = attach(
     __name__, ("metrics", "depth", "prediction", "plots", "rio10_format"),

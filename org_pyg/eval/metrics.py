@@ -22,7 +22,8 @@ Python floats, so results can go straight into tables and JSON.
 from __future__ import annotations
 
 import math
-from typing import Dict, Mapping, Optional, Sequence, Tuple, Union
+from dataclasses import dataclass, field
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -31,7 +32,7 @@ from torch import Tensor
 from ..geometry import matrix_to_tq, quaternion_angular_error, translation_error
 
 __all__ = [
-    "THRESHOLDS", "threshold_key", "pose_errors", "summarize", "mean_pose",
+    "THRESHOLDS", "threshold_key", "pose_errors", "ErrorSummary", "summarize", "mean_pose",
     "constant_pose_errors",
     "INVALID_DEPTH", "DCRE_THRESHOLDS", "OUTLIER_THRESHOLD", "dcre", "dcre_batch", "dcre_summary",
 ]
@@ -155,8 +156,69 @@ def _stat(fn, x: np.ndarray, keep: np.ndarray) -> float:
     return float(fn(x)) if x.size else float("nan")
 
 
+@dataclass(frozen=True)
+class ErrorSummary:
+    r"""Median / mean pose errors and accuracy fractions of a set of frames, as
+    :func:`summarize` computes them.
+
+    Attributes:
+        count: number of frames N (missing ones included).
+        missing: how many have a NaN error.
+        median_translation, mean_translation: metres, over the frames whose two
+            errors are finite (NaN when there is none).
+        median_rotation, mean_rotation: degrees, over the same frames.
+        within: :func:`threshold_key` (e.g. ``"within_0.05m_5deg"``) → the
+            fraction of **all** N frames within that pair, missing frames
+            counting as outside.
+    """
+
+    count: int
+    missing: int
+    median_translation: float
+    mean_translation: float
+    median_rotation: float
+    mean_rotation: float
+    within: Mapping[str, float] = field(default_factory=dict)
+
+    #: The error fields, in the order of the flat form.
+    ERRORS = ("median_translation", "mean_translation", "median_rotation", "mean_rotation")
+
+    def to_dict(self) -> Dict[str, float]:
+        """The flat form written to ``metrics.json``: ``count``, ``missing``, the
+        four errors and one key per threshold pair."""
+        out: Dict[str, Any] = {"count": self.count, "missing": self.missing}
+        out.update({k: getattr(self, k) for k in self.ERRORS})
+        out.update(self.within)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = "summary") -> "ErrorSummary":
+        """Reads the flat form of :meth:`to_dict` (``None`` for NaN, as JSON has it).
+
+        Raises:
+            ValueError: naming ``source`` and the key that is missing or not a number.
+        """
+        if not isinstance(d, Mapping):
+            raise ValueError(f"{source}: expected an object of error statistics, got "
+                             f"{type(d).__name__}")
+
+        def number(key):
+            if key not in d:
+                raise ValueError(f"{source}: key {key!r} is missing")
+            v = d[key]
+            if v is None:
+                return float("nan")
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{source}: key {key!r} is {v!r}, expected a number")
+            return float(v)
+
+        within = {k: number(k) for k in d if isinstance(k, str) and k.startswith("within_")}
+        return cls(count=int(number("count")), missing=int(number("missing")),
+                   **{k: number(k) for k in cls.ERRORS}, within=within)
+
+
 def summarize(errors: Mapping[str, ArrayLike],
-              thresholds: Sequence[Tuple[float, float]] = THRESHOLDS) -> Dict[str, float]:
+              thresholds: Sequence[Tuple[float, float]] = THRESHOLDS) -> ErrorSummary:
     r"""Median / mean errors and accuracy fractions of a set of frames.
 
     Args:
@@ -166,15 +228,7 @@ def summarize(errors: Mapping[str, ArrayLike],
             both its errors are at most (``<=``) the thresholds.
 
     Returns:
-        dict of floats:
-
-        * ``count``: number of frames N (missing ones included), ``missing``:
-          how many have a NaN error;
-        * ``median_translation``, ``mean_translation`` (m), ``median_rotation``,
-          ``mean_rotation`` (°) over the frames whose two errors are finite (NaN
-          when there is none);
-        * for each pair, :func:`threshold_key` (e.g. ``"within_0.05m_5deg"``): the
-          fraction of **all** N frames within it, missing frames counting as outside.
+        the :class:`ErrorSummary` (``.to_dict()`` for its flat JSON form).
     """
     for key in ("translation", "rotation"):
         if key not in errors:
@@ -186,19 +240,16 @@ def summarize(errors: Mapping[str, ArrayLike],
         raise ValueError(f"errors: 'translation' has {te.size} frames, 'rotation' {re.size}")
     n = te.size
     bad = ~(np.isfinite(te) & np.isfinite(re))
-    out: Dict[str, float] = {
-        "count": n,
-        "missing": int(bad.sum()),
-        "median_translation": _stat(np.median, te, ~bad),
-        "mean_translation": _stat(np.mean, te, ~bad),
-        "median_rotation": _stat(np.median, re, ~bad),
-        "mean_rotation": _stat(np.mean, re, ~bad),
-    }
+    within = {}
     with np.errstate(invalid="ignore"):
         for m, d in thresholds:
             ok = (te <= m) & (re <= d) & ~bad
-            out[threshold_key(m, d)] = float(ok.mean()) if n else float("nan")
-    return out
+            within[threshold_key(m, d)] = float(ok.mean()) if n else float("nan")
+    return ErrorSummary(count=n, missing=int(bad.sum()),
+                        median_translation=_stat(np.median, te, ~bad),
+                        mean_translation=_stat(np.mean, te, ~bad),
+                        median_rotation=_stat(np.median, re, ~bad),
+                        mean_rotation=_stat(np.mean, re, ~bad), within=within)
 
 
 # ---------------------------------------------------------------------------

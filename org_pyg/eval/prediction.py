@@ -30,10 +30,10 @@ from .._io import atomic_write
 from ..data.datasets import collate
 from ..geometry import matrix_to_tq, qexp
 from ..pose.models import frame_network
-from .metrics import pose_errors, summarize
+from .metrics import ErrorSummary, pose_errors, summarize
 
-__all__ = ["Predictions", "predict", "errors_report", "write_report", "to_json",
-           "format_summary", "format_dcre"]
+__all__ = ["Predictions", "Evaluation", "predict", "evaluate_predictions", "write_report",
+           "to_json", "format_summary", "format_dcre"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -133,26 +133,84 @@ def predict(model: torch.nn.Module, dataset, device: torch.device,
                        forward_seconds=fwd, total_seconds=total)
 
 
-def errors_report(pred: Predictions) -> Dict[str, Any]:
-    """Per-frame errors and their overall / per-sequence summaries.
+@dataclass
+class Evaluation:
+    r"""A split's evaluation, in memory: the predictions, their per-frame errors
+    and summaries, the timing, and where the report was written.
 
-    Returns:
-        ``{"errors": {"translation", "rotation"} arrays, "overall": summary,
-        "sequences": {name: summary}, "frames", "ms_per_frame",
-        "ms_per_frame_total", "fps"}``.
+    Attributes:
+        predictions: the :class:`Predictions` (``N`` frames).
+        translation_errors, rotation_errors: ``[N]`` metres and degrees (NaN for a
+            missing prediction).
+        overall: the :class:`~org_pyg.eval.metrics.ErrorSummary` of all frames.
+        sequences: sequence name → its frames' summary, in dataset order.
+        dcre: the DCRE report (:func:`~org_pyg.eval.depth.dcre_report`), or
+            ``None`` when not computed; dcre_errors: its ``[N]`` per-frame values.
+        info: what was evaluated (model, dataset, scene, split, checkpoint ...),
+            written into ``metrics.json`` as given.
+        paths: the files written by :func:`write_report` (``metrics``, ``errors``,
+            ``trajectory``), empty before.
     """
-    n = len(pred)
+
+    predictions: Predictions
+    translation_errors: np.ndarray
+    rotation_errors: np.ndarray
+    overall: ErrorSummary
+    sequences: Dict[str, ErrorSummary]
+    dcre: Optional[Dict[str, Any]] = None
+    dcre_errors: Optional[np.ndarray] = None
+    info: Dict[str, Any] = field(default_factory=dict)
+    paths: Dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def frames(self) -> int:
+        return len(self.predictions)
+
+    @property
+    def ms_per_frame(self) -> float:
+        """Network time per frame (ms; NaN for no frame)."""
+        n = self.frames
+        return 1000.0 * self.predictions.forward_seconds / n if n else float("nan")
+
+    @property
+    def ms_per_frame_total(self) -> float:
+        """Wall time per frame, reading and batching included (ms)."""
+        n = self.frames
+        return 1000.0 * self.predictions.total_seconds / n if n else float("nan")
+
+    @property
+    def fps(self) -> float:
+        ms = self.ms_per_frame
+        return 1000.0 / ms if self.frames and ms > 0 else float("nan")
+
+    @property
+    def errors(self) -> Dict[str, np.ndarray]:
+        """``{"translation": [N], "rotation": [N]}``, as :func:`pose_errors` gives."""
+        return {"translation": self.translation_errors, "rotation": self.rotation_errors}
+
+    def metrics(self) -> Dict[str, Any]:
+        """The contents of ``metrics.json`` (NaN kept; :func:`to_json` maps it to
+        ``null``)."""
+        out: Dict[str, Any] = {
+            "overall": self.overall.to_dict(),
+            "sequences": {k: v.to_dict() for k, v in self.sequences.items()},
+            "frames": self.frames, "ms_per_frame": self.ms_per_frame,
+            "ms_per_frame_total": self.ms_per_frame_total, "fps": self.fps}
+        if self.dcre is not None:
+            out["dcre"] = self.dcre
+        out.update(self.info)
+        return out
+
+
+def evaluate_predictions(pred: Predictions) -> Evaluation:
+    """The per-frame errors of ``pred`` and their overall / per-sequence summaries."""
     errors = pose_errors((pred.t, pred.q), (pred.gt_t, pred.gt_q))
     seqs = np.asarray(pred.sequences)
-    per_seq = {}
-    for s in dict.fromkeys(pred.sequences):
-        keep = seqs == s
-        per_seq[s] = summarize({k: v[keep] for k, v in errors.items()})
-    ms = 1000.0 * pred.forward_seconds / n if n else float("nan")
-    return {"errors": errors, "overall": summarize(errors), "sequences": per_seq,
-            "frames": n, "ms_per_frame": ms,
-            "ms_per_frame_total": 1000.0 * pred.total_seconds / n if n else float("nan"),
-            "fps": 1000.0 / ms if n and ms > 0 else float("nan")}
+    per_seq = {s: summarize({k: v[seqs == s] for k, v in errors.items()})
+               for s in dict.fromkeys(pred.sequences)}
+    return Evaluation(predictions=pred, translation_errors=errors["translation"],
+                      rotation_errors=errors["rotation"], overall=summarize(errors),
+                      sequences=per_seq)
 
 
 def to_json(x):
@@ -171,61 +229,56 @@ def to_json(x):
     return x
 
 
-def write_report(pred: Predictions, report: Dict[str, Any], out_dir: PathLike,
-                 extra: Optional[Dict[str, Any]] = None, plot: bool = True,
+def write_report(evaluation: Evaluation, out_dir: PathLike, plot: bool = True,
                  title: Optional[str] = None) -> Dict[str, Path]:
-    """Writes ``metrics.json``, ``errors.json`` and (with ``plot``)
-    ``trajectory.png`` into ``out_dir``; returns their paths."""
+    """Writes ``metrics.json`` (:meth:`Evaluation.metrics`), ``errors.json`` (one
+    record per frame) and (with ``plot``) ``trajectory.png`` into ``out_dir``;
+    returns their paths, also set as ``evaluation.paths``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = {k: v for k, v in report.items() if k != "errors"}
-    metrics.update(extra or {})
+    pred = evaluation.predictions
     paths = {"metrics": out / "metrics.json", "errors": out / "errors.json"}
-    atomic_write(paths["metrics"], json.dumps(to_json(metrics), indent=2) + "\n")
-    e = report["errors"]
-    per_frame_dcre = e.get("dcre")
+    atomic_write(paths["metrics"], json.dumps(to_json(evaluation.metrics()), indent=2) + "\n")
+    te, re, dc = evaluation.translation_errors, evaluation.rotation_errors, evaluation.dcre_errors
     frames = [{"index": i, "sequence": pred.sequences[i],
                "image": pred.image_paths[i] if i < len(pred.image_paths) else None,
-               "translation_error_m": e["translation"][i], "rotation_error_deg": e["rotation"][i],
-               "dcre": None if per_frame_dcre is None else per_frame_dcre[i],
+               "translation_error_m": te[i], "rotation_error_deg": re[i],
+               "dcre": None if dc is None else dc[i],
                "t_pred": pred.t[i], "q_pred": pred.q[i], "t_gt": pred.gt_t[i],
                "q_gt": pred.gt_q[i]} for i in range(len(pred))]
     atomic_write(paths["errors"], json.dumps(to_json({"frames": frames}), indent=1) + "\n")
     if plot and len(pred):
         from .plots import plot_trajectory  # matplotlib, only when plotting
 
-        ov = report["overall"]
+        ov = evaluation.overall
         label = title or "prediction vs ground truth"
-        label += (f" — median {ov['median_translation']:.2f} m, "
-                  f"{ov['median_rotation']:.1f}°")
-        plot_trajectory(pred.gt_t, pred.t, errors=e, path=out / "trajectory.png", title=label)
+        label += f" — median {ov.median_translation:.2f} m, {ov.median_rotation:.1f}°"
+        plot_trajectory(pred.gt_t, pred.t, errors=evaluation.errors,
+                        path=out / "trajectory.png", title=label)
         paths["trajectory"] = out / "trajectory.png"
+    evaluation.paths = paths
     return paths
 
 
-def format_summary(metrics: Dict[str, Any]) -> str:
+def format_summary(evaluation: Evaluation) -> str:
     """A few lines: overall and per-sequence median / mean errors and time per frame."""
-    def row(name, s):
-        return (f"{name:<20} {s['count']:>6.0f} {s['median_translation']:>9.3f} "
-                f"{s['median_rotation']:>9.2f} {s['mean_translation']:>9.3f} "
-                f"{s['mean_rotation']:>9.2f}")
-
-    def nn(s):
-        return {k: (float("nan") if v is None else v) for k, v in s.items()}
+    def row(name, s: ErrorSummary):
+        return (f"{name:<20} {s.count:>6.0f} {s.median_translation:>9.3f} "
+                f"{s.median_rotation:>9.2f} {s.mean_translation:>9.3f} "
+                f"{s.mean_rotation:>9.2f}")
 
     lines = [f"{'sequence':<20} {'frames':>6} {'med t(m)':>9} {'med r(°)':>9} "
              f"{'mean t(m)':>9} {'mean r(°)':>9}"]
-    for name, s in metrics["sequences"].items():
-        lines.append(row(name, nn(s)))
-    lines.append(row("overall", nn(metrics["overall"])))
-    ms = metrics.get("ms_per_frame")
-    lines.append(f"time per frame: {ms if ms is not None else float('nan'):.2f} ms "
-                 f"(network), {metrics.get('ms_per_frame_total') or float('nan'):.2f} ms "
-                 f"(with loading)")
-    lines.extend(format_dcre(metrics.get("dcre")))
-    if metrics.get("units", "metres") != "metres":
-        lines.append(f"translations are in {metrics['units']}, not metres: the columns "
-                     f"headed (m) are in those units")
+    for name, s in evaluation.sequences.items():
+        lines.append(row(name, s))
+    lines.append(row("overall", evaluation.overall))
+    lines.append(f"time per frame: {evaluation.ms_per_frame:.2f} ms (network), "
+                 f"{evaluation.ms_per_frame_total:.2f} ms (with loading)")
+    lines.extend(format_dcre(to_json(evaluation.dcre)))
+    units = evaluation.info.get("units", "metres")
+    if units != "metres":
+        lines.append(f"translations are in {units}, not metres: the columns headed (m) "
+                     f"are in those units")
     return "\n".join(lines)
 
 

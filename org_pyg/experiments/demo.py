@@ -27,11 +27,10 @@ Everything is deterministic for ``--seed`` (on the CPU, with the same thread cou
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 from .._io import atomic_write, atomic_write_json
 
@@ -81,9 +80,13 @@ GRAPH_RECIPE = {
 FUSION_RECIPE = {
     "model.kwargs.image_dropout=0.25": "ORGPoseNet: starts from the trained ORGOnly (its "
                                        "graph branch and head, zero weights on the image "
-                                       "feature), whose image feature is zeroed for a "
-                                       "quarter of the training frames (paper: neither)",
+                                       "feature) and the trained PoseNet's ResNet trunk; its "
+                                       "image feature is zeroed for a quarter of the "
+                                       "training frames (paper: none of the three)",
 }
+#: ORGPoseNet's warm start (not with ``--paper-recipe``): config key → the demo
+#: model whose trained run it starts from.
+WARM_START = {"model.graph_weights": "orgonly", "model.image_weights": "posenet"}
 
 
 def recipe_overrides(name: str) -> List[str]:
@@ -111,12 +114,13 @@ def model_overrides(name: str, backbone: str, backbone_weights: Optional[str]) -
 def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: int,
                 image_size: int, batch_size: int, backbone: str,
                 backbone_weights: Optional[str], seed: int, progress: bool,
-                paper: bool = False, graph_weights: Optional[str] = None,
+                paper: bool = False, warm: Optional[Dict[str, str]] = None,
                 detections_root: Optional[str] = None):
     """The :class:`~org_pyg.train.config.TrainConfig` of one demo model: the
     recipe (:data:`RECIPE`), or the paper's settings with ``paper=True``; the
     graphs are read from ``detections_root`` when given (the detector's), else
-    from beside the images (the oracle's)."""
+    from beside the images (the oracle's). ``warm`` maps the keys of
+    :data:`WARM_START` to the run folders ORGPoseNet starts from."""
     from org_pyg.train.config import load_config
 
     # A random-init backbone learns nothing at the paper's 1e-4 in a few epochs.
@@ -134,8 +138,8 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
         overrides.append(f"dataset.kwargs.detections_root={detections_root}")
     if not paper:
         overrides += recipe_overrides(name)
-        if graph_weights and name == "orgposenet":
-            overrides.append(f"model.graph_weights={graph_weights}")
+        if warm and name == "orgposenet":
+            overrides += [f"{key}={run}" for key, run in warm.items()]
     return load_config(None, overrides)
 
 
@@ -256,11 +260,16 @@ TARGET_NOTES = {
         "under appearance change it does no better than answering the mean training pose."),
     "org_vs_posenet_in_distribution": (
         "what the graph costs where the appearance does not change: ORGPoseNet's "
-        "in-distribution translation error at most 15 % above PoseNet's.",
-        "on this run the robustness was bought with in-distribution accuracy; a ratio just "
-        "above 1.15 lies within the spread that rounding alone causes "
-        "(docs/reproducing.md)."),
+        "in-distribution translation error at most 5 % above PoseNet's (over seeds 0-2 "
+        "the mean ratio should not exceed 1).",
+        "on this run the robustness was bought with in-distribution accuracy; a ratio a "
+        "few hundredths above 1.05 lies within the spread from seed to seed "
+        "(docs/benchmarks.md, The demo with detector graphs)."),
 }
+
+
+#: ORGPoseNet's in-distribution median translation over PoseNet's, at most, per run.
+IN_DISTRIBUTION_LIMIT = 1.05
 
 
 def _targets(rows: Sequence[dict]) -> List[tuple]:
@@ -291,7 +300,7 @@ def _targets(rows: Sequence[dict]) -> List[tuple]:
         add("org_vs_posenet_in_distribution",
             "orgposenet in_distribution median translation / posenet's",
             g["in_distribution"]["median_translation"]
-            / p["in_distribution"]["median_translation"], 1.15)
+            / p["in_distribution"]["median_translation"], IN_DISTRIBUTION_LIMIT)
     return out
 
 
@@ -366,11 +375,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(repeatable; a changed setting trains and caches another detector)")
 
 
-def _schedule(models: List[str], warm_start: bool) -> Dict[str, Optional[str]]:
-    """Model → the model it must wait for (ORGPoseNet starts its graph branch from
-    ORGOnly's), in the order tasks are started."""
+def _schedule(models: List[str], warm_start: bool) -> Dict[str, tuple]:
+    """Model → the models it must wait for (ORGPoseNet starts from ORGOnly and
+    PoseNet, see :data:`WARM_START`), in the order tasks are started."""
     order = sorted(models, key=lambda m: 0 if m == "orgonly" else 1)
-    return {m: ("orgonly" if warm_start and m == "orgposenet" else None) for m in order}
+    waits = tuple(WARM_START.values())
+    return {m: (waits if warm_start and m == "orgposenet" else ()) for m in order}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -384,9 +394,10 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     warm_start = not args.paper_recipe and "orgposenet" in models
-    if warm_start and "orgonly" not in models:
-        models.append("orgonly")
-        print("[demo] orgposenet starts its graph branch from orgonly's: training orgonly too")
+    for donor in WARM_START.values() if warm_start else ():
+        if donor not in models:
+            models.append(donor)
+            print(f"[demo] orgposenet starts from a trained {donor}: training {donor} too")
     models = [m for m in MODELS if m in models]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -432,9 +443,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] training {', '.join(f'{m} ({epochs[m]} epochs)' for m in models)} "
           f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else ""),
           flush=True)
-    results = _train_all(_schedule(models, warm_start), epochs, common, threads, jobs, out)
+    results = _train_all(_schedule(models, warm_start), epochs, common, threads, jobs, out,
+                         solo_threads=args.threads)
     rows = [results[m][0] for m in models]
-    errors = {s: {m: results[m][1][s] for m in models} for s in SPLITS}
+    evaluations = {m: results[m][1] for m in models}
+    errors = {s: {m: evaluations[m][s].errors for m in models} for s in SPLITS}
     constant, constant_errors = constant_baseline(first)
     rows.append(constant)
     for s in SPLITS:
@@ -450,7 +463,7 @@ def run(args: argparse.Namespace) -> int:
               f"median errors of the camera centre (m) and orientation (°); time per frame = "
               f"network forward on the CPU, batch 32, {rows[0]['threads']} thread(s). "
               f"Graphs: {DETECTION_LABELS[args.detections]}.")
-    scales = _plot_trajectories([r for r in rows if r["model"] != CONSTANT], out)
+    scales = _plot_trajectories(evaluations)
     det_text = ("\n\n## Detector\n\n" + "\n".join(detector_lines(detector))
                 if detector else "")
     text = (header + "\n\n" + table + det_text + "\n\n## Targets\n\n" + format_targets(rows)
@@ -488,14 +501,19 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_all(schedule: Dict[str, Optional[str]], epochs: Dict[str, int], common: dict,
-               threads: Optional[int], jobs: int, out: Path) -> Dict[str, tuple]:
+def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
+               threads: Optional[int], jobs: int, out: Path,
+               solo_threads: Optional[int] = None) -> Dict[str, tuple]:
     """Trains and evaluates every model of ``schedule``, ``jobs`` at a time, each
-    starting once the model it waits for is done; returns model → (row, errors)."""
-    def task(name):
-        after = schedule[name]
-        warm = str(out / after) if after else None
-        return (name, epochs[name], common, threads, jobs > 1, warm)
+    starting once the models it waits for are done; returns model → (row,
+    {split: Evaluation}).
+    A model trained while no other is trains with ``solo_threads`` threads (None:
+    torch's choice, all cores) and is timed with ``threads``, as the others."""
+    def task(name, alone=False):
+        warm = ({key: str(out / donor) for key, donor in WARM_START.items()}
+                if schedule[name] else None)
+        return (name, epochs[name], common, threads, jobs > 1, warm,
+                solo_threads if alone else threads)
 
     if jobs == 1:
         return {name: _train_and_evaluate(*task(name)) for name in schedule}
@@ -508,9 +526,9 @@ def _train_all(schedule: Dict[str, Optional[str]], epochs: Dict[str, int], commo
         running = {}
         while pending or running:
             for name in list(pending):
-                after = schedule[name]
-                if len(running) < jobs and (after is None or after in results):
-                    running[pool.submit(_train_and_evaluate, *task(name))] = name
+                if len(running) < jobs and all(a in results for a in schedule[name]):
+                    alone = not running and len(pending) == 1
+                    running[pool.submit(_train_and_evaluate, *task(name, alone))] = name
                     pending.remove(name)
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
@@ -530,7 +548,7 @@ def constant_baseline(cfg):
     errors = {s: constant_pose_errors(train, build_dataset(cfg, s).poses) for s in SPLITS}
     row = {"model": CONSTANT, "label": CONSTANT_LABEL, "params": 0, "epochs": 0, "steps": 0,
            "train_seconds": 0.0, "ms_per_frame": None,
-           "splits": {s: {"overall": summarize(e)} for s, e in errors.items()}}
+           "splits": {s: {"overall": summarize(e).to_dict()} for s, e in errors.items()}}
     return row, errors
 
 
@@ -556,9 +574,11 @@ class _ProgressLine:
 
 
 def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[int],
-                        quiet: bool, graph_weights: Optional[str] = None):
-    """Trains one demo model and evaluates it on both test splits; returns its
-    table row and ``{split: per-frame errors}``. Runs in a worker process when
+                        quiet: bool, warm: Optional[Dict[str, str]] = None,
+                        train_threads: Optional[int] = None):
+    """Trains one demo model (with ``train_threads`` torch threads, default
+    ``threads``) and evaluates it on both test splits (with ``threads``); returns
+    its table row and ``{split: Evaluation}``. Runs in a worker process when
     ``--jobs`` > 1, where it prints progress lines instead of bars."""
     import torch
 
@@ -567,85 +587,74 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
 
     from .commands.plot import write_curves
 
-    if threads:
-        torch.set_num_threads(threads)
+    default_threads = torch.get_num_threads()
+    train_threads = train_threads or threads
+    torch.set_num_threads(train_threads or default_threads)
     lines = common["progress"] and quiet
     common = dict(common, progress=common["progress"] and not quiet)
-    cfg = demo_config(name, epochs=epochs, graph_weights=graph_weights, **common)
+    cfg = demo_config(name, epochs=epochs, warm=warm, **common)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, overwrite=True)  # each demo run replaces the last one's models
     if lines:
         trainer.on_step = _ProgressLine(name, trainer, PROGRESS_EVERY)
     result = trainer.fit()
     train_s = time.perf_counter() - t0
+    torch.set_num_threads(threads or default_threads)
     write_curves(cfg.output)
     params = sum(p.numel() for p in trainer.model.parameters())
     row = {"model": name, "params": params, "epochs": epochs, "steps": result["steps"],
            "train_seconds": train_s, "final_train_loss": result["train"].get("loss"),
            "run": str(cfg.output), "threads": torch.get_num_threads(),
-           "graph_weights": graph_weights, "splits": {}}
-    errors = {}
+           "train_threads": train_threads or default_threads,
+           "graph_weights": (warm or {}).get("model.graph_weights"),
+           "image_weights": (warm or {}).get("model.image_weights"), "splits": {}}
+    evaluations = {}
     for split in SPLITS:
-        metrics = evaluate(cfg, result["checkpoint"], split=split, progress=False,
-                           title=f"{name}, synthetic {split.replace('_', '-')}")
-        row["splits"][split] = {"overall": metrics["overall"],
-                                "sequences": metrics["sequences"]}
-        row["ms_per_frame"] = metrics["ms_per_frame"]
-        per_frame = json.loads(Path(metrics["paths"]["errors"]).read_text())["frames"]
-        errors[split] = {"translation": [f["translation_error_m"] for f in per_frame],
-                         "rotation": [f["rotation_error_deg"] for f in per_frame]}
-    o = {s: row["splits"][s]["overall"] for s in SPLITS}
+        ev = evaluate(cfg, result["checkpoint"], split=split, progress=False,
+                      title=f"{name}, synthetic {split.replace('_', '-')}")
+        evaluations[split] = ev
+        row["splits"][split] = {"overall": ev.overall.to_dict(),
+                                "sequences": {k: v.to_dict() for k, v in ev.sequences.items()}}
+        row["ms_per_frame"] = ev.ms_per_frame
+    o = {s: evaluations[s].overall for s in SPLITS}
     print(f"[demo] {name}: {epochs} epochs in {train_s:.0f} s; median " + ", ".join(
-        f"{s} {_fmt(o[s]['median_translation'], 3)} m / {_fmt(o[s]['median_rotation'], 1)}°"
+        f"{s} {_fmt(o[s].median_translation, 3)} m / {_fmt(o[s].median_rotation, 1)}°"
         for s in SPLITS), flush=True)
-    return row, errors
+    return row, evaluations
 
 
 def _plot_cdfs(errors: Dict[str, Dict[str, dict]], out: Path) -> None:
-    """Error CDFs of every model and the constant pose, per split and kind."""
-    import numpy as np
-
+    """Error CDFs of every model and the constant pose, per split and kind
+    (``errors``: split → model → ``{"translation", "rotation"}`` arrays)."""
     from org_pyg.eval.plots import plot_error_cdf
 
     for split, per_model in errors.items():
-        arrays = {m: {k: np.array([np.nan if x is None else x for x in v], dtype=float)
-                      for k, v in e.items()}
-                  for m, e in per_model.items()}
         for kind in ("translation", "rotation"):
-            plot_error_cdf(arrays, kind, out / f"cdf_{kind}_{split}.png",
+            plot_error_cdf(per_model, kind, out / f"cdf_{kind}_{split}.png",
                            title=f"{split.replace('_', '-')} test split: {kind} error")
 
 
-def _plot_trajectories(rows: Sequence[dict], out: Path) -> Dict[str, tuple]:
-    """Redraws each model's ``eval-<split>/trajectory.png`` with one colour scale per
+def _plot_trajectories(evaluations: Dict[str, Dict[str, Any]]) -> Dict[str, tuple]:
+    """Redraws each model's ``eval-<split>/trajectory.png`` (``evaluations``: model →
+    split → :class:`~org_pyg.eval.prediction.Evaluation`) with one colour scale per
     split, shared by the models (:func:`~org_pyg.eval.plots.shared_error_range`), so
     that the plots compare side by side; returns ``{split: (low, high)}``."""
-    import numpy as np
-
     from org_pyg.eval.plots import plot_trajectory, shared_error_range
-
-    def column(frames, key):
-        return np.array([[np.nan] * 3 if f[key] is None else f[key] for f in frames],
-                        dtype=float)
 
     scales = {}
     for split in SPLITS:
-        frames = {r["model"]: json.loads((Path(r["run"]) / f"eval-{split}" / "errors.json")
-                                         .read_text())["frames"] for r in rows}
-        errors = {m: np.array([np.nan if f["translation_error_m"] is None
-                               else f["translation_error_m"] for f in fr], dtype=float)
-                  for m, fr in frames.items()}
-        scales[split] = shared_error_range(errors.values())
-        for r in rows:
-            name, fr = r["model"], frames[r["model"]]
-            o = r["splits"][split]["overall"]
-            plot_trajectory(column(fr, "t_gt"), column(fr, "t_pred"), errors=errors[name],
+        per_model = {m: e[split] for m, e in evaluations.items()}
+        scales[split] = shared_error_range([ev.translation_errors
+                                            for ev in per_model.values()])
+        for name, ev in per_model.items():
+            o, pred = ev.overall, ev.predictions
+            plot_trajectory(pred.gt_t, pred.t, errors=ev.translation_errors,
                             error_range=scales[split],
                             error_label="error (m), one scale for every model",
-                            path=Path(r["run"]) / f"eval-{split}" / "trajectory.png",
+                            path=ev.paths["metrics"].parent / "trajectory.png",
                             title=f"{name}, synthetic {split.replace('_', '-')} — median "
-                                  f"{_fmt(o['median_translation'], 2)} m, "
-                                  f"{_fmt(o['median_rotation'], 1)}°")
+                                  f"{_fmt(o.median_translation, 2)} m, "
+                                  f"{_fmt(o.median_rotation, 1)}°")
     return scales
 
 
@@ -665,8 +674,8 @@ def _plot_graph(cfg, out: Path) -> None:
     pick = max(range(min(10, len(ds))), key=lambda i: ds[i].graph.num_nodes)
     graph = ds[pick].graph
     if graph.num_nodes < 2:
-        print(f"[demo] object_graph.png: not drawn, none of the first ten "
-              f"in-distribution frames has two detections", flush=True)
+        print("[demo] object_graph.png: not drawn, none of the first ten "
+              "in-distribution frames has two detections", flush=True)
         return
     k = min(5, graph.num_nodes - 1)
     edges = knn_graph(graph.x, k=k)

@@ -22,7 +22,6 @@ images (``eval.dcre``, on by default; ``--no-dcre`` turns it off).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import warnings
 from pathlib import Path
@@ -32,7 +31,7 @@ import numpy as np
 import torch
 
 from ..eval.depth import dcre_report, frame_dcre
-from ..eval.prediction import errors_report, predict, write_report
+from ..eval.prediction import Evaluation, evaluate_predictions, predict, write_report
 from ..train.builders import build_dataset, build_model_from_config
 from ..train.checkpoint import (PREV, CheckpointError, check_training_state, find_checkpoint,
                                 load_checkpoint, load_weights)
@@ -178,7 +177,7 @@ def dataset_as_trained(cfg, state: Dict[str, Any], checkpoint: PathLike, split: 
 
 def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
              out_dir: Optional[PathLike] = None, device: Optional[str] = None,
-             progress: bool = True, title: Optional[str] = None) -> Dict[str, Any]:
+             progress: bool = True, title: Optional[str] = None) -> Evaluation:
     """Evaluates ``checkpoint`` on a split and writes the report files.
 
     Args:
@@ -197,7 +196,9 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
     module docstring).
 
     Returns:
-        the metrics (as written to ``metrics.json``) plus ``"paths"``.
+        the :class:`~org_pyg.eval.prediction.Evaluation`: summaries, per-frame
+        errors and predictions in memory, ``info`` (what was evaluated) and
+        ``paths`` (the files written; ``metrics.json`` is ``.metrics()``).
     """
     split = split or cfg.dataset.test_split
     ckpt = find_checkpoint(checkpoint, cfg.output)
@@ -208,7 +209,7 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
     pred = predict(model, dataset, dev, batch_size=cfg.eval.batch_size,
                    num_workers=cfg.num_workers, progress=progress,
                    amp=getattr(cfg, "amp", "off"))  # as trained; --set amp=off for float32
-    report = errors_report(pred)
+    evaluation = evaluate_predictions(pred)
     if cfg.eval.dcre:
         try:
             result = frame_dcre(dataset, pred, cfg.dataset.name, stride=cfg.eval.dcre_stride,
@@ -216,18 +217,17 @@ def evaluate(cfg, checkpoint: PathLike, split: Optional[str] = None,
         except (OSError, KeyError, ValueError) as e:  # e.g. no intrinsics.txt line
             warnings.warn(f"DCRE skipped: {e}", stacklevel=2)
             result = {"skipped": f"failed: {e}"}
-        report["dcre"] = dcre_report(result, pred.sequences, cfg.eval.dcre_stride)
+        evaluation.dcre = dcre_report(result, pred.sequences, cfg.eval.dcre_stride)
         if "values" in result:
-            report["errors"]["dcre"] = result["values"]
+            evaluation.dcre_errors = np.asarray(result["values"])
     else:
-        report["dcre"] = {"skipped": "turned off (eval.dcre: false / --no-dcre)"}
+        evaluation.dcre = {"skipped": "turned off (eval.dcre: false / --no-dcre)"}
     out = Path(out_dir) if out_dir is not None else run_folder(ckpt) / f"eval-{split}"
-    extra = {"model": cfg.model.name, "dataset": cfg.dataset.name, "scene": cfg.dataset.scene,
-             "split": split, "checkpoint": str(ckpt), "epoch": state.get("epoch"),
-             "device": str(dev), "keep_ratio": cfg.eval.keep_ratio,
-             "units": getattr(dataset, "units", "metres")}  # COLMAP: "model units" unscaled
-    paths = write_report(pred, report, out, extra=extra, plot=cfg.eval.plot,
-                         title=title or f"{cfg.model.name} on {cfg.dataset.scene} / {split}")
-    metrics = json.loads(paths["metrics"].read_text())
-    metrics["paths"] = {k: str(v) for k, v in paths.items()}
-    return metrics
+    evaluation.info = {
+        "model": cfg.model.name, "dataset": cfg.dataset.name, "scene": cfg.dataset.scene,
+        "split": split, "checkpoint": str(ckpt), "epoch": state.get("epoch"),
+        "device": str(dev), "keep_ratio": cfg.eval.keep_ratio,
+        "units": getattr(dataset, "units", "metres")}  # COLMAP: "model units" unscaled
+    write_report(evaluation, out, plot=cfg.eval.plot,
+                 title=title or f"{cfg.model.name} on {cfg.dataset.scene} / {split}")
+    return evaluation

@@ -101,7 +101,7 @@ class Localizer:
         model = dict(data.get("model") or {})
         model["kwargs"] = {k: v for k, v in (model.get("kwargs") or {}).items()
                            if k != "backbone_weights"}
-        model["graph_weights"] = None
+        model["graph_weights"] = model["image_weights"] = None
         data["model"] = model
         cfg = config_for_checkpoint(config_from_dict(data, f"{path} (config)"), state, path)
         dev = resolve_device(device or cfg.device)

@@ -36,7 +36,7 @@ __all__ = [
     "PoseNet", "ORGPoseNet", "ORGOnly", "MapNet", "ORGMapNet", "MODELS", "register_model",
     "build_model", "list_models", "unregister_model", "frame_network",
     "DEFAULT_ORG_CHANNELS", "graph_branch_of", "load_graph_branch_state",
-    "start_from_graph_model", "MOVED_ORG_ARGUMENTS",
+    "start_from_graph_model", "start_from_image_model", "trunk_of", "MOVED_ORG_ARGUMENTS",
 ]
 
 BACKBONES = {
@@ -389,6 +389,40 @@ def start_from_graph_model(model: torch.nn.Module, state: Dict[str, Tensor],
     grown = torch.zeros_like(own_w)
     grown[:, :width] = w  # the head sees [x_g, x_c]
     own_head.load_state_dict({k: grown if k == "fc.lin.weight" else head[k] for k in own})
+
+
+def trunk_of(model: torch.nn.Module) -> ResNetTrunk:
+    """The ResNet trunk of an image model (PoseNet, ORGPoseNet, or the per-frame
+    network of MapNet / ORGMapNet); :class:`ValueError` for a model without one."""
+    trunks = [m for m in frame_network(model).modules() if isinstance(m, ResNetTrunk)]
+    if len(trunks) != 1:
+        raise ValueError(f"{type(model).__name__} has {len(trunks)} ResNet trunks, not one")
+    return trunks[0]
+
+
+def start_from_image_model(model: torch.nn.Module, state: Dict[str, Tensor],
+                           source: str = "state dict") -> None:
+    r"""Starts the ResNet trunk of ``model`` from the trunk in a trained model's
+    ``state_dict()`` (``state``): e.g. an ORGPoseNet from a trained PoseNet, whose
+    trunk has learned the scene's appearance. Everything else of ``model`` keeps
+    its initialisation (or what :func:`start_from_graph_model` gave it).
+
+    Raises:
+        ValueError: naming ``source`` when ``state`` holds no trunk of this
+            backbone (another ResNet depth, or no image model at all).
+    """
+    own = trunk_of(model).state_dict()
+    first = next(iter(own))
+    prefixes = sorted((k[:-len(first)] for k in state if isinstance(k, str)
+                       and k.endswith(first) and k[:-len(first)][-1:] in ("", ".")), key=len)
+    for prefix in prefixes:
+        picked = {k: state.get(prefix + k) for k in own}
+        if all(v is not None and v.shape == own[k].shape for k, v in picked.items()):
+            trunk_of(model).load_state_dict(picked)
+            return
+    what = (f"its trunk at '{prefixes[0]}' is not a {trunk_of(model).name}" if prefixes
+            else "it has no ResNet trunk")
+    raise ValueError(f"{source} holds no image trunk this model can start from: {what}")
 
 
 OrgLike = Union[ORGConfig, Dict[str, object], None]

@@ -188,6 +188,12 @@ class ModelConfig:
                                             "from (graph branch, and the pose head where it "
                                             "fits) when training starts (not on --resume, not "
                                             "in eval); null = random init")
+    image_weights: Optional[str] = _f(None, "image models: a run folder or checkpoint of a "
+                                            "trained image model (PoseNet, MapNet, "
+                                            "ORGPoseNet ...) whose ResNet trunk this model's "
+                                            "trunk starts from when training starts (not on "
+                                            "--resume, not in eval); null = "
+                                            "model.kwargs.backbone_weights or random init")
 
 
 @dataclass

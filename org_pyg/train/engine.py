@@ -47,7 +47,7 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler
 
 from .._io import atomic_write
-from ..eval.prediction import errors_report, predict
+from ..eval.prediction import evaluate_predictions, predict
 from ..pose.models import model_kind
 from . import ddp
 from .builders import (build_criterion, build_dataset, build_model_from_config,
@@ -227,6 +227,8 @@ class Trainer(EpochLoop):
         self.model = build_model_from_config(cfg).to(self.device)
         if cfg.model.graph_weights and not resume:
             self._start_from_graph_model(cfg.model.graph_weights)
+        if cfg.model.image_weights and not resume:
+            self._start_from_image_model(cfg.model.image_weights)
         self.criterion = build_criterion(cfg).to(self.device)
         if self.dist.distributed and cfg.sync_batchnorm:
             if self.device.type == "cpu":
@@ -282,6 +284,18 @@ class Trainer(EpochLoop):
             start_from_graph_model(self.model, state["model"], str(path))
         except (CheckpointError, ValueError) as e:
             raise ConfigError(f"model.graph_weights: {e}") from e
+
+    def _start_from_image_model(self, spec: str) -> None:
+        """Starts the model's ResNet trunk from that of the image model of the run
+        or checkpoint ``spec`` (see :func:`~org_pyg.pose.models.start_from_image_model`)."""
+        from org_pyg.pose.models import start_from_image_model
+
+        path = find_checkpoint(spec, Path(spec))
+        try:
+            state = check_training_state(load_checkpoint(path), path)
+            start_from_image_model(self.model, state["model"], str(path))
+        except (CheckpointError, ValueError) as e:
+            raise ConfigError(f"model.image_weights: {e}") from e
 
     # ---------------------------------------------------------------- data
     def _steps_per_epoch(self) -> int:
@@ -453,9 +467,8 @@ class Trainer(EpochLoop):
             pred = predict(self.model, self.val_set, self.device,
                            batch_size=self.cfg.eval.batch_size,
                            num_workers=self.cfg.num_workers, amp=self.cfg.amp)
-            s = errors_report(pred)["overall"]
-            result = {k: s[k] for k in ("median_translation", "median_rotation",
-                                        "mean_translation", "mean_rotation")}
+            s = evaluate_predictions(pred).overall
+            result = {k: getattr(s, k) for k in s.ERRORS}
         ddp.barrier()
         return result
 

@@ -245,11 +245,11 @@ def test_trains_and_evaluates_from_a_config(tmp_path, capsys):
     cfg = load_config(None, overrides)
     result = train(cfg)
     assert result["steps"] == 3 and np.isfinite(result["val"]["median_translation"])
-    metrics = evaluate(cfg, result["checkpoint"], split="test", progress=False)
-    assert metrics["frames"] == 3 and metrics["units"] == "model units"
-    saved = json.loads(Path(metrics["paths"]["metrics"]).read_text())
+    evaluation = evaluate(cfg, result["checkpoint"], split="test", progress=False)
+    assert evaluation.frames == 3 and evaluation.info["units"] == "model units"
+    saved = json.loads(Path(evaluation.paths["metrics"]).read_text())
     assert saved["units"] == "model units"
-    assert "translations are in model units, not metres" in format_summary(metrics)
+    assert "translations are in model units, not metres" in format_summary(evaluation)
     assert pose_units(cfg.dataset) == "model units"
     scaled = load_config(None, ["dataset.kwargs.scale=0.5", *overrides])
     assert pose_units(scaled.dataset) == "metres"

@@ -1,10 +1,13 @@
+import json
 import math
 
 import numpy as np
 import pytest
 import torch
 
-from org_pyg.eval.metrics import THRESHOLDS, pose_errors, summarize, threshold_key
+from org_pyg.eval.metrics import (THRESHOLDS, ErrorSummary, pose_errors, summarize,
+                                  threshold_key)
+from org_pyg.eval.prediction import to_json
 
 
 def _rot_z(deg):
@@ -85,24 +88,46 @@ def test_summarize_hand_made():
     te = np.array([0.01, 0.04, 0.2, 0.3, 0.45, 4.0, 6.0, np.nan])
     re = np.array([1.0, 6.0, 1.5, 3.0, 5.0, 9.0, 1.0, np.nan])
     s = summarize({"translation": te, "rotation": re})
-    assert s["count"] == 8 and s["missing"] == 1
+    assert s.count == 8 and s.missing == 1
     finite_t = te[:7]
     finite_r = re[:7]
-    assert s["median_translation"] == pytest.approx(np.median(finite_t))
-    assert s["median_translation"] == pytest.approx(0.3)
-    assert s["mean_translation"] == pytest.approx(finite_t.sum() / 7)
-    assert s["median_rotation"] == pytest.approx(3.0)
-    assert s["mean_rotation"] == pytest.approx(finite_r.sum() / 7)
+    assert s.median_translation == pytest.approx(np.median(finite_t))
+    assert s.median_translation == pytest.approx(0.3)
+    assert s.mean_translation == pytest.approx(finite_t.sum() / 7)
+    assert s.median_rotation == pytest.approx(3.0)
+    assert s.mean_rotation == pytest.approx(finite_r.sum() / 7)
     # (0.05, 5): frame 0 only (frame 1 has 6 deg)
-    assert s["within_0.05m_5deg"] == pytest.approx(1 / 8)
+    assert s.within["within_0.05m_5deg"] == pytest.approx(1 / 8)
     # (0.25, 2): frames 0, 2
-    assert s["within_0.25m_2deg"] == pytest.approx(2 / 8)
+    assert s.within["within_0.25m_2deg"] == pytest.approx(2 / 8)
     # (0.5, 5): frames 0, 2, 3, 4 (5.0 deg counts: <=)
-    assert s["within_0.5m_5deg"] == pytest.approx(4 / 8)
+    assert s.within["within_0.5m_5deg"] == pytest.approx(4 / 8)
     # (5, 10): frames 0..5
-    assert s["within_5m_10deg"] == pytest.approx(6 / 8)
+    assert s.within["within_5m_10deg"] == pytest.approx(6 / 8)
     assert [threshold_key(m, d) for m, d in THRESHOLDS] == [
         "within_0.05m_5deg", "within_0.25m_2deg", "within_0.5m_5deg", "within_5m_10deg"]
+    flat = s.to_dict()  # the form of metrics.json, and back
+    assert flat["median_translation"] == s.median_translation
+    assert flat["within_0.5m_5deg"] == s.within["within_0.5m_5deg"]
+    assert ErrorSummary.from_dict(flat) == s
+
+
+def test_error_summary_reads_json_and_names_a_bad_key():
+    s = summarize({"translation": np.full(2, np.nan), "rotation": np.full(2, np.nan)})
+    flat = json.loads(json.dumps(to_json(s.to_dict())))  # NaN is written as null
+    assert flat["median_translation"] is None
+    back = ErrorSummary.from_dict(flat, "metrics.json")
+    assert np.isnan(back.median_translation) and back.count == 2 and back.missing == 2
+    flat["median_rotation"] = "3"
+    with pytest.raises(ValueError, match=r"metrics.json: key 'median_rotation' is '3'"):
+        ErrorSummary.from_dict(flat, "metrics.json")
+    del flat["count"]
+    with pytest.raises(ValueError, match="metrics.json: key 'count' is missing"):
+        ErrorSummary.from_dict(flat, "metrics.json")
+    with pytest.raises(ValueError, match="run.json: expected an object"):
+        ErrorSummary.from_dict([1, 2], "run.json")
+
+
 
 
 def test_summarize_errors():
@@ -114,7 +139,7 @@ def test_summarize_errors():
 
 def test_summarize_all_missing():
     s = summarize({"translation": np.full(2, np.nan), "rotation": np.full(2, np.nan)})
-    assert np.isnan(s["median_translation"]) and s["within_5m_10deg"] == 0.0
+    assert np.isnan(s.median_translation) and s.within["within_5m_10deg"] == 0.0
 
 
 def test_metrics_import_stays_light():

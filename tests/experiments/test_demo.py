@@ -8,8 +8,8 @@ import torch
 from org_pyg.cli import main
 from org_pyg.train.builders import build_dataset
 from org_pyg.train.config import load_config
-from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, SPLITS, format_targets,
-                                     target_lines, target_summary)
+from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, SPLITS, _schedule,
+                                     format_targets, target_lines, target_summary)
 
 
 #: A detector of a few steps on the tiny scene's 80 x 60 images.
@@ -61,8 +61,12 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
         for split in SPLITS:
             o = row["splits"][split]["overall"]
             assert o["median_translation"] >= 0 and 0 <= o["median_rotation"] <= 180
-    # ORGPoseNet's graph branch starts from ORGOnly's, which is trained first
+    # ORGPoseNet starts from ORGOnly's graph branch and PoseNet's trunk, trained first
     assert data["rows"][1]["graph_weights"].endswith("orgonly")
+    assert data["rows"][1]["image_weights"].endswith("posenet")
+    fused = load_config(out / "orgposenet" / "config.yaml")
+    assert fused.model.image_weights == str(out / "posenet")
+    assert all(r["train_threads"] == 1 for r in data["rows"][:3])  # --threads 1 holds alone too
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
     met = sum(t.startswith("met") for t in data["targets"])
     assert data["target_summary"] == f"{met} of 6 targets met"
@@ -149,14 +153,14 @@ def _row(model, ind_t, ind_r, sh_t, sh_r):
 
 
 def test_target_lines_report_ratios_and_verdicts():
-    rows = [_row("posenet", 0.4, 10.0, 1.0, 40.0), _row("orgposenet", 0.44, 9.0, 0.6, 20.0),
+    rows = [_row("posenet", 0.4, 10.0, 1.0, 40.0), _row("orgposenet", 0.42, 9.0, 0.6, 20.0),
             _row(CONSTANT, 1.0, 100.0, 1.5, 90.0)]
     lines = target_lines(rows)
     assert len(lines) == 6
     assert lines[0].startswith("met") and "0.40 (target <= 0.5)" in lines[0]
     assert lines[1].startswith("met") and "0.10" in lines[1]
     assert lines[2].startswith("met") and "0.60 (target <= 0.7)" in lines[2]
-    assert lines[5].startswith("met") and "1.10 (target <= 1.15)" in lines[5]
+    assert lines[5].startswith("met") and "1.05 (target <= 1.05)" in lines[5]
     worse = [_row("posenet", 0.6, 10.0, 1.0, 40.0), _row("orgposenet", 0.9, 9.0, 0.8, 95.0),
              _row(CONSTANT, 1.0, 100.0, 1.5, 90.0)]
     verdicts = [line.split()[0] for line in target_lines(worse)]
@@ -167,7 +171,7 @@ def test_target_lines_report_ratios_and_verdicts():
 def test_targets_say_what_they_measure_and_what_a_miss_means():
     rows = [_row("posenet", 0.4, 10.0, 1.0, 40.0), _row("orgposenet", 0.5, 9.0, 0.8, 20.0),
             _row(CONSTANT, 1.0, 100.0, 1.5, 90.0)]
-    # shifted t ratio 0.8 (> 0.7) and in-distribution ratio 1.25 (> 1.15) miss
+    # shifted t ratio 0.8 (> 0.7) and in-distribution ratio 1.25 (> 1.05) miss
     assert target_summary(rows) == "4 of 6 targets met"
     text = format_targets(rows)
     assert text.startswith("4 of 6 targets met.\n")
@@ -184,6 +188,14 @@ def test_targets_say_what_they_measure_and_what_a_miss_means():
     # a partial run: only the targets of its models
     assert target_summary([_row("posenet", 1, 1, 1, 1), _row(CONSTANT, 2, 2, 2, 2)]) == \
         "2 of 2 targets met"
+
+
+def test_orgposenet_waits_for_the_models_it_starts_from():
+    schedule = _schedule(["posenet", "orgposenet", "orgonly"], warm_start=True)
+    assert list(schedule) == ["orgonly", "posenet", "orgposenet"]
+    assert schedule["orgposenet"] == ("orgonly", "posenet")
+    assert schedule["posenet"] == schedule["orgonly"] == ()
+    assert _schedule(["posenet", "orgposenet"], warm_start=False)["orgposenet"] == ()
 
 
 def test_demo_rejects_unknown_models(tmp_path, capsys):

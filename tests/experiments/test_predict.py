@@ -141,7 +141,7 @@ def test_eval_uses_the_checkpoints_normalisation(run, tmp_path):
             again = evaluate(cfg_auto, ckpt, out_dir=tmp_path / "b", progress=False)
     finally:
         (scene / "pose_stats.txt").unlink()
-    assert again["overall"] == first["overall"]
+    assert again.overall == first.overall
     text = str(record[0].message)
     assert "pose_stats.txt" in text and "[5 5 5]" in text and "checkpoint's" in text
 

@@ -73,5 +73,5 @@ def test_a_registered_format_trains_and_evaluates(toy, tmp_path):
         f"output={tmp_path / 'run'}", "eval.plot=false"])
     result = train(cfg)
     assert result["steps"] == 3 and np.isfinite(result["val"]["median_translation"])
-    metrics = evaluate(cfg, result["checkpoint"], split="test", progress=False)
-    assert metrics["frames"] == 3 and metrics["dataset"] == NAME
+    evaluation = evaluate(cfg, result["checkpoint"], split="test", progress=False)
+    assert evaluation.frames == 3 and evaluation.info["dataset"] == NAME

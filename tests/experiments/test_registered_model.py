@@ -71,9 +71,9 @@ def test_a_registered_model_trains_evaluates_and_ablates(toy, tmp_path):
     state = load_checkpoint(result["checkpoint"])
     assert any(k.startswith("net.") for k in state["model"])
 
-    metrics = evaluate(cfg, tmp_path / "run", split="test", progress=False)
-    assert metrics["frames"] == 4 and metrics["model"] == NAME
-    assert metrics["overall"]["median_translation"] > 0
+    evaluation = evaluate(cfg, tmp_path / "run", split="test", progress=False)
+    assert evaluation.frames == 4 and evaluation.info["model"] == NAME
+    assert evaluation.overall.median_translation > 0
 
     grid = tmp_path / "grid.yaml"
     grid.write_text("cells:\n  - {name: keep0.5, group: Objects, label: keep 0.5, "

@@ -60,8 +60,8 @@ def test_eval_writes_beside_its_checkpoint(scene, tmp_path):
     cfg = tiny_config(scene, run, "orgonly", ["epochs=1", "val_every=0"])
     train(cfg)
     other = tiny_config(scene, tmp_path / "another", "orgonly", ["eval.plot=false"])
-    metrics = evaluate(other, run, split="test", progress=False)
-    assert metrics["paths"]["metrics"] == str(run / "eval-test" / "metrics.json")
+    evaluation = evaluate(other, run, split="test", progress=False)
+    assert evaluation.paths["metrics"] == run / "eval-test" / "metrics.json"
     assert not (tmp_path / "another").exists()
 
 
@@ -92,8 +92,8 @@ def test_eval_takes_the_architecture_the_config_leaves_out(scene, tmp_path):
     used = config_for_checkpoint(cfg, state, run)
     assert used.model.name == "orgonly" and used.model.org.k == trained.model.org.k
     assert used.model.kwargs == trained.model.kwargs
-    metrics = evaluate(cfg, run, split="test", progress=False)
-    assert metrics["model"] == "orgonly" and metrics["frames"] == 4
+    evaluation = evaluate(cfg, run, split="test", progress=False)
+    assert evaluation.info["model"] == "orgonly" and evaluation.frames == 4
 
 
 def test_resume_refuses_another_architecture_and_records_other_changes(scene, tmp_path,

@@ -245,3 +245,29 @@ def test_graph_weights_start_the_graph_branch_from_a_trained_run(scene, tmp_path
                           ["val_every=0", f"model.graph_weights={tmp_path / 'nowhere'}"])
     with pytest.raises(ConfigError, match="model.graph_weights: .*not found"):
         Trainer(missing)
+
+
+def test_image_weights_start_the_trunk_from_a_trained_image_model(scene, tmp_path):
+    from org_pyg.pose.models import trunk_of
+
+    train(tiny_config(scene, tmp_path / "posenet", "posenet", ["epochs=1", "val_every=0"]))
+    trained = load_checkpoint(tmp_path / "posenet" / "checkpoints" / "last.pt")["model"]
+    cfg = tiny_config(scene, tmp_path / "fused", "orgposenet",
+                      ["epochs=1", "val_every=0", f"model.image_weights={tmp_path / 'posenet'}"])
+    model = Trainer(cfg).model
+    trunk = trunk_of(model).state_dict()
+    assert all(torch.equal(v, trained[f"backbone.{k}"]) for k, v in trunk.items())
+    fresh = Trainer(tiny_config(scene, tmp_path / "plain", "orgposenet", ["val_every=0"])).model
+    assert not all(torch.equal(v, trunk[k]) for k, v in trunk_of(fresh).state_dict().items())
+    # the rest of the image branch is the model's own initialisation
+    assert torch.equal(model.image_branch.conv.weight, fresh.image_branch.conv.weight)
+    deeper = tiny_config(scene, tmp_path / "bad", "orgposenet",
+                         ["val_every=0", "model.kwargs.backbone=resnet34",
+                          f"model.image_weights={tmp_path / 'posenet'}"])
+    with pytest.raises(ConfigError, match="model.image_weights: .*not a resnet34"):
+        Trainer(deeper)
+    train(tiny_config(scene, tmp_path / "orgonly", "orgonly", ["epochs=1", "val_every=0"]))
+    graph_only = tiny_config(scene, tmp_path / "bad", "orgposenet",
+                             ["val_every=0", f"model.image_weights={tmp_path / 'orgonly'}"])
+    with pytest.raises(ConfigError, match="model.image_weights: .*no ResNet trunk"):
+        Trainer(graph_only)

@@ -15,6 +15,7 @@ from typing import Any, Dict, Optional, Sequence
 
 import torch
 
+from ...eval.prediction import to_json
 from ...train.builders import org_config
 from ...train.checkpoint import LAST
 from ...train.config import config_to_dict
@@ -40,10 +41,12 @@ def _log(msg: str, quiet: bool) -> None:
         print(f"[ablate] {msg}", file=sys.stderr, flush=True)
 
 
-def _summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
+def _summary(evaluation) -> Dict[str, Any]:
+    """The part of an :class:`~org_pyg.eval.prediction.Evaluation` a cell's result keeps."""
     keys = ("overall", "sequences", "frames", "split", "epoch", "checkpoint", "keep_ratio",
             "ms_per_frame", "dcre")
-    return {k: metrics.get(k) for k in keys if k in metrics}
+    metrics = to_json(evaluation.metrics())
+    return {k: metrics[k] for k in keys if k in metrics}
 
 
 def _num_classes(cfg) -> Optional[int]:
@@ -254,12 +257,13 @@ def _run_cell(p: _Prepared, results: Dict[str, Dict[str, Any]],
     train_seconds = time.perf_counter() - t0
     _log(f"{cell.name}: evaluating on {cfg.dataset.test_split}", quiet)
     t1 = time.perf_counter()
-    metrics = evaluate(cfg, p.train_dir / "checkpoints" / LAST, out_dir=p.cell_dir / "eval",
-                       progress=False, title=f"ablation {cell.name}")
+    evaluation = evaluate(cfg, p.train_dir / "checkpoints" / LAST,
+                          out_dir=p.cell_dir / "eval", progress=False,
+                          title=f"ablation {cell.name}")
     result = {**cell.to_dict(), "fingerprint": p.fingerprint, "seed": cfg.seed,
               "num_classes": _num_classes(cfg),
               "keep_ratio_seed": cfg.eval.keep_ratio_seed, "train_dir": str(p.train_dir),
-              "training": training, "metrics": _summary(metrics),
+              "training": training, "metrics": _summary(evaluation),
               "eval_dir": str(p.cell_dir / "eval"),
               "seconds": {"train": train_seconds, "eval": time.perf_counter() - t1},
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

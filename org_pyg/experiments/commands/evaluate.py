@@ -37,9 +37,9 @@ def run(args) -> int:
     if args.dcre_stride is not None:
         extra.append(f"eval.dcre_stride={args.dcre_stride}")
     cfg = load_config(args.config, extra)
-    metrics = evaluate(cfg, args.checkpoint, split=args.split, out_dir=args.out,
-                       device=args.device, progress=not args.no_progress)
-    print(format_summary(metrics))
-    for k, v in metrics["paths"].items():
+    evaluation = evaluate(cfg, args.checkpoint, split=args.split, out_dir=args.out,
+                          device=args.device, progress=not args.no_progress)
+    print(format_summary(evaluation))
+    for k, v in evaluation.paths.items():
         print(f"wrote {k}: {v}")
     return 0
