@@ -176,6 +176,30 @@ def measure(precision: str, mode: str, batches, args,
     return rows
 
 
+#: The operators of matrix products in a profile (torch.profiler names).
+MATMUL_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addmv",
+              "aten::mv", "aten::addr")
+
+
+def matmul_share(batches, args, precision: str = "float32") -> float:
+    """The share of matrix products in the self time of the eager training step
+    (``torch.profiler``, two passes over the batches): what a compiler that fuses
+    everything else, but calls the same matrix products, cannot shorten. A compiled
+    step is at most ``1 / share`` times faster than eager."""
+    from torch.profiler import ProfilerActivity, profile
+
+    model = build(args)
+    step = runner(model, model, "train step", precision == "bf16")
+    step(batches[0])
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(2):
+            for batch in batches:
+                step(batch)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    return sum(e.self_cpu_time_total for e in events if e.key in MATMUL_OPS) / max(total, 1)
+
+
 def run(args) -> List[Row]:
     batches = make_batches(args)
     rows: List[Row] = []
@@ -194,7 +218,7 @@ def _ratio(value: Optional[float]) -> str:
     return "" if value is None else f"{value:.2f}×"
 
 
-def format_table(rows: List[Row], args, batches) -> str:
+def format_table(rows: List[Row], args, batches, share: Optional[float] = None) -> str:
     nodes = ", ".join(str(b[0].size(0)) for b in batches)
     lines = [f"ObjectRelationGraph, channels {tuple(args.channels)}, fuse {args.fuse}, "
              f"out {args.out}, k = {args.k}, random weights; {args.batches} batches of "
@@ -213,6 +237,12 @@ def format_table(rows: List[Row], args, batches) -> str:
         lines.append(f"| {r.precision} | {r.mode} | {r.variant} | {r.ms:.1f} | "
                      f"{_ratio(r.vs_eager)} | {_ratio(r.vs_stock)} {extra}")
     lines += ["", "Targets:", ""] + [f"- {t}" for t in targets(rows)]
+    if share is not None:
+        lines.append(f"- what bounds the training step: matrix products "
+                     f"({', '.join(MATMUL_OPS)}) are {100 * share:.0f} % of the float32 "
+                     f"eager step's time (torch.profiler self time); compiling calls the "
+                     f"same products, so a compiled step is at most {1 / share:.2f}× eager "
+                     f"even if everything else took no time")
     return "\n".join(lines)
 
 
@@ -273,7 +303,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
     rows = run(args)
-    table = format_table(rows, args, make_batches(args))
+    share = (matmul_share(make_batches(args), args)
+             if "train step" in args.modes and "float32" in args.precisions else None)
+    table = format_table(rows, args, make_batches(args), share)
     print(table)
     if args.write:
         argv_text = " ".join(sys.argv[1:] if argv is None else argv)

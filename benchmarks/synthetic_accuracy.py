@@ -131,15 +131,18 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     models) with the demo's recipe (the MapNets: their twin's, plus
     :data:`MAPNET_RECIPE`), plus checkpoints for resuming and no DCRE; the graphs
     from ``detections_root`` (a detector's tree) when given."""
-    from org_pyg.experiments.demo import model_overrides, recipe_overrides
+    from org_pyg.experiments.demo import BACKBONE_LR, model_overrides, recipe_overrides
 
     # (``warm``: config key of WARM_START → the run folder it starts from)
+    warm = warm if model in WARM_STARTED else None
+    trained = "trained" if "model.image_weights" in (warm or {}) else "random"
 
     sets = ["dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
             f"dataset.kwargs.seed={seed}", f"dataset.image_size={image_size}",
             "dataset.test_split=shifted", "dataset.val_split=in_distribution",
             f"epochs={epochs}", f"batch_size={batch_of(model)}", f"seed={seed}",
-            f"optim.milestones=[{max(1, epochs // 2)}]", "optim.backbone_lr=1e-3",
+            f"optim.milestones=[{max(1, epochs // 2)}]",
+            f"optim.backbone_lr={BACKBONE_LR[trained]}",
             f"output={out}", "val_every=0", f"checkpoint_every={max(1, epochs // 4)}",
             "progress=false", "log_every=50", "eval.batch_size=32", "eval.plot=false",
             "eval.dcre=false", "device=cpu"]
@@ -147,7 +150,7 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     sets += recipe_overrides(DEMO_TWIN.get(model, model))
     if model in DEMO_TWIN:
         sets += list(MAPNET_RECIPE)
-    if warm and model in WARM_STARTED:
+    if warm:
         sets += [f"{key}={run}" for key, run in warm.items()]
     if detections_root:
         sets.append(f"dataset.kwargs.detections_root={detections_root}")

@@ -38,6 +38,10 @@ def test_compile_speed_smoke(tmp_path, capsys, benchmarks):
     section = text.split(begin, 1)[1].split(end, 1)[0]
     assert "## torch.compile of ObjectRelationGraph" in section
     assert "Command: `python benchmarks/compile_speed.py --quick" in section
+    bound = [line for line in section.splitlines() if "what bounds the training step" in line]
+    assert len(bound) == 1 and "% of the float32 eager step" in bound[0]
+    share = float(bound[0].split(" are ")[1].split(" %")[0])
+    assert 0 < share < 100
     assert "Machine:" in section and "Targets:" in section
     rows = [line for line in section.splitlines() if line.startswith("| float32 |")]
     assert len(rows) == 8  # 2 modes x (eager, tensor-op max, compiled, stock PyG)

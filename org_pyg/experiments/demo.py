@@ -87,6 +87,10 @@ FUSION_RECIPE = {
 #: ORGPoseNet's warm start (not with ``--paper-recipe``): config key → the demo
 #: model whose trained run it starts from.
 WARM_START = {"model.graph_weights": "orgonly", "model.image_weights": "posenet"}
+#: The backbone's learning rate: the paper's 1e-4 for a backbone that starts from
+#: trained weights (a local file, or ORGPoseNet's trunk from the trained PoseNet);
+#: a random-init backbone learns nothing at 1e-4 in a few epochs.
+BACKBONE_LR = {"trained": 1e-4, "random": 1e-3}
 
 
 def recipe_overrides(name: str) -> List[str]:
@@ -123,8 +127,9 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
     :data:`WARM_START` to the run folders ORGPoseNet starts from."""
     from org_pyg.train.config import load_config
 
-    # A random-init backbone learns nothing at the paper's 1e-4 in a few epochs.
-    backbone_lr = 1e-4 if backbone_weights else 1e-3
+    warm = warm if warm and name == "orgposenet" and not paper else None
+    trained = backbone_weights or "model.image_weights" in (warm or {})
+    backbone_lr = BACKBONE_LR["trained" if trained else "random"]
     overrides = [
         "dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
         f"dataset.kwargs.seed={seed}", f"dataset.image_size={image_size}",
@@ -138,7 +143,7 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
         overrides.append(f"dataset.kwargs.detections_root={detections_root}")
     if not paper:
         overrides += recipe_overrides(name)
-        if warm and name == "orgposenet":
+        if warm:
             overrides += [f"{key}={run}" for key, run in warm.items()]
     return load_config(None, overrides)
 
@@ -186,7 +191,9 @@ def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str
     """What the demo runs with, against the paper's setting."""
     weights = (f"{args.backbone} from {args.backbone_weights}" if args.backbone_weights
                else f"{args.backbone}, random initialisation (no ImageNet weights offline)")
-    lr = "1e-4" if args.backbone_weights else "1e-3 (random init needs it)"
+    lr = ("1e-4" if args.backbone_weights else
+          "1e-3 (random init needs it; ORGPoseNet's trunk, started from PoseNet's, 1e-4)"
+          if not args.paper_recipe else "1e-3 (random init needs it)")
     precision = "float32"
     if not args.paper_recipe:
         from .._amp import resolve_amp

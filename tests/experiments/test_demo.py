@@ -66,6 +66,9 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     assert data["rows"][1]["image_weights"].endswith("posenet")
     fused = load_config(out / "orgposenet" / "config.yaml")
     assert fused.model.image_weights == str(out / "posenet")
+    # a trunk that starts trained trains at the paper's backbone lr; a random one at 1e-3
+    plain = load_config(out / "posenet" / "config.yaml")
+    assert (fused.optim.backbone_lr, plain.optim.backbone_lr) == (1e-4, 1e-3)
     assert all(r["train_threads"] == 1 for r in data["rows"][:3])  # --threads 1 holds alone too
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
     met = sum(t.startswith("met") for t in data["targets"])
