@@ -448,7 +448,8 @@ def run(args: argparse.Namespace) -> int:
     jobs = max(1, min(args.jobs, len(models)))
     threads = args.threads or (1 if jobs > 1 else None)
     print(f"[demo] training {', '.join(f'{m} ({epochs[m]} epochs)' for m in models)} "
-          f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else ""),
+          f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else "")
+          + (", all cores for the last one left" if jobs > 1 and not args.threads else ""),
           flush=True)
     results = _train_all(_schedule(models, warm_start), epochs, common, threads, jobs, out,
                          solo_threads=args.threads)
@@ -514,13 +515,13 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
     """Trains and evaluates every model of ``schedule``, ``jobs`` at a time, each
     starting once the models it waits for are done; returns model → (row,
     {split: Evaluation}).
-    A model trained while no other is trains with ``solo_threads`` threads (None:
-    torch's choice, all cores) and is timed with ``threads``, as the others."""
-    def task(name, alone=False):
+    From the moment a model trains while no other is left, it trains with
+    ``solo_threads`` threads (None: torch's choice, all cores); every model is timed
+    with ``threads``."""
+    def task(name, alone=None):
         warm = ({key: str(out / donor) for key, donor in WARM_START.items()}
                 if schedule[name] else None)
-        return (name, epochs[name], common, threads, jobs > 1, warm,
-                solo_threads if alone else threads)
+        return (name, epochs[name], common, threads, jobs > 1, warm, solo_threads, alone)
 
     if jobs == 1:
         return {name: _train_and_evaluate(*task(name)) for name in schedule}
@@ -529,14 +530,18 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
 
     results: Dict[str, tuple] = {}
     pending = list(schedule)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+    ctx = mp.get_context("spawn")
+    with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=jobs,
+                                                       mp_context=ctx) as pool:
+        alone = {name: manager.Event() for name in schedule}  # set: the last one running
         running = {}
         while pending or running:
             for name in list(pending):
                 if len(running) < jobs and all(a in results for a in schedule[name]):
-                    alone = not running and len(pending) == 1
-                    running[pool.submit(_train_and_evaluate, *task(name, alone))] = name
+                    running[pool.submit(_train_and_evaluate, *task(name, alone[name]))] = name
                     pending.remove(name)
+            if len(running) == 1 and not pending:
+                alone[next(iter(running.values()))].set()
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
                 results[running.pop(fut)] = fut.result()
@@ -580,13 +585,33 @@ class _ProgressLine:
               f"{loss:.3f}, {elapsed:.0f} s elapsed, ETA {eta:.0f} s", flush=True)
 
 
+class _SoloThreads:
+    """A step hook that raises the torch threads to ``threads`` (None: all cores)
+    once ``alone`` (a multiprocessing event) is set: the other models are done."""
+
+    def __init__(self, alone, threads: Optional[int], then=None):
+        self.alone, self.threads, self.then = alone, threads, then
+        self.switched = alone is None
+
+    def __call__(self, epoch: int, step_in_epoch: int) -> None:
+        if not self.switched and self.alone.is_set():
+            import os
+
+            import torch
+
+            torch.set_num_threads(self.threads or os.cpu_count() or 1)
+            self.switched = True
+        if self.then is not None:
+            self.then(epoch, step_in_epoch)
+
+
 def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[int],
                         quiet: bool, warm: Optional[Dict[str, str]] = None,
-                        train_threads: Optional[int] = None):
-    """Trains one demo model (with ``train_threads`` torch threads, default
-    ``threads``) and evaluates it on both test splits (with ``threads``); returns
-    its table row and ``{split: Evaluation}``. Runs in a worker process when
-    ``--jobs`` > 1, where it prints progress lines instead of bars."""
+                        solo_threads: Optional[int] = None, alone=None):
+    """Trains one demo model with ``threads`` torch threads (``solo_threads`` from
+    the step the event ``alone`` is set) and evaluates it on both test splits with
+    ``threads``; returns its table row and ``{split: Evaluation}``. Runs in a worker
+    process when ``--jobs`` > 1, where it prints progress lines instead of bars."""
     import torch
 
     from org_pyg.experiments.evaluate import evaluate
@@ -595,24 +620,25 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
     from .commands.plot import write_curves
 
     default_threads = torch.get_num_threads()
-    train_threads = train_threads or threads
-    torch.set_num_threads(train_threads or default_threads)
+    torch.set_num_threads(threads or default_threads)
     lines = common["progress"] and quiet
     common = dict(common, progress=common["progress"] and not quiet)
     cfg = demo_config(name, epochs=epochs, warm=warm, **common)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, overwrite=True)  # each demo run replaces the last one's models
-    if lines:
-        trainer.on_step = _ProgressLine(name, trainer, PROGRESS_EVERY)
+    trainer.on_step = _SoloThreads(alone, solo_threads,
+                                   _ProgressLine(name, trainer, PROGRESS_EVERY) if lines
+                                   else None)
     result = trainer.fit()
     train_s = time.perf_counter() - t0
+    train_threads = torch.get_num_threads()
     torch.set_num_threads(threads or default_threads)
     write_curves(cfg.output)
     params = sum(p.numel() for p in trainer.model.parameters())
     row = {"model": name, "params": params, "epochs": epochs, "steps": result["steps"],
            "train_seconds": train_s, "final_train_loss": result["train"].get("loss"),
            "run": str(cfg.output), "threads": torch.get_num_threads(),
-           "train_threads": train_threads or default_threads,
+           "train_threads": train_threads,
            "graph_weights": (warm or {}).get("model.graph_weights"),
            "image_weights": (warm or {}).get("model.image_weights"), "splits": {}}
     evaluations = {}

@@ -125,6 +125,9 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     assert any(g.shape != plain[i].graph.x.shape or not torch.equal(g, plain[i].graph.x)
                for i, g in enumerate(graphs))
 
+    # benchmarks/fusion_start.py retrains ORGPoseNet on this run's scene and graphs
+    _fusion_start(out, capsys)
+
     # a second run reuses the detector and its detections
     stamp = weights.stat().st_mtime_ns
     assert _demo(tmp_path, tmp_path / "again", "--models", "orgonly") == 0
@@ -193,12 +196,54 @@ def test_targets_say_what_they_measure_and_what_a_miss_means():
         "2 of 2 targets met"
 
 
+def _fusion_start(out: Path, capsys) -> None:
+    import runpy
+
+    bench = Path(__file__).resolve().parents[2] / "benchmarks" / "fusion_start.py"
+    fusion = runpy.run_path(str(bench))
+    capsys.readouterr()
+    assert fusion["main"](["--demo", str(out), "--variants", "graph", "--epochs", "1"]) == 0
+    printed = capsys.readouterr().out
+    cfg = load_config(out / "fusion_start" / "graph" / "orgposenet" / "config.yaml")
+    assert cfg.model.graph_weights == str(out / "orgonly") and cfg.model.image_weights is None
+    assert cfg.optim.backbone_lr == 1e-3
+    assert cfg.dataset.kwargs["detections_root"] == \
+        load_config(out / "orgonly" / "config.yaml").dataset.kwargs["detections_root"]
+    rows = [line for line in printed.splitlines() if line.startswith("| graph |")]
+    assert len(rows) == 1 and "| the demo's run |" in printed
+    with pytest.raises(SystemExit):
+        fusion["main"](["--demo", str(out / "nowhere")])
+    assert "is missing" in capsys.readouterr().err
+
+
 def test_orgposenet_waits_for_the_models_it_starts_from():
     schedule = _schedule(["posenet", "orgposenet", "orgonly"], warm_start=True)
     assert list(schedule) == ["orgonly", "posenet", "orgposenet"]
     assert schedule["orgposenet"] == ("orgonly", "posenet")
     assert schedule["posenet"] == schedule["orgonly"] == ()
     assert _schedule(["posenet", "orgposenet"], warm_start=False)["orgposenet"] == ()
+
+
+def test_the_last_model_left_trains_with_more_threads():
+    import threading
+
+    from org_pyg.experiments.demo import _SoloThreads
+
+    before = torch.get_num_threads()
+    alone, calls = threading.Event(), []
+    hook = _SoloThreads(alone, 3, then=lambda e, s: calls.append((e, s)))
+    try:
+        torch.set_num_threads(1)
+        hook(0, 1)
+        assert torch.get_num_threads() == 1  # another model still trains
+        alone.set()
+        hook(0, 2)
+        assert torch.get_num_threads() == 3 and calls == [(0, 1), (0, 2)]
+        torch.set_num_threads(1)
+        hook(0, 3)  # switched once, not again
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_demo_rejects_unknown_models(tmp_path, capsys):

@@ -1,0 +1,121 @@
+"""How ORGPoseNet starts: its variants retrained on a finished ``org-pyg demo`` run.
+
+The demo trains PoseNet and ORGOnly, then ORGPoseNet from them
+(:data:`~org_pyg.experiments.demo.WARM_START`). This script retrains ORGPoseNet in
+the same scene, on the same graphs, with the demo's recipe and epochs, starting
+from the demo's trained runs in other ways, and compares each with the demo's
+PoseNet on both test splits:
+
+* ``graph``: the graph branch and head from ORGOnly, the trunk from random weights
+  at the random-init backbone lr 1e-3 (the demo's start before the trunk was warm);
+* ``graph+trunk@1e-3``: and the trunk from PoseNet's, still at 1e-3;
+* ``graph+trunk``: the trunk from PoseNet's at the paper's backbone lr 1e-4 (the
+  demo's recipe).
+
+Usage::
+
+    org-pyg demo --seed 1 --out runs/demo1
+    python benchmarks/fusion_start.py --demo runs/demo1 [--variants graph,graph+trunk]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+#: Variant → (the runs of the demo it starts from, the backbone lr or None for the
+#: demo's choice).
+VARIANTS = {
+    "graph": (("model.graph_weights",), 1e-3),
+    "graph+trunk@1e-3": (("model.graph_weights", "model.image_weights"), 1e-3),
+    "graph+trunk": (("model.graph_weights", "model.image_weights"), None),
+}
+
+
+def _common(demo: Path) -> dict:
+    """The demo's settings, read back from its runs' configurations."""
+    from org_pyg.train.config import load_config
+
+    plain = load_config(demo / "posenet" / "config.yaml")
+    graph = load_config(demo / "orgonly" / "config.yaml")
+    table = json.loads((demo / "table.json").read_text())
+    return dict(preset=table["preset"], data_root=plain.dataset.root, out=None,
+                image_size=plain.dataset.image_size, batch_size=plain.batch_size,
+                backbone=plain.model.kwargs["backbone"],
+                backbone_weights=plain.model.kwargs.get("backbone_weights"),
+                seed=table["seed"], progress=False, paper=False,
+                detections_root=graph.dataset.kwargs.get("detections_root"))
+
+
+def run_variant(name: str, demo: Path, out: Path, epochs: Optional[int]) -> dict:
+    """Trains and evaluates ORGPoseNet started as ``name``; returns its table row."""
+    from org_pyg.experiments import demo as demo_module
+
+    keys, lr = VARIANTS[name]
+    warm = {key: str(demo / demo_module.WARM_START[key]) for key in keys}
+    common = dict(_common(demo), out=out / name)
+    saved = dict(demo_module.BACKBONE_LR)
+    if lr is not None:
+        demo_module.BACKBONE_LR.update(trained=lr, random=lr)
+    try:
+        row, _ = demo_module._train_and_evaluate(
+            "orgposenet", epochs or demo_module.EPOCHS["orgposenet"], common, None, False,
+            warm)
+    finally:
+        demo_module.BACKBONE_LR.update(saved)
+    return row
+
+
+def format_table(demo: Path, rows: Dict[str, dict]) -> str:
+    from org_pyg.experiments.demo import SPLITS
+
+    table = json.loads((demo / "table.json").read_text())
+    ref = {r["model"]: r for r in table["rows"]}
+    base = {s: ref["posenet"]["splits"][s]["overall"]["median_translation"] for s in SPLITS}
+    lines = [f"Seed {table['seed']}, graphs: {table['detections']}; median translation (m) "
+             f"and its ratio to the demo's PoseNet ({base['in_distribution']:.3f} / "
+             f"{base['shifted']:.3f} m).", "",
+             "| ORGPoseNet starts from | epochs | in_distribution t | ratio | shifted t "
+             "| ratio | train s |", "|---|---:|---:|---:|---:|---:|---:|"]
+    demo_row = ref.get("orgposenet")
+    for name, row in list(rows.items()) + ([("the demo's run", demo_row)] if demo_row else []):
+        t = {s: row["splits"][s]["overall"]["median_translation"] for s in SPLITS}
+        lines.append(f"| {name} | {row['epochs']} | {t['in_distribution']:.3f} | "
+                     f"{t['in_distribution'] / base['in_distribution']:.2f}× | "
+                     f"{t['shifted']:.3f} | {t['shifted'] / base['shifted']:.2f}× | "
+                     f"{row['train_seconds']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--demo", type=Path, required=True,
+                   help="the --out folder of a finished org-pyg demo run")
+    p.add_argument("--variants", default=",".join(VARIANTS),
+                   help=f"comma-separated, from {list(VARIANTS)} (default: all)")
+    p.add_argument("--epochs", type=int, help="ORGPoseNet's epochs (default: the demo's)")
+    p.add_argument("--out", type=Path, help="run folders (default: <demo>/fusion_start)")
+    args = p.parse_args(argv)
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown or not names:
+        p.error(f"--variants: unknown {unknown}; choose from {list(VARIANTS)}")
+    for needed in ("table.json", "posenet/config.yaml", "orgonly/config.yaml"):
+        if not (args.demo / needed).is_file():
+            p.error(f"--demo: {args.demo / needed} is missing; pass the --out folder of "
+                    f"a finished org-pyg demo run with posenet and orgonly")
+    out = args.out or args.demo / "fusion_start"
+    rows = {}
+    for name in names:
+        t0 = time.perf_counter()
+        rows[name] = run_variant(name, args.demo, out, args.epochs)
+        print(f"[fusion_start] {name}: {time.perf_counter() - t0:.0f} s", flush=True)
+    print(format_table(args.demo, rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
