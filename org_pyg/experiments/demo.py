@@ -449,7 +449,8 @@ def run(args: argparse.Namespace) -> int:
     threads = args.threads or (1 if jobs > 1 else None)
     print(f"[demo] training {', '.join(f'{m} ({epochs[m]} epochs)' for m in models)} "
           f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else "")
-          + (", all cores for the last one left" if jobs > 1 and not args.threads else ""),
+          + (", all cores for a model that starts when the others are done"
+             if jobs > 1 and not args.threads else ""),
           flush=True)
     results = _train_all(_schedule(models, warm_start), epochs, common, threads, jobs, out,
                          solo_threads=args.threads)
@@ -515,10 +516,11 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
     """Trains and evaluates every model of ``schedule``, ``jobs`` at a time, each
     starting once the models it waits for are done; returns model → (row,
     {split: Evaluation}).
-    From the moment a model trains while no other is left, it trains with
-    ``solo_threads`` threads (None: torch's choice, all cores); every model is timed
-    with ``threads``."""
-    def task(name, alone=None):
+    A model that starts when no other is left trains with ``solo_threads`` threads
+    (None: torch's choice, all cores); every model is timed with ``threads``. The
+    thread count is fixed for the whole of a model's training, so a run stays
+    deterministic for its seed (another count rounds differently)."""
+    def task(name, alone=False):
         warm = ({key: str(out / donor) for key, donor in WARM_START.items()}
                 if schedule[name] else None)
         return (name, epochs[name], common, threads, jobs > 1, warm, solo_threads, alone)
@@ -530,18 +532,14 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
 
     results: Dict[str, tuple] = {}
     pending = list(schedule)
-    ctx = mp.get_context("spawn")
-    with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=jobs,
-                                                       mp_context=ctx) as pool:
-        alone = {name: manager.Event() for name in schedule}  # set: the last one running
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
         running = {}
         while pending or running:
             for name in list(pending):
                 if len(running) < jobs and all(a in results for a in schedule[name]):
-                    running[pool.submit(_train_and_evaluate, *task(name, alone[name]))] = name
+                    alone = not running and len(pending) == 1
+                    running[pool.submit(_train_and_evaluate, *task(name, alone))] = name
                     pending.remove(name)
-            if len(running) == 1 and not pending:
-                alone[next(iter(running.values()))].set()
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in done:
                 results[running.pop(fut)] = fut.result()
@@ -585,33 +583,14 @@ class _ProgressLine:
               f"{loss:.3f}, {elapsed:.0f} s elapsed, ETA {eta:.0f} s", flush=True)
 
 
-class _SoloThreads:
-    """A step hook that raises the torch threads to ``threads`` (None: all cores)
-    once ``alone`` (a multiprocessing event) is set: the other models are done."""
-
-    def __init__(self, alone, threads: Optional[int], then=None):
-        self.alone, self.threads, self.then = alone, threads, then
-        self.switched = alone is None
-
-    def __call__(self, epoch: int, step_in_epoch: int) -> None:
-        if not self.switched and self.alone.is_set():
-            import os
-
-            import torch
-
-            torch.set_num_threads(self.threads or os.cpu_count() or 1)
-            self.switched = True
-        if self.then is not None:
-            self.then(epoch, step_in_epoch)
-
-
 def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[int],
                         quiet: bool, warm: Optional[Dict[str, str]] = None,
-                        solo_threads: Optional[int] = None, alone=None):
-    """Trains one demo model with ``threads`` torch threads (``solo_threads`` from
-    the step the event ``alone`` is set) and evaluates it on both test splits with
-    ``threads``; returns its table row and ``{split: Evaluation}``. Runs in a worker
-    process when ``--jobs`` > 1, where it prints progress lines instead of bars."""
+                        solo_threads: Optional[int] = None, alone: bool = False):
+    """Trains one demo model with ``threads`` torch threads (``solo_threads`` when
+    it trains ``alone``; None: torch's choice) and evaluates it on both test splits
+    with ``threads``; returns its table row and ``{split: Evaluation}``. Runs in a
+    worker process when ``--jobs`` > 1, where it prints progress lines instead of
+    bars."""
     import torch
 
     from org_pyg.experiments.evaluate import evaluate
@@ -620,15 +599,14 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
     from .commands.plot import write_curves
 
     default_threads = torch.get_num_threads()
-    torch.set_num_threads(threads or default_threads)
+    torch.set_num_threads((solo_threads if alone else threads) or default_threads)
     lines = common["progress"] and quiet
     common = dict(common, progress=common["progress"] and not quiet)
     cfg = demo_config(name, epochs=epochs, warm=warm, **common)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, overwrite=True)  # each demo run replaces the last one's models
-    trainer.on_step = _SoloThreads(alone, solo_threads,
-                                   _ProgressLine(name, trainer, PROGRESS_EVERY) if lines
-                                   else None)
+    if lines:
+        trainer.on_step = _ProgressLine(name, trainer, PROGRESS_EVERY)
     result = trainer.fit()
     train_s = time.perf_counter() - t0
     train_threads = torch.get_num_threads()

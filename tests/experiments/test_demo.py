@@ -224,28 +224,6 @@ def test_orgposenet_waits_for_the_models_it_starts_from():
     assert _schedule(["posenet", "orgposenet"], warm_start=False)["orgposenet"] == ()
 
 
-def test_the_last_model_left_trains_with_more_threads():
-    import threading
-
-    from org_pyg.experiments.demo import _SoloThreads
-
-    before = torch.get_num_threads()
-    alone, calls = threading.Event(), []
-    hook = _SoloThreads(alone, 3, then=lambda e, s: calls.append((e, s)))
-    try:
-        torch.set_num_threads(1)
-        hook(0, 1)
-        assert torch.get_num_threads() == 1  # another model still trains
-        alone.set()
-        hook(0, 2)
-        assert torch.get_num_threads() == 3 and calls == [(0, 1), (0, 2)]
-        torch.set_num_threads(1)
-        hook(0, 3)  # switched once, not again
-        assert torch.get_num_threads() == 1
-    finally:
-        torch.set_num_threads(before)
-
-
 def test_demo_rejects_unknown_models(tmp_path, capsys):
     assert main(["demo", "--models", "posenet,resnet", "--out", str(tmp_path)]) == 2
     assert "unknown ['resnet']" in capsys.readouterr().err
