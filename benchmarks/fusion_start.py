@@ -12,6 +12,10 @@ PoseNet on both test splits:
 * ``graph+trunk``: the trunk from PoseNet's at the paper's backbone lr 1e-4 (the
   demo's recipe).
 
+Beside them, with no training, the camera centres half way between PoseNet's and
+ORGOnly's predictions (from their ``eval-<split>/errors.json``): whether the two
+branches carry complementary information that a fused model could use.
+
 Usage::
 
     org-pyg demo --seed 1 --out runs/demo1
@@ -69,6 +73,23 @@ def run_variant(name: str, demo: Path, out: Path, epochs: Optional[int]) -> dict
     return row
 
 
+def averaged_branches(demo: Path, split: str) -> float:
+    """Median translation error (m) of the mean of PoseNet's and ORGOnly's predicted
+    camera centres on ``split`` of the demo run."""
+    import numpy as np
+
+    def frames(model):
+        path = demo / model / f"eval-{split}" / "errors.json"
+        return json.loads(path.read_text())["frames"]
+
+    a, b = frames("posenet"), frames("orgonly")
+    if [f["image"] for f in a] != [f["image"] for f in b]:
+        raise ValueError(f"{demo}: posenet and orgonly were evaluated on other frames")
+    pred = (np.array([f["t_pred"] for f in a]) + np.array([f["t_pred"] for f in b])) / 2
+    truth = np.array([f["t_gt"] for f in a])
+    return float(np.median(np.linalg.norm(pred - truth, axis=1)))
+
+
 def format_table(demo: Path, rows: Dict[str, dict]) -> str:
     from org_pyg.experiments.demo import SPLITS
 
@@ -87,6 +108,11 @@ def format_table(demo: Path, rows: Dict[str, dict]) -> str:
                      f"{t['in_distribution'] / base['in_distribution']:.2f}× | "
                      f"{t['shifted']:.3f} | {t['shifted'] / base['shifted']:.2f}× | "
                      f"{row['train_seconds']:.0f} |")
+    t = {s: averaged_branches(demo, s) for s in SPLITS}
+    lines.append(f"| (no training) the mean of PoseNet's and ORGOnly's predictions | – | "
+                 f"{t['in_distribution']:.3f} | "
+                 f"{t['in_distribution'] / base['in_distribution']:.2f}× | "
+                 f"{t['shifted']:.3f} | {t['shifted'] / base['shifted']:.2f}× | – |")
     return "\n".join(lines)
 
 

@@ -22,11 +22,15 @@ relocalization more robust to appearance change, in a few minutes on a CPU?
    (one colour scale per split, shared by the models) and one frame's object graph
    (the paper's Fig. 5) to ``runs/demo/``.
 
-Everything is deterministic for ``--seed`` (on the CPU, with the same thread count).
+Everything is deterministic for ``--seed`` on the CPU with ``--threads 1``. By
+default ORGPoseNet, which starts when the other models are done, trains on all
+cores, and multi-threaded CPU kernels need not sum in the same order twice, so its
+errors can move by a few per cent from run to run.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -598,8 +602,10 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
 
     from .commands.plot import write_curves
 
-    default_threads = torch.get_num_threads()
-    torch.set_num_threads((solo_threads if alone else threads) or default_threads)
+    default_threads = torch.get_num_threads()  # a reused worker: the last task's count
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    torch.set_num_threads((solo_threads or cores or 1) if alone
+                          else (threads or default_threads))
     lines = common["progress"] and quiet
     common = dict(common, progress=common["progress"] and not quiet)
     cfg = demo_config(name, epochs=epochs, warm=warm, **common)

@@ -211,6 +211,7 @@ def _fusion_start(out: Path, capsys) -> None:
         load_config(out / "orgonly" / "config.yaml").dataset.kwargs["detections_root"]
     rows = [line for line in printed.splitlines() if line.startswith("| graph |")]
     assert len(rows) == 1 and "| the demo's run |" in printed
+    assert "| (no training) the mean of PoseNet's and ORGOnly's predictions |" in printed
     with pytest.raises(SystemExit):
         fusion["main"](["--demo", str(out / "nowhere")])
     assert "is missing" in capsys.readouterr().err
