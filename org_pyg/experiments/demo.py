@@ -431,9 +431,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] scene at {root} ({frames['train']} train / {frames['in_distribution']} "
           f"in-distribution / {frames['shifted']} shifted frames, "
           f"{time.perf_counter() - t0:.0f} s)")
-    print(f"[demo] graphs: {DETECTION_LABELS[args.detections]}", flush=True)
+    takes_graphs = any(m != "posenet" for m in models)
+    print(f"[demo] graphs: {DETECTION_LABELS[args.detections]}" if takes_graphs else
+          "[demo] graphs: none (no graph model among --models; no detector is trained)",
+          flush=True)
     detector = None
-    if args.detections == "detector":
+    if args.detections == "detector" and takes_graphs:
         from org_pyg.train.config import ConfigError
 
         from .demo_detector import ensure_detections

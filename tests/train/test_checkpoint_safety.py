@@ -299,6 +299,8 @@ def test_the_demo_loads_backbone_weights_through_the_safe_loader(tmp_path, capsy
                "--out", str(tmp_path / "demo"), "--data-root", str(tmp_path / "scene"),
                "--backbone-weights", str(bad), "--no-progress"])
     assert rc == 1 and not marker.exists()
+    # PoseNet alone reads no graph: no detector is trained before the weights fail
+    assert not list((tmp_path / "scene").rglob("detector.pt"))
     assert "weights.pth" in one_error_line(capsys, "demo")
 
 
