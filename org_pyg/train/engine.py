@@ -225,10 +225,10 @@ class Trainer(EpochLoop):
         seed_everything(cfg.seed)  # same initialisation on every process
         self.architecture = architecture(cfg, resolve=True)
         self.model = build_model_from_config(cfg).to(self.device)
-        if cfg.model.graph_weights and not resume:
-            self._start_from_graph_model(cfg.model.graph_weights)
-        if cfg.model.image_weights and not resume:
-            self._start_from_image_model(cfg.model.image_weights)
+        for setting, spec in (("model.graph_weights", cfg.model.graph_weights),
+                              ("model.image_weights", cfg.model.image_weights)):
+            if spec and not resume:
+                self._start_from(setting, spec)
         self.criterion = build_criterion(cfg).to(self.device)
         if self.dist.distributed and cfg.sync_batchnorm:
             if self.device.type == "cpu":
@@ -273,29 +273,21 @@ class Trainer(EpochLoop):
         if resume:
             self._resume(None if resume is True else resume)
 
-    def _start_from_graph_model(self, spec: str) -> None:
-        """Starts the model from the graph model of the run or checkpoint ``spec``
-        (see :func:`~org_pyg.pose.models.start_from_graph_model`)."""
-        from org_pyg.pose.models import start_from_graph_model
+    def _start_from(self, setting: str, spec: str) -> None:
+        """Starts the model from the trained run or checkpoint ``spec`` of the config
+        key ``setting``: ``model.graph_weights`` its graph branch (and head, see
+        :func:`~org_pyg.pose.models.start_from_graph_model`), ``model.image_weights``
+        its ResNet trunk (:func:`~org_pyg.pose.models.start_from_image_model`)."""
+        from org_pyg.pose.models import start_from_graph_model, start_from_image_model
 
+        start = {"model.graph_weights": start_from_graph_model,
+                 "model.image_weights": start_from_image_model}[setting]
         path = find_checkpoint(spec, Path(spec))
         try:
             state = check_training_state(load_checkpoint(path), path)
-            start_from_graph_model(self.model, state["model"], str(path))
+            start(self.model, state["model"], str(path))
         except (CheckpointError, ValueError) as e:
-            raise ConfigError(f"model.graph_weights: {e}") from e
-
-    def _start_from_image_model(self, spec: str) -> None:
-        """Starts the model's ResNet trunk from that of the image model of the run
-        or checkpoint ``spec`` (see :func:`~org_pyg.pose.models.start_from_image_model`)."""
-        from org_pyg.pose.models import start_from_image_model
-
-        path = find_checkpoint(spec, Path(spec))
-        try:
-            state = check_training_state(load_checkpoint(path), path)
-            start_from_image_model(self.model, state["model"], str(path))
-        except (CheckpointError, ValueError) as e:
-            raise ConfigError(f"model.image_weights: {e}") from e
+            raise ConfigError(f"{setting}: {e}") from e
 
     # ---------------------------------------------------------------- data
     def _steps_per_epoch(self) -> int:
