@@ -23,9 +23,10 @@ relocalization more robust to appearance change, in a few minutes on a CPU?
    (the paper's Fig. 5) to ``runs/demo/``.
 
 Everything is deterministic for ``--seed`` on the CPU with ``--threads 1``. By
-default ORGPoseNet, which starts when the other models are done, trains on all
-cores, and multi-threaded CPU kernels need not sum in the same order twice, so its
-errors can move by a few per cent from run to run.
+default a model that is left training alone (PoseNet once ORGOnly is done, then
+ORGPoseNet, which waits for both) takes all cores from its next step, and
+multi-threaded CPU kernels need not sum in the same order twice, so the errors can
+move by a few per cent from run to run.
 """
 from __future__ import annotations
 
@@ -456,7 +457,7 @@ def run(args: argparse.Namespace) -> int:
     threads = args.threads or (1 if jobs > 1 else None)
     print(f"[demo] training {', '.join(f'{m} ({epochs[m]} epochs)' for m in models)} "
           f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else "")
-          + (", all cores for a model that starts when the others are done"
+          + (", all cores for a model left training alone"
              if jobs > 1 and not args.threads else ""),
           flush=True)
     results = _train_all(_schedule(models, warm_start), epochs, common, threads, jobs, out,
@@ -519,38 +520,70 @@ def run(args: argparse.Namespace) -> int:
 
 def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
                threads: Optional[int], jobs: int, out: Path,
-               solo_threads: Optional[int] = None) -> Dict[str, tuple]:
+               solo_threads: Optional[int] = None, work=None) -> Dict[str, tuple]:
     """Trains and evaluates every model of ``schedule``, ``jobs`` at a time, each
     starting once the models it waits for are done; returns model → (row,
     {split: Evaluation}).
     A model that starts when no other is left trains with ``solo_threads`` threads
-    (None: torch's choice, all cores); every model is timed with ``threads``. The
-    thread count is fixed for the whole of a model's training, so a run stays
-    deterministic for its seed (another count rounds differently)."""
+    (None: torch's choice, all cores); one that is left training alone while the
+    rest wait for it (PoseNet once ORGOnly is done) switches to that count at its
+    next step, so that no core idles. Every model is evaluated and timed with
+    ``threads``. With ``solo_threads == threads`` (``--threads N``) the thread
+    count never changes, and a run is deterministic for its seed. ``work`` trains
+    and evaluates one model (default :func:`_train_and_evaluate`; a module-level
+    function, as it runs in a worker process)."""
+    import tempfile
+
+    work = work or _train_and_evaluate
+
     def task(name, alone=False):
         warm = ({key: str(out / donor) for key, donor in WARM_START.items()}
                 if schedule[name] else None)
-        return (name, epochs[name], common, threads, jobs > 1, warm, solo_threads, alone)
+        return (name, epochs[name], common, threads, jobs > 1, warm, solo_threads, alone,
+                str(flags / name) if jobs > 1 else None)
 
-    if jobs == 1:
-        return {name: _train_and_evaluate(*task(name)) for name in schedule}
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    with tempfile.TemporaryDirectory(prefix="org-pyg-demo-") as tmp:
+        flags = Path(tmp)
+        if jobs == 1:
+            return {name: work(*task(name)) for name in schedule}
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    results: Dict[str, tuple] = {}
-    pending = list(schedule)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-        running = {}
-        while pending or running:
-            for name in list(pending):
-                if len(running) < jobs and all(a in results for a in schedule[name]):
-                    alone = not running and len(pending) == 1
-                    running[pool.submit(_train_and_evaluate, *task(name, alone))] = name
-                    pending.remove(name)
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in done:
-                results[running.pop(fut)] = fut.result()
-    return results
+        results: Dict[str, tuple] = {}
+        pending = list(schedule)
+        with ProcessPoolExecutor(max_workers=jobs,
+                                 mp_context=mp.get_context("spawn")) as pool:
+            running = {}
+            while pending or running:
+                for name in list(pending):
+                    if len(running) < jobs and all(a in results for a in schedule[name]):
+                        alone = not running and len(pending) == 1
+                        running[pool.submit(work, *task(name, alone))] = name
+                        pending.remove(name)
+                if len(running) == 1 and jobs > 1:  # a free slot nothing can take
+                    (flags / next(iter(running.values()))).touch()
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    results[running.pop(fut)] = fut.result()
+        return results
+
+
+class _AllCoresWhenAlone:
+    """Step hook of a model trained beside others: once ``flag`` exists (the
+    scheduler found it training alone), torch uses ``threads`` threads from the
+    next step on. ``switched_at`` is the global step of the switch, or None."""
+
+    def __init__(self, trainer, flag: str, threads: int):
+        self.trainer, self.flag, self.threads = trainer, flag, threads
+        self.switched_at: Optional[int] = None
+
+    def __call__(self, epoch: int, step_in_epoch: int) -> None:
+        if self.switched_at is None and os.path.exists(self.flag):
+            import torch
+
+            self.switched_at = self.trainer.global_step
+            if torch.get_num_threads() != self.threads:
+                torch.set_num_threads(self.threads)
 
 
 def constant_baseline(cfg):
@@ -592,12 +625,13 @@ class _ProgressLine:
 
 def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[int],
                         quiet: bool, warm: Optional[Dict[str, str]] = None,
-                        solo_threads: Optional[int] = None, alone: bool = False):
+                        solo_threads: Optional[int] = None, alone: bool = False,
+                        alone_flag: Optional[str] = None):
     """Trains one demo model with ``threads`` torch threads (``solo_threads`` when
-    it trains ``alone``; None: torch's choice) and evaluates it on both test splits
-    with ``threads``; returns its table row and ``{split: Evaluation}``. Runs in a
-    worker process when ``--jobs`` > 1, where it prints progress lines instead of
-    bars."""
+    it trains ``alone``, or from the step after the file ``alone_flag`` appears;
+    None: torch's choice) and evaluates it on both test splits with ``threads``;
+    returns its table row and ``{split: Evaluation}``. Runs in a worker process
+    when ``--jobs`` > 1, where it prints progress lines instead of bars."""
     import torch
 
     from org_pyg.experiments.evaluate import evaluate
@@ -607,15 +641,21 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
 
     default_threads = torch.get_num_threads()  # a reused worker: the last task's count
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    torch.set_num_threads((solo_threads or cores or 1) if alone
-                          else (threads or default_threads))
+    all_cores = solo_threads or cores or 1
+    torch.set_num_threads(all_cores if alone else (threads or default_threads))
     lines = common["progress"] and quiet
     common = dict(common, progress=common["progress"] and not quiet)
     cfg = demo_config(name, epochs=epochs, warm=warm, **common)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, overwrite=True)  # each demo run replaces the last one's models
+    hooks = []
     if lines:
-        trainer.on_step = _ProgressLine(name, trainer, PROGRESS_EVERY)
+        hooks.append(_ProgressLine(name, trainer, PROGRESS_EVERY))
+    switch = _AllCoresWhenAlone(trainer, alone_flag, all_cores) if alone_flag else None
+    if switch is not None and not alone:
+        hooks.append(switch)
+    if hooks:
+        trainer.on_step = lambda epoch, step: [hook(epoch, step) for hook in hooks]
     result = trainer.fit()
     train_s = time.perf_counter() - t0
     train_threads = torch.get_num_threads()
@@ -626,6 +666,7 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
            "train_seconds": train_s, "final_train_loss": result["train"].get("loss"),
            "run": str(cfg.output), "threads": torch.get_num_threads(),
            "train_threads": train_threads,
+           "all_cores_from_step": switch.switched_at if switch is not None else None,
            "graph_weights": (warm or {}).get("model.graph_weights"),
            "image_weights": (warm or {}).get("model.image_weights"), "splits": {}}
     evaluations = {}

@@ -70,6 +70,7 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     plain = load_config(out / "posenet" / "config.yaml")
     assert (fused.optim.backbone_lr, plain.optim.backbone_lr) == (1e-4, 1e-3)
     assert all(r["train_threads"] == 1 for r in data["rows"][:3])  # --threads 1 holds alone too
+    assert data["rows"][1]["all_cores_from_step"] is None  # ORGPoseNet started alone
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
     met = sum(t.startswith("met") for t in data["targets"])
     assert data["target_summary"] == f"{met} of 6 targets met"
@@ -223,6 +224,55 @@ def test_orgposenet_waits_for_the_models_it_starts_from():
     assert schedule["orgposenet"] == ("orgonly", "posenet")
     assert schedule["posenet"] == schedule["orgonly"] == ()
     assert _schedule(["posenet", "orgposenet"], warm_start=False)["orgposenet"] == ()
+
+
+def _scheduled(name, epochs, common, threads, quiet, warm, solo_threads, alone, flag):
+    """A stand-in for one demo model in `_train_all`'s worker: "slow" trains until
+    the scheduler says it is alone (10 s at most), the others return at once."""
+    import os
+    import time
+
+    deadline = time.monotonic() + 10
+    while name == "slow" and not os.path.exists(flag) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return {"alone": alone, "told_alone": os.path.exists(flag), "warm": warm is not None}
+
+
+def test_a_model_left_alone_is_told_to_take_every_core(tmp_path):
+    from org_pyg.experiments.demo import _train_all
+
+    # "quick" and "slow" start together; "last" waits for both, so once "quick" is
+    # done "slow" trains alone with a free core that nothing can take
+    schedule = {"quick": (), "slow": (), "last": ("quick", "slow")}
+    got = _train_all(schedule, dict.fromkeys(schedule, 1), {}, 1, 2, tmp_path,
+                     solo_threads=None, work=_scheduled)
+    assert got["slow"]["told_alone"] and not got["slow"]["alone"]
+    assert not got["quick"]["told_alone"]  # it never trained alone
+    assert got["last"]["alone"] and got["last"]["warm"]  # started alone: all cores at once
+
+
+def test_the_all_cores_hook_switches_threads_once_at_the_next_step(tmp_path):
+    from types import SimpleNamespace
+
+    from org_pyg.experiments.demo import _AllCoresWhenAlone
+
+    before = torch.get_num_threads()
+    trainer = SimpleNamespace(global_step=3)
+    flag = tmp_path / "posenet"
+    hook = _AllCoresWhenAlone(trainer, str(flag), threads=before + 1)
+    try:
+        hook(0, 3)
+        assert hook.switched_at is None and torch.get_num_threads() == before
+        flag.touch()
+        trainer.global_step = 4
+        hook(0, 4)
+        assert hook.switched_at == 4 and torch.get_num_threads() == before + 1
+        torch.set_num_threads(before)
+        trainer.global_step = 5
+        hook(0, 5)  # switched once: a later count set by the caller stays
+        assert hook.switched_at == 4 and torch.get_num_threads() == before
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_demo_rejects_unknown_models(tmp_path, capsys):
