@@ -61,15 +61,9 @@ def run_variant(name: str, demo: Path, out: Path, epochs: Optional[int]) -> dict
     keys, lr = VARIANTS[name]
     warm = {key: str(demo / demo_module.WARM_START[key]) for key in keys}
     common = dict(_common(demo), out=out / name)
-    saved = dict(demo_module.BACKBONE_LR)
-    if lr is not None:
-        demo_module.BACKBONE_LR.update(trained=lr, random=lr)
-    try:
-        row, _ = demo_module._train_and_evaluate(
-            "orgposenet", epochs or demo_module.EPOCHS["orgposenet"], common, None, False,
-            warm)
-    finally:
-        demo_module.BACKBONE_LR.update(saved)
+    row, _ = demo_module._train_and_evaluate(
+        "orgposenet", epochs or demo_module.EPOCHS["orgposenet"], common, None, False, warm,
+        extra=[f"optim.backbone_lr={lr}"] if lr is not None else ())
     return row
 
 

@@ -50,7 +50,7 @@ from org_pyg.data.datasets.synthetic import CLASS_NAMES, SyntheticScene, build_s
 from org_pyg.data.graph_dataset import DetectionPoseDataset
 from org_pyg.nn import LinearBlock, ObjectRelationGraph, knn_graph
 from org_pyg.nn.pool import global_max_pool, global_mean_pool
-from org_pyg.pose import ORGOnly, PoseNetCriterion
+from org_pyg.pose import ORGOnly
 from torch_geometric.transforms import Compose
 from torch_geometric.nn.models import GAT, GIN, EdgeCNN
 
@@ -359,8 +359,8 @@ def run(data, widths: Widths, epochs: int, seeds: List[int],
 
 
 def format_table(results: List[Result]) -> str:
-    lines = [f"| model | params | train s / seed | test median t (m) | test median r (°) | "
-             f"train median t (m) |", "|---|---|---|---|---|---|"]
+    lines = ["| model | params | train s / seed | test median t (m) | test median r (°) | "
+             "train median t (m) |", "|---|---|---|---|---|---|"]
     for r in results:
         secs = f"{statistics.mean(r.seconds):.2f}" if r.seconds else "—"
         params = f"{r.params:,}" if r.params else "—"

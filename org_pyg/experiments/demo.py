@@ -124,12 +124,13 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
                 image_size: int, batch_size: int, backbone: str,
                 backbone_weights: Optional[str], seed: int, progress: bool,
                 paper: bool = False, warm: Optional[Dict[str, str]] = None,
-                detections_root: Optional[str] = None):
+                detections_root: Optional[str] = None, extra: Sequence[str] = ()):
     """The :class:`~org_pyg.train.config.TrainConfig` of one demo model: the
     recipe (:data:`RECIPE`), or the paper's settings with ``paper=True``; the
     graphs are read from ``detections_root`` when given (the detector's), else
     from beside the images (the oracle's). ``warm`` maps the keys of
-    :data:`WARM_START` to the run folders ORGPoseNet starts from."""
+    :data:`WARM_START` to the run folders ORGPoseNet starts from; ``extra``
+    overrides are applied last."""
     from org_pyg.train.config import load_config
 
     warm = warm if warm and name == "orgposenet" and not paper else None
@@ -150,7 +151,7 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
         overrides += recipe_overrides(name)
         if warm:
             overrides += [f"{key}={run}" for key, run in warm.items()]
-    return load_config(None, overrides)
+    return load_config(None, overrides + list(extra))
 
 
 #: What each ``--detections`` source is, in the printed lines and ``table.md``.
@@ -626,10 +627,11 @@ class _ProgressLine:
 def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[int],
                         quiet: bool, warm: Optional[Dict[str, str]] = None,
                         solo_threads: Optional[int] = None, alone: bool = False,
-                        alone_flag: Optional[str] = None):
+                        alone_flag: Optional[str] = None, extra: Sequence[str] = ()):
     """Trains one demo model with ``threads`` torch threads (``solo_threads`` when
     it trains ``alone``, or from the step after the file ``alone_flag`` appears;
-    None: torch's choice) and evaluates it on both test splits with ``threads``;
+    None: torch's choice), with the ``extra`` overrides of :func:`demo_config`, and
+    evaluates it on both test splits with ``threads``;
     returns its table row and ``{split: Evaluation}``. Runs in a worker process
     when ``--jobs`` > 1, where it prints progress lines instead of bars."""
     import torch
@@ -645,7 +647,7 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
     torch.set_num_threads(all_cores if alone else (threads or default_threads))
     lines = common["progress"] and quiet
     common = dict(common, progress=common["progress"] and not quiet)
-    cfg = demo_config(name, epochs=epochs, warm=warm, **common)
+    cfg = demo_config(name, epochs=epochs, warm=warm, extra=extra, **common)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, overwrite=True)  # each demo run replaces the last one's models
     hooks = []

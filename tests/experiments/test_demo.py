@@ -203,14 +203,16 @@ def _fusion_start(out: Path, capsys) -> None:
     bench = Path(__file__).resolve().parents[2] / "benchmarks" / "fusion_start.py"
     fusion = runpy.run_path(str(bench))
     capsys.readouterr()
-    assert fusion["main"](["--demo", str(out), "--variants", "graph", "--epochs", "1"]) == 0
+    assert fusion["main"](["--demo", str(out), "--variants", "graph+trunk@1e-3",
+                           "--epochs", "1"]) == 0
     printed = capsys.readouterr().out
-    cfg = load_config(out / "fusion_start" / "graph" / "orgposenet" / "config.yaml")
-    assert cfg.model.graph_weights == str(out / "orgonly") and cfg.model.image_weights is None
-    assert cfg.optim.backbone_lr == 1e-3
+    cfg = load_config(out / "fusion_start" / "graph+trunk@1e-3" / "orgposenet" / "config.yaml")
+    assert cfg.model.graph_weights == str(out / "orgonly")
+    assert cfg.model.image_weights == str(out / "posenet")
+    assert cfg.optim.backbone_lr == 1e-3  # the variant's, where the demo's trained trunk has 1e-4
     assert cfg.dataset.kwargs["detections_root"] == \
         load_config(out / "orgonly" / "config.yaml").dataset.kwargs["detections_root"]
-    rows = [line for line in printed.splitlines() if line.startswith("| graph |")]
+    rows = [line for line in printed.splitlines() if line.startswith("| graph+trunk@1e-3 |")]
     assert len(rows) == 1 and "| the demo's run |" in printed
     assert "| (no training) the mean of PoseNet's and ORGOnly's predictions |" in printed
     with pytest.raises(SystemExit):
