@@ -9,8 +9,9 @@ PoseNet on both test splits:
 * ``graph``: the graph branch and head from ORGOnly, the trunk from random weights
   at the random-init backbone lr 1e-3 (the demo's start before the trunk was warm);
 * ``graph+trunk@1e-3``: and the trunk from PoseNet's, still at 1e-3;
-* ``graph+trunk``: the trunk from PoseNet's at the paper's backbone lr 1e-4 (the
-  demo's recipe).
+* ``graph+trunk@1e-4``: the trunk from PoseNet's at the paper's backbone lr 1e-4;
+* ``graph+frozen trunk``: the trunk from PoseNet's, frozen (``model.freeze_trunk``;
+  the demo's recipe).
 
 Beside them, with no training, the camera centres half way between PoseNet's and
 ORGOnly's predictions (from their ``eval-<split>/errors.json``): whether the two
@@ -19,7 +20,7 @@ branches carry complementary information that a fused model could use.
 Usage::
 
     org-pyg demo --seed 1 --out runs/demo1
-    python benchmarks/fusion_start.py --demo runs/demo1 [--variants graph,graph+trunk]
+    python benchmarks/fusion_start.py --demo runs/demo1 [--variants graph,graph+trunk@1e-4]
 """
 from __future__ import annotations
 
@@ -30,12 +31,14 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional
 
-#: Variant → (the runs of the demo it starts from, the backbone lr or None for the
-#: demo's choice).
+#: Variant → (the runs of the demo it starts from, overrides on the demo's recipe).
 VARIANTS = {
-    "graph": (("model.graph_weights",), 1e-3),
-    "graph+trunk@1e-3": (("model.graph_weights", "model.image_weights"), 1e-3),
-    "graph+trunk": (("model.graph_weights", "model.image_weights"), None),
+    "graph": (("model.graph_weights",), ["optim.backbone_lr=0.001"]),
+    "graph+trunk@1e-3": (("model.graph_weights", "model.image_weights"),
+                         ["model.freeze_trunk=false", "optim.backbone_lr=0.001"]),
+    "graph+trunk@1e-4": (("model.graph_weights", "model.image_weights"),
+                         ["model.freeze_trunk=false"]),
+    "graph+frozen trunk": (("model.graph_weights", "model.image_weights"), []),
 }
 
 
@@ -58,12 +61,12 @@ def run_variant(name: str, demo: Path, out: Path, epochs: Optional[int]) -> dict
     """Trains and evaluates ORGPoseNet started as ``name``; returns its table row."""
     from org_pyg.experiments import demo as demo_module
 
-    keys, lr = VARIANTS[name]
+    keys, extra = VARIANTS[name]
     warm = {key: str(demo / demo_module.WARM_START[key]) for key in keys}
-    common = dict(_common(demo), out=out / name)
+    common = dict(_common(demo), out=out / name.replace(" ", "_"))
     row, _ = demo_module._train_and_evaluate(
         "orgposenet", epochs or demo_module.EPOCHS["orgposenet"], common, None, False, warm,
-        extra=[f"optim.backbone_lr={lr}"] if lr is not None else ())
+        extra=extra)
     return row
 
 

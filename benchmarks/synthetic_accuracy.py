@@ -131,7 +131,8 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     models) with the demo's recipe (the MapNets: their twin's, plus
     :data:`MAPNET_RECIPE`), plus checkpoints for resuming and no DCRE; the graphs
     from ``detections_root`` (a detector's tree) when given."""
-    from org_pyg.experiments.demo import BACKBONE_LR, model_overrides, recipe_overrides
+    from org_pyg.experiments.demo import (BACKBONE_LR, model_overrides, recipe_overrides,
+                                          warm_overrides)
 
     # (``warm``: config key of WARM_START → the run folder it starts from)
     warm = warm if model in WARM_STARTED else None
@@ -151,7 +152,7 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     if model in DEMO_TWIN:
         sets += list(MAPNET_RECIPE)
     if warm:
-        sets += [f"{key}={run}" for key, run in warm.items()]
+        sets += warm_overrides(warm)
     if detections_root:
         sets.append(f"dataset.kwargs.detections_root={detections_root}")
     return sets
@@ -675,8 +676,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         cpu_minutes = sum(r["train_seconds"] + r.get("eval_seconds", 0.0)
                           for r in results.values()) / 60
         epochs = ", ".join(f"{m} {epochs_of(m, args.epochs)}" for m in models)
-        body = [header("Accuracy on the synthetic benchmark", "synthetic_accuracy.py", cmd,
-                       machine_line),
+        title = "Accuracy on the synthetic benchmark" + (
+            ", detector graphs" if args.detections == "detector" else "")
+        body = [header(title, "synthetic_accuracy.py", cmd, machine_line),
                 "",
                 f"Synthetic `{args.preset}` preset, one scene per seed ({', '.join(map(str, seeds))}; "
                 f"the seed sets scene and training, as in `org-pyg demo --seed`): "

@@ -40,6 +40,20 @@ def test_runs_use_the_demo_config(accuracy, tmp_path, model):
                        image_size=64, batch_size=16, backbone="resnet18", backbone_weights=None,
                        seed=2, progress=False, warm=warm)
     assert fingerprint(config_to_dict(ours)) == fingerprint(config_to_dict(demo))
+    assert ours.model.freeze_trunk == (model == "orgposenet")  # the trunk PoseNet trained
+
+
+def test_a_setting_added_since_a_run_counts_as_its_default(tmp_path):
+    """A run stored before a setting existed keeps its fingerprint, so finished
+    runs are reused; the setting's other value is another configuration."""
+    from org_pyg.experiments.ablate import fingerprint
+    from org_pyg.train.config import config_to_dict, load_config
+
+    cfg = config_to_dict(load_config(None, ["model.name=posenet"]))
+    older = dict(cfg, model={k: v for k, v in cfg["model"].items() if k != "freeze_trunk"})
+    assert fingerprint(older) == fingerprint(cfg)
+    frozen = dict(cfg, model=dict(cfg["model"], freeze_trunk=True))
+    assert fingerprint(frozen) != fingerprint(cfg)
 
 
 def test_mapnets_see_the_frames_of_their_twin(accuracy, tmp_path):
@@ -117,7 +131,7 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     text = doc.read_text()
     assert "kept text" in text and text.count(BEGIN) == 1 and END in text
     section = text.split(BEGIN, 1)[1].split(END, 1)[0]
-    assert "## Accuracy on the synthetic benchmark" in section
+    assert "## Accuracy on the synthetic benchmark\n" in section  # the oracle's: no suffix
     assert "Command: `python benchmarks/synthetic_accuracy.py --quick" in section
     assert "Graphs: oracle: the renderer's" in section
     # posenet, orgonly, orgposenet; k3: its ORGOnly and ORGPoseNet; keep0.6: two evaluations
@@ -215,6 +229,7 @@ def test_synthetic_accuracy_on_detector_graphs(tmp_path, accuracy):
     text = doc.read_text()
     assert BEGIN not in text  # the oracle's section is another one
     section = text.split(begin, 1)[1].split(end, 1)[0]
+    assert "## Accuracy on the synthetic benchmark, detector graphs\n" in section
     assert "Graphs: detector: FCOS trained on each scene's training frames" in section
     row = _table(section, "AP from pycocotools at score 0.05.")["0"]
     run = tmp_path / "acc" / "detector" / "runs" / "orgonly-seed0"

@@ -85,13 +85,28 @@ GRAPH_RECIPE = {
 FUSION_RECIPE = {
     "model.kwargs.image_dropout=0.25": "ORGPoseNet: starts from the trained ORGOnly (its "
                                        "graph branch and head, zero weights on the image "
-                                       "feature) and the trained PoseNet's ResNet trunk; its "
-                                       "image feature is zeroed for a quarter of the "
-                                       "training frames (paper: none of the three)",
+                                       "feature) and the trained PoseNet's ResNet trunk, "
+                                       "which stays frozen; its image feature is zeroed for "
+                                       "a quarter of the training frames (paper: end to "
+                                       "end from ImageNet weights, none of the three)",
 }
 #: ORGPoseNet's warm start (not with ``--paper-recipe``): config key → the demo
 #: model whose trained run it starts from.
 WARM_START = {"model.graph_weights": "orgonly", "model.image_weights": "posenet"}
+
+
+def warm_overrides(warm: Dict[str, str]) -> List[str]:
+    """The ``--set`` overrides of ORGPoseNet's warm start (``warm``: keys of
+    :data:`WARM_START` → run folders): a trunk started from the trained PoseNet stays
+    frozen (``model.freeze_trunk``), so the fused model's head and graph branch train
+    on exactly PoseNet's image features; trained on at the paper's 1e-4 it gave the
+    same errors in twice the time (``benchmarks/fusion_start.py``)."""
+    out = [f"{key}={run}" for key, run in warm.items()]
+    if "model.image_weights" in warm:
+        out.append("model.freeze_trunk=true")
+    return out
+
+
 #: The backbone's learning rate: the paper's 1e-4 for a backbone that starts from
 #: trained weights (a local file, or ORGPoseNet's trunk from the trained PoseNet);
 #: a random-init backbone learns nothing at 1e-4 in a few epochs.
@@ -150,7 +165,7 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
     if not paper:
         overrides += recipe_overrides(name)
         if warm:
-            overrides += [f"{key}={run}" for key, run in warm.items()]
+            overrides += warm_overrides(warm)
     return load_config(None, overrides + list(extra))
 
 

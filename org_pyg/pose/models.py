@@ -36,7 +36,8 @@ __all__ = [
     "PoseNet", "ORGPoseNet", "ORGOnly", "MapNet", "ORGMapNet", "MODELS", "register_model",
     "build_model", "list_models", "unregister_model", "frame_network",
     "DEFAULT_ORG_CHANNELS", "graph_branch_of", "load_graph_branch_state",
-    "start_from_graph_model", "start_from_image_model", "trunk_of", "MOVED_ORG_ARGUMENTS",
+    "start_from_graph_model", "start_from_image_model", "trunk_of", "freeze_trunk",
+    "MOVED_ORG_ARGUMENTS",
 ]
 
 BACKBONES = {
@@ -133,6 +134,12 @@ class ResNetTrunk(torch.nn.Module):
         self.conv1, self.bn1, self.relu, self.maxpool = net.conv1, net.bn1, net.relu, net.maxpool
         self.layer1, self.layer2, self.layer3, self.layer4 = (net.layer1, net.layer2,
                                                               net.layer3, net.layer4)
+        #: Set by :func:`freeze_trunk`: no parameter trains, and ``train()`` leaves
+        #: the trunk in eval mode (BatchNorm on its running statistics).
+        self.frozen = False
+
+    def train(self, mode: bool = True) -> "ResNetTrunk":
+        return super().train(mode and not self.frozen)
 
     def forward(self, x: Tensor) -> Tensor:
         if x.dim() != 4 or x.size(1) != 3:
@@ -398,6 +405,21 @@ def trunk_of(model: torch.nn.Module) -> ResNetTrunk:
     if len(trunks) != 1:
         raise ValueError(f"{type(model).__name__} has {len(trunks)} ResNet trunks, not one")
     return trunks[0]
+
+
+def freeze_trunk(model: torch.nn.Module) -> ResNetTrunk:
+    r"""Freezes the ResNet trunk of an image model (:func:`trunk_of`): its
+    parameters stop requiring gradients, so the optimiser leaves them out and the
+    backward pass stops before the trunk, and it stays in eval mode, BatchNorm on
+    its running statistics, whatever ``model.train()`` says. With the trunk of a
+    trained PoseNet (:func:`start_from_image_model`) the rest of an ORGPoseNet
+    trains on exactly the image features PoseNet's head saw. Returns the trunk;
+    :class:`ValueError` for a model without one."""
+    trunk = trunk_of(model)
+    trunk.requires_grad_(False)
+    trunk.frozen = True
+    trunk.eval()
+    return trunk
 
 
 def start_from_image_model(model: torch.nn.Module, state: Dict[str, Tensor],

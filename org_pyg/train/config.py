@@ -194,6 +194,10 @@ class ModelConfig:
                                             "trunk starts from when training starts (not on "
                                             "--resume, not in eval); null = "
                                             "model.kwargs.backbone_weights or random init")
+    freeze_trunk: bool = _f(False, "image models: the ResNet trunk keeps the weights it "
+                                   "starts with (model.image_weights, backbone_weights) "
+                                   "and runs on its BatchNorm running statistics; only "
+                                   "the rest of the model trains")
 
 
 @dataclass
@@ -664,6 +668,9 @@ def _validate_org(cfg: TrainConfig, pre: str) -> None:
         org.validate("model.org")
     except ValueError as e:
         raise ConfigError(f"{pre}{e}") from None
+    if cfg.model.freeze_trunk and not _catalogue.kind_of(name).takes_images:
+        raise ConfigError(f"{pre}model.freeze_trunk: model {cfg.model.name!r} takes no "
+                          f"images, so it has no ResNet trunk to freeze")
     if not _catalogue.kind_of(name).takes_graphs and not org.is_default():
         changed = sorted(org.changed())
         raise ConfigError(f"{pre}model.org: model {cfg.model.name!r} takes no graphs, so no "

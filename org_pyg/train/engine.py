@@ -229,6 +229,13 @@ class Trainer(EpochLoop):
                               ("model.image_weights", cfg.model.image_weights)):
             if spec and not resume:
                 self._start_from(setting, spec)
+        if cfg.model.freeze_trunk:  # before the optimiser, which leaves frozen weights out
+            from org_pyg.pose.models import freeze_trunk
+
+            try:
+                freeze_trunk(self.model)
+            except ValueError as e:
+                raise ConfigError(f"model.freeze_trunk: {e}") from e
         self.criterion = build_criterion(cfg).to(self.device)
         if self.dist.distributed and cfg.sync_batchnorm:
             if self.device.type == "cpu":

@@ -69,6 +69,7 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     # a trunk that starts trained trains at the paper's backbone lr; a random one at 1e-3
     plain = load_config(out / "posenet" / "config.yaml")
     assert (fused.optim.backbone_lr, plain.optim.backbone_lr) == (1e-4, 1e-3)
+    assert fused.model.freeze_trunk and not plain.model.freeze_trunk  # PoseNet's trunk stays
     assert all(r["train_threads"] == 1 for r in data["rows"][:3])  # --threads 1 holds alone too
     assert data["rows"][1]["all_cores_from_step"] is None  # ORGPoseNet started alone
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
@@ -210,6 +211,7 @@ def _fusion_start(out: Path, capsys) -> None:
     assert cfg.model.graph_weights == str(out / "orgonly")
     assert cfg.model.image_weights == str(out / "posenet")
     assert cfg.optim.backbone_lr == 1e-3  # the variant's, where the demo's trained trunk has 1e-4
+    assert not cfg.model.freeze_trunk  # the variant trains the trunk, the demo keeps it
     assert cfg.dataset.kwargs["detections_root"] == \
         load_config(out / "orgonly" / "config.yaml").dataset.kwargs["detections_root"]
     rows = [line for line in printed.splitlines() if line.startswith("| graph+trunk@1e-3 |")]

@@ -271,3 +271,29 @@ def test_image_weights_start_the_trunk_from_a_trained_image_model(scene, tmp_pat
                              ["val_every=0", f"model.image_weights={tmp_path / 'orgonly'}"])
     with pytest.raises(ConfigError, match="model.image_weights: .*no ResNet trunk"):
         Trainer(graph_only)
+
+
+def test_freeze_trunk_trains_the_rest_on_the_started_trunk(scene, tmp_path):
+    from org_pyg.pose.models import trunk_of
+
+    train(tiny_config(scene, tmp_path / "posenet", "posenet", ["epochs=1", "val_every=0"]))
+    trained = load_checkpoint(tmp_path / "posenet" / "checkpoints" / "last.pt")["model"]
+    cfg = tiny_config(scene, tmp_path / "fused", "orgposenet",
+                      ["epochs=2", "val_every=0", "model.freeze_trunk=true",
+                       f"model.image_weights={tmp_path / 'posenet'}"])
+    trainer = Trainer(cfg)
+    start = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    trainer.model.train()
+    assert not trunk_of(trainer.model).training and trainer.model.image_branch.conv.training
+    assert all(g["name"] != "backbone" for g in trainer.optimizer.param_groups)
+    trainer.fit()
+    after = load_checkpoint(tmp_path / "fused" / "checkpoints" / "last.pt")["model"]
+    trunk_keys = [k for k in after if k.startswith("image_branch.trunk.")]
+    assert trunk_keys
+    # weights and BatchNorm statistics both stay PoseNet's
+    assert all(torch.equal(after[k], trained["backbone." + k[len("image_branch.trunk."):]])
+               for k in trunk_keys)
+    assert not torch.equal(after["image_branch.conv.weight"], start["image_branch.conv.weight"])
+    # the setting is checked against the model
+    with pytest.raises(ConfigError, match="model.freeze_trunk: .*takes no images"):
+        tiny_config(scene, tmp_path / "bad", "orgonly", ["model.freeze_trunk=true"])

@@ -284,7 +284,15 @@ def _flatten(d: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
 
 
 def fingerprint(config: Dict[str, Any]) -> str:
-    """SHA-256 of a resolved config, less :data:`COSMETIC_KEYS`."""
+    """SHA-256 of a resolved config, less :data:`COSMETIC_KEYS`. A setting that a
+    stored config lacks (written before the setting existed) counts as its default,
+    so a run made earlier keeps its fingerprint."""
+    from org_pyg.train.config import ConfigError, config_from_dict, config_to_dict
+
+    try:
+        config = config_to_dict(config_from_dict(config))
+    except (ConfigError, TypeError, ValueError):
+        pass  # not a whole training config: hashed as it is
     flat = {k: v for k, v in _flatten(config).items() if k not in COSMETIC_KEYS}
     payload = json.dumps({"config": flat}, sort_keys=True, default=str)
     return hashlib.sha256(payload.encode()).hexdigest()
