@@ -9,9 +9,9 @@ PoseNet on both test splits:
 * ``graph``: the graph branch and head from ORGOnly, the trunk from random weights
   at the random-init backbone lr 1e-3 (the demo's start before the trunk was warm);
 * ``graph+trunk@1e-3``: and the trunk from PoseNet's, still at 1e-3;
-* ``graph+trunk@1e-4``: the trunk from PoseNet's at the paper's backbone lr 1e-4;
-* ``graph+frozen trunk``: the trunk from PoseNet's, frozen (``model.freeze_trunk``;
-  the demo's recipe).
+* ``graph+trunk@1e-4``: the trunk from PoseNet's at the paper's backbone lr 1e-4
+  (the demo's recipe);
+* ``graph+frozen trunk``: the trunk from PoseNet's, frozen (``model.freeze_trunk``).
 
 Beside them, with no training, the camera centres half way between PoseNet's and
 ORGOnly's predictions (from their ``eval-<split>/errors.json``): whether the two
@@ -35,10 +35,10 @@ from typing import Dict, List, Optional
 VARIANTS = {
     "graph": (("model.graph_weights",), ["optim.backbone_lr=0.001"]),
     "graph+trunk@1e-3": (("model.graph_weights", "model.image_weights"),
-                         ["model.freeze_trunk=false", "optim.backbone_lr=0.001"]),
-    "graph+trunk@1e-4": (("model.graph_weights", "model.image_weights"),
-                         ["model.freeze_trunk=false"]),
-    "graph+frozen trunk": (("model.graph_weights", "model.image_weights"), []),
+                         ["optim.backbone_lr=0.001"]),
+    "graph+trunk@1e-4": (("model.graph_weights", "model.image_weights"), []),
+    "graph+frozen trunk": (("model.graph_weights", "model.image_weights"),
+                           ["model.freeze_trunk=true"]),
 }
 
 

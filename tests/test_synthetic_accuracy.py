@@ -40,7 +40,6 @@ def test_runs_use_the_demo_config(accuracy, tmp_path, model):
                        image_size=64, batch_size=16, backbone="resnet18", backbone_weights=None,
                        seed=2, progress=False, warm=warm)
     assert fingerprint(config_to_dict(ours)) == fingerprint(config_to_dict(demo))
-    assert ours.model.freeze_trunk == (model == "orgposenet")  # the trunk PoseNet trained
 
 
 def test_a_setting_added_since_a_run_counts_as_its_default(tmp_path):

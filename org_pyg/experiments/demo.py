@@ -85,24 +85,24 @@ GRAPH_RECIPE = {
 FUSION_RECIPE = {
     "model.kwargs.image_dropout=0.25": "ORGPoseNet: starts from the trained ORGOnly (its "
                                        "graph branch and head, zero weights on the image "
-                                       "feature) and the trained PoseNet's ResNet trunk, "
-                                       "which stays frozen; its image feature is zeroed for "
-                                       "a quarter of the training frames (paper: end to "
-                                       "end from ImageNet weights, none of the three)",
+                                       "feature) and the trained PoseNet's ResNet trunk; its "
+                                       "image feature is zeroed for a quarter of the "
+                                       "training frames (paper: none of the three)",
 }
 #: ORGPoseNet's warm start (not with ``--paper-recipe``): config key → the demo
 #: model whose trained run it starts from.
 WARM_START = {"model.graph_weights": "orgonly", "model.image_weights": "posenet"}
 
 
-def warm_overrides(warm: Dict[str, str]) -> List[str]:
+def warm_overrides(warm: Dict[str, str], freeze_trunk: bool = False) -> List[str]:
     """The ``--set`` overrides of ORGPoseNet's warm start (``warm``: keys of
-    :data:`WARM_START` → run folders): a trunk started from the trained PoseNet stays
-    frozen (``model.freeze_trunk``), so the fused model's head and graph branch train
-    on exactly PoseNet's image features; trained on at the paper's 1e-4 it gave the
-    same errors in twice the time (``benchmarks/fusion_start.py``)."""
+    :data:`WARM_START` → run folders). The trunk started from PoseNet's trains on at
+    the paper's backbone lr; with ``freeze_trunk`` (``--freeze-trunk``) it stays
+    frozen (``model.freeze_trunk``): ORGPoseNet trains in half the time but is less
+    robust to the appearance shift (docs/benchmarks.md, *ORGPoseNet on PoseNet's
+    frozen trunk*)."""
     out = [f"{key}={run}" for key, run in warm.items()]
-    if "model.image_weights" in warm:
+    if freeze_trunk and "model.image_weights" in warm:
         out.append("model.freeze_trunk=true")
     return out
 
@@ -139,13 +139,14 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
                 image_size: int, batch_size: int, backbone: str,
                 backbone_weights: Optional[str], seed: int, progress: bool,
                 paper: bool = False, warm: Optional[Dict[str, str]] = None,
-                detections_root: Optional[str] = None, extra: Sequence[str] = ()):
+                detections_root: Optional[str] = None, extra: Sequence[str] = (),
+                freeze_trunk: bool = False):
     """The :class:`~org_pyg.train.config.TrainConfig` of one demo model: the
     recipe (:data:`RECIPE`), or the paper's settings with ``paper=True``; the
     graphs are read from ``detections_root`` when given (the detector's), else
     from beside the images (the oracle's). ``warm`` maps the keys of
-    :data:`WARM_START` to the run folders ORGPoseNet starts from; ``extra``
-    overrides are applied last."""
+    :data:`WARM_START` to the run folders ORGPoseNet starts from, whose trunk stays
+    frozen with ``freeze_trunk``; ``extra`` overrides are applied last."""
     from org_pyg.train.config import load_config
 
     warm = warm if warm and name == "orgposenet" and not paper else None
@@ -165,7 +166,7 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
     if not paper:
         overrides += recipe_overrides(name)
         if warm:
-            overrides += warm_overrides(warm)
+            overrides += warm_overrides(warm, freeze_trunk)
     return load_config(None, overrides + list(extra))
 
 
@@ -212,8 +213,9 @@ def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str
     """What the demo runs with, against the paper's setting."""
     weights = (f"{args.backbone} from {args.backbone_weights}" if args.backbone_weights
                else f"{args.backbone}, random initialisation (no ImageNet weights offline)")
+    fused = ("frozen (--freeze-trunk)" if getattr(args, "freeze_trunk", False) else "1e-4")
     lr = ("1e-4" if args.backbone_weights else
-          "1e-3 (random init needs it; ORGPoseNet's trunk, started from PoseNet's, 1e-4)"
+          f"1e-3 (random init needs it; ORGPoseNet's trunk, started from PoseNet's, {fused})"
           if not args.paper_recipe else "1e-3 (random init needs it)")
     precision = "float32"
     if not args.paper_recipe:
@@ -393,6 +395,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads per process (default: 1 with several jobs, "
                         "else torch's choice)")
+    p.add_argument("--freeze-trunk", action="store_true",
+                   help="ORGPoseNet keeps the trained PoseNet's ResNet trunk frozen "
+                        "(model.freeze_trunk): it trains in about half the time, and is "
+                        "less robust to the appearance shift (docs/benchmarks.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars or lines")
     p.add_argument("--detections", default="detector", choices=tuple(DETECTION_LABELS),
                    help="where the object graphs come from: detector (default; an FCOS "
@@ -434,7 +440,8 @@ def run(args: argparse.Namespace) -> int:
     common = dict(preset=args.preset, data_root=args.data_root, out=out,
                   image_size=args.image_size, batch_size=args.batch_size,
                   backbone=args.backbone, backbone_weights=args.backbone_weights,
-                  seed=args.seed, progress=progress, paper=args.paper_recipe)
+                  seed=args.seed, progress=progress, paper=args.paper_recipe,
+                  freeze_trunk=args.freeze_trunk)
 
     print(f"[demo] building / reusing the synthetic '{args.preset}' scene ...", flush=True)
     t0 = time.perf_counter()

@@ -69,7 +69,7 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     # a trunk that starts trained trains at the paper's backbone lr; a random one at 1e-3
     plain = load_config(out / "posenet" / "config.yaml")
     assert (fused.optim.backbone_lr, plain.optim.backbone_lr) == (1e-4, 1e-3)
-    assert fused.model.freeze_trunk and not plain.model.freeze_trunk  # PoseNet's trunk stays
+    assert not fused.model.freeze_trunk  # the trunk trains on (freezing it: benchmarks.md)
     assert all(r["train_threads"] == 1 for r in data["rows"][:3])  # --threads 1 holds alone too
     assert data["rows"][1]["all_cores_from_step"] is None  # ORGPoseNet started alone
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
@@ -204,14 +204,16 @@ def _fusion_start(out: Path, capsys) -> None:
     bench = Path(__file__).resolve().parents[2] / "benchmarks" / "fusion_start.py"
     fusion = runpy.run_path(str(bench))
     capsys.readouterr()
-    assert fusion["main"](["--demo", str(out), "--variants", "graph+trunk@1e-3",
+    assert fusion["main"](["--demo", str(out), "--variants", "graph+trunk@1e-3,graph+frozen trunk",
                            "--epochs", "1"]) == 0
     printed = capsys.readouterr().out
     cfg = load_config(out / "fusion_start" / "graph+trunk@1e-3" / "orgposenet" / "config.yaml")
     assert cfg.model.graph_weights == str(out / "orgonly")
     assert cfg.model.image_weights == str(out / "posenet")
     assert cfg.optim.backbone_lr == 1e-3  # the variant's, where the demo's trained trunk has 1e-4
-    assert not cfg.model.freeze_trunk  # the variant trains the trunk, the demo keeps it
+    assert not cfg.model.freeze_trunk
+    frozen = load_config(out / "fusion_start" / "graph+frozen_trunk" / "orgposenet" / "config.yaml")
+    assert frozen.model.freeze_trunk and frozen.model.image_weights == str(out / "posenet")
     assert cfg.dataset.kwargs["detections_root"] == \
         load_config(out / "orgonly" / "config.yaml").dataset.kwargs["detections_root"]
     rows = [line for line in printed.splitlines() if line.startswith("| graph+trunk@1e-3 |")]
@@ -300,3 +302,23 @@ def test_progress_line_names_epoch_loss_elapsed_and_eta(capsys):
     quiet = _ProgressLine("posenet", trainer, every=3600.0)
     quiet(1, 6)
     assert capsys.readouterr().out == ""  # at most one line per `every` seconds
+
+
+def test_freeze_trunk_option_keeps_posenets_trunk_in_orgposenet(tmp_path):
+    import argparse
+
+    from org_pyg.experiments.demo import WARM_START, add_arguments, demo_config, reductions
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(["--freeze-trunk"])
+    warm = {key: str(tmp_path / donor) for key, donor in WARM_START.items()}
+    common = dict(preset="small", data_root="", out=tmp_path, epochs=2, image_size=64,
+                  batch_size=16, backbone="resnet18", backbone_weights=None, seed=0,
+                  progress=False, warm=warm)
+    assert demo_config("orgposenet", freeze_trunk=args.freeze_trunk, **common).model.freeze_trunk
+    assert not demo_config("orgposenet", **common).model.freeze_trunk  # the default trains it
+    assert not demo_config("posenet", freeze_trunk=True, **common).model.freeze_trunk
+    frames = {"train": 1, "in_distribution": 1, "shifted": 1}
+    assert any("frozen (--freeze-trunk)" in line for line in reductions(args, {}, frames))
+    assert not any("frozen" in line for line in reductions(p.parse_args([]), {}, frames))
