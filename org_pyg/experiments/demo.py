@@ -99,8 +99,8 @@ def warm_overrides(warm: Dict[str, str], freeze_trunk: bool = False) -> List[str
     :data:`WARM_START` → run folders). The trunk started from PoseNet's trains on at
     the paper's backbone lr; with ``freeze_trunk`` (``--freeze-trunk``) it stays
     frozen (``model.freeze_trunk``): ORGPoseNet trains in half the time but is less
-    robust to the appearance shift (docs/benchmarks.md, *ORGPoseNet on PoseNet's
-    frozen trunk*)."""
+    robust to the appearance shift (docs/benchmarks.md, *The cached run's time, and
+    ORGPoseNet on PoseNet's frozen trunk*)."""
     out = [f"{key}={run}" for key, run in warm.items()]
     if freeze_trunk and "model.image_weights" in warm:
         out.append("model.freeze_trunk=true")
@@ -213,7 +213,7 @@ def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str
     """What the demo runs with, against the paper's setting."""
     weights = (f"{args.backbone} from {args.backbone_weights}" if args.backbone_weights
                else f"{args.backbone}, random initialisation (no ImageNet weights offline)")
-    fused = ("frozen (--freeze-trunk)" if getattr(args, "freeze_trunk", False) else "1e-4")
+    fused = "frozen (--freeze-trunk)" if args.freeze_trunk else "1e-4"
     lr = ("1e-4" if args.backbone_weights else
           f"1e-3 (random init needs it; ORGPoseNet's trunk, started from PoseNet's, {fused})"
           if not args.paper_recipe else "1e-3 (random init needs it)")
@@ -565,10 +565,10 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
         return (name, epochs[name], common, threads, jobs > 1, warm, solo_threads, alone,
                 str(flags / name) if jobs > 1 else None)
 
+    if jobs == 1:
+        return {name: work(*task(name)) for name in schedule}
     with tempfile.TemporaryDirectory(prefix="org-pyg-demo-") as tmp:
         flags = Path(tmp)
-        if jobs == 1:
-            return {name: work(*task(name)) for name in schedule}
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -583,7 +583,7 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
                         alone = not running and len(pending) == 1
                         running[pool.submit(work, *task(name, alone))] = name
                         pending.remove(name)
-                if len(running) == 1 and jobs > 1:  # a free slot nothing can take
+                if len(running) == 1:  # a free slot that nothing pending can take
                     (flags / next(iter(running.values()))).touch()
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in done:

@@ -620,6 +620,9 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         raise ConfigError(f"{pre}dataset.detections: expected one of {' | '.join(modes)}, "
                           f"got {cfg.dataset.detections!r} (dataset {cfg.dataset.name})")
     _validate_org(cfg, pre)
+    if cfg.model.freeze_trunk and not _catalogue.kind_of(cfg.model.name).takes_images:
+        raise ConfigError(f"{pre}model.freeze_trunk: model {cfg.model.name!r} takes no "
+                          f"images, so it has no ResNet trunk to freeze")
 
 
 def moved_model_key(path: Sequence[str]) -> Optional[str]:
@@ -668,9 +671,6 @@ def _validate_org(cfg: TrainConfig, pre: str) -> None:
         org.validate("model.org")
     except ValueError as e:
         raise ConfigError(f"{pre}{e}") from None
-    if cfg.model.freeze_trunk and not _catalogue.kind_of(name).takes_images:
-        raise ConfigError(f"{pre}model.freeze_trunk: model {cfg.model.name!r} takes no "
-                          f"images, so it has no ResNet trunk to freeze")
     if not _catalogue.kind_of(name).takes_graphs and not org.is_default():
         changed = sorted(org.changed())
         raise ConfigError(f"{pre}model.org: model {cfg.model.name!r} takes no graphs, so no "
