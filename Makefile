@@ -18,11 +18,15 @@ install: $(PY)
 demo: $(PY)
 	$(PY) -m org_pyg.cli demo
 
+# a pytest-xdist worker per core, each computing on one torch thread (tests/conftest.py);
+# PYTEST_WORKERS=0 runs the suite in one process
+PYTEST_WORKERS ?= auto
+
 test: $(PY)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 test-fast: $(PY)
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(PYTEST_WORKERS) -m "not slow" $(PYTEST_ARGS)
 
 # Every benchmark script present, in this order, each rewriting its own section of
 # docs/benchmarks.md; one missing from the checkout is skipped with a note.

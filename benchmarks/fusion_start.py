@@ -11,7 +11,9 @@ PoseNet on both test splits:
 * ``graph+trunk@1e-3``: and the trunk from PoseNet's, still at 1e-3;
 * ``graph+trunk@1e-4``: the trunk from PoseNet's at the paper's backbone lr 1e-4
   (the demo's recipe);
-* ``graph+frozen trunk``: the trunk from PoseNet's, frozen (``model.freeze_trunk``).
+* ``graph+frozen trunk``: the trunk from PoseNet's, frozen (``model.freeze_trunk``);
+* ``graph+trunk layer4@1e-4``: the trunk from PoseNet's, frozen up to ``layer3``
+  (``model.freeze_trunk=layer3``), its ``layer4`` training at 1e-4.
 
 Beside them, with no training, the camera centres half way between PoseNet's and
 ORGOnly's predictions (from their ``eval-<split>/errors.json``): whether the two
@@ -39,6 +41,8 @@ VARIANTS = {
     "graph+trunk@1e-4": (("model.graph_weights", "model.image_weights"), []),
     "graph+frozen trunk": (("model.graph_weights", "model.image_weights"),
                            ["model.freeze_trunk=true"]),
+    "graph+trunk layer4@1e-4": (("model.graph_weights", "model.image_weights"),
+                                ["model.freeze_trunk=layer3"]),
 }
 
 

@@ -9,8 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Dict, List, Mapping, Optional
 
-__all__ = ["ModelKind", "BUILTIN_MODELS", "model_names", "kind_of", "is_builtin",
-           "is_registered", "add", "remove"]
+__all__ = ["ModelKind", "BUILTIN_MODELS", "TRUNK_STAGES", "model_names", "kind_of",
+           "is_builtin", "is_registered", "add", "remove"]
+
+#: The stages of the image models' ResNet trunk, input first (``stem``: the first
+#: convolution and its BatchNorm); ``model.freeze_trunk`` names one of them.
+TRUNK_STAGES = ("stem", "layer1", "layer2", "layer3", "layer4")
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,12 @@ def device(request):
     return torch.device(request.param)
 
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # pytest -n: the workers share the cores, so each computes on one thread (the
+    # tests that set a count restore the one they found)
+    torch.set_num_threads(1)
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _private_scene_cache(tmp_path_factory):
     """No test reads or writes the user's cache of synthetic scenes."""

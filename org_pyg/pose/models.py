@@ -17,14 +17,14 @@ from __future__ import annotations
 import math
 import os
 import pickle
-from typing import Callable, Dict, Iterator, List, Optional, Sequence, Union
+from typing import Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 
 import torch
 import torchvision
 from torch import Tensor
 from .. import _catalogue
 from .. import _pyg  # noqa: F401  (quiets torch_geometric's import first)
-from .._catalogue import ModelKind
+from .._catalogue import TRUNK_STAGES, ModelKind
 from torch_geometric.data import Batch, Data
 
 from org_pyg.nn import LinearBlock, ObjectRelationGraph, ORGConfig
@@ -37,7 +37,7 @@ __all__ = [
     "build_model", "list_models", "unregister_model", "frame_network",
     "DEFAULT_ORG_CHANNELS", "graph_branch_of", "load_graph_branch_state",
     "start_from_graph_model", "start_from_image_model", "trunk_of", "freeze_trunk",
-    "MOVED_ORG_ARGUMENTS",
+    "TRUNK_STAGES", "MOVED_ORG_ARGUMENTS",
 ]
 
 BACKBONES = {
@@ -134,12 +134,41 @@ class ResNetTrunk(torch.nn.Module):
         self.conv1, self.bn1, self.relu, self.maxpool = net.conv1, net.bn1, net.relu, net.maxpool
         self.layer1, self.layer2, self.layer3, self.layer4 = (net.layer1, net.layer2,
                                                               net.layer3, net.layer4)
-        #: Set by :func:`freeze_trunk`: no parameter trains, and ``train()`` leaves
-        #: the trunk in eval mode (BatchNorm on its running statistics).
-        self.frozen = False
+        #: The stages (of :data:`TRUNK_STAGES`) that :meth:`freeze` froze: their
+        #: parameters train no more, and ``train()`` leaves them in eval mode
+        #: (BatchNorm on its running statistics).
+        self.frozen_stages: Tuple[str, ...] = ()
+
+    @property
+    def frozen(self) -> bool:
+        """Whether the whole trunk is frozen."""
+        return len(self.frozen_stages) == len(TRUNK_STAGES)
+
+    def stage(self, name: str) -> List[torch.nn.Module]:
+        """The modules of stage ``name`` (:data:`TRUNK_STAGES`; ``stem`` is conv1 and bn1)."""
+        if name not in TRUNK_STAGES:
+            raise ValueError(f"a ResNet trunk's stages are {', '.join(TRUNK_STAGES)}; "
+                             f"got {name!r}")
+        return [self.conv1, self.bn1] if name == "stem" else [getattr(self, name)]
+
+    def freeze(self, upto: str = "layer4") -> "ResNetTrunk":
+        """Freezes the stages from the stem up to and including ``upto``
+        (:data:`TRUNK_STAGES`; ``layer4``: the whole trunk). The later stages
+        train on; the backward pass stops at the first of them."""
+        self.stage(upto)  # checks the name
+        stages = TRUNK_STAGES[:TRUNK_STAGES.index(upto) + 1]
+        for name in stages:
+            for module in self.stage(name):
+                module.requires_grad_(False)
+        self.frozen_stages = stages
+        return self.train(self.training)
 
     def train(self, mode: bool = True) -> "ResNetTrunk":
-        return super().train(mode and not self.frozen)
+        super().train(mode and not self.frozen)
+        for name in self.frozen_stages:
+            for module in self.stage(name):
+                module.eval()
+        return self
 
     def forward(self, x: Tensor) -> Tensor:
         if x.dim() != 4 or x.size(1) != 3:
@@ -407,19 +436,19 @@ def trunk_of(model: torch.nn.Module) -> ResNetTrunk:
     return trunks[0]
 
 
-def freeze_trunk(model: torch.nn.Module) -> ResNetTrunk:
-    r"""Freezes the ResNet trunk of an image model (:func:`trunk_of`): its
-    parameters stop requiring gradients, so the optimiser leaves them out and the
-    backward pass stops before the trunk, and it stays in eval mode, BatchNorm on
-    its running statistics, whatever ``model.train()`` says. With the trunk of a
-    trained PoseNet (:func:`start_from_image_model`) the rest of an ORGPoseNet
-    trains on exactly the image features PoseNet's head saw. Returns the trunk;
-    :class:`ValueError` for a model without one."""
-    trunk = trunk_of(model)
-    trunk.requires_grad_(False)
-    trunk.frozen = True
-    trunk.eval()
-    return trunk
+def freeze_trunk(model: torch.nn.Module, upto: str = "layer4") -> ResNetTrunk:
+    r"""Freezes the ResNet trunk of an image model (:func:`trunk_of`) from its
+    stem up to and including stage ``upto`` (:data:`TRUNK_STAGES`; ``layer4``, the
+    default: the whole trunk). The frozen parameters stop requiring gradients, so
+    the optimiser leaves them out and the backward pass stops at the first stage
+    that trains, and the frozen stages stay in eval mode, BatchNorm on its running
+    statistics, whatever ``model.train()`` says. With the trunk of a trained
+    PoseNet (:func:`start_from_image_model`) and ``upto="layer4"`` the rest of an
+    ORGPoseNet trains on exactly the image features PoseNet's head saw; with
+    ``upto="layer3"`` only ``layer4`` adapts, at a fraction of the whole trunk's
+    backward cost. Returns the trunk; :class:`ValueError` for a model without one
+    or an unknown stage."""
+    return trunk_of(model).freeze(upto)
 
 
 def start_from_image_model(model: torch.nn.Module, state: Dict[str, Tensor],

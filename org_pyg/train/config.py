@@ -194,10 +194,14 @@ class ModelConfig:
                                             "trunk starts from when training starts (not on "
                                             "--resume, not in eval); null = "
                                             "model.kwargs.backbone_weights or random init")
-    freeze_trunk: bool = _f(False, "image models: the ResNet trunk keeps the weights it "
-                                   "starts with (model.image_weights, backbone_weights) "
-                                   "and runs on its BatchNorm running statistics; only "
-                                   "the rest of the model trains")
+    freeze_trunk: Union[bool, str] = _f(False, "image models: true = the ResNet trunk "
+                                               "keeps the weights it starts with "
+                                               "(model.image_weights, backbone_weights) "
+                                               "and runs on its BatchNorm running "
+                                               "statistics, only the rest of the model "
+                                               "trains; a stage (stem | layer1 | layer2 | "
+                                               "layer3) = frozen from the stem up to and "
+                                               "including it, the later stages train")
 
 
 @dataclass
@@ -620,7 +624,11 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         raise ConfigError(f"{pre}dataset.detections: expected one of {' | '.join(modes)}, "
                           f"got {cfg.dataset.detections!r} (dataset {cfg.dataset.name})")
     _validate_org(cfg, pre)
-    if cfg.model.freeze_trunk and not _catalogue.kind_of(cfg.model.name).takes_images:
+    freeze = cfg.model.freeze_trunk
+    if isinstance(freeze, str) and freeze not in _catalogue.TRUNK_STAGES:
+        raise ConfigError(f"{pre}model.freeze_trunk: expected true, false or a trunk stage "
+                          f"({', '.join(_catalogue.TRUNK_STAGES)}), got {freeze!r}")
+    if freeze and not _catalogue.kind_of(cfg.model.name).takes_images:
         raise ConfigError(f"{pre}model.freeze_trunk: model {cfg.model.name!r} takes no "
                           f"images, so it has no ResNet trunk to freeze")
 

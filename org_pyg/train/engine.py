@@ -233,7 +233,8 @@ class Trainer(EpochLoop):
             from org_pyg.pose.models import freeze_trunk
 
             try:
-                freeze_trunk(self.model)
+                freeze = cfg.model.freeze_trunk
+                freeze_trunk(self.model, "layer4" if freeze is True else freeze)
             except ValueError as e:
                 raise ConfigError(f"model.freeze_trunk: {e}") from e
         self.criterion = build_criterion(cfg).to(self.device)

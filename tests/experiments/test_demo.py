@@ -204,7 +204,7 @@ def _fusion_start(out: Path, capsys) -> None:
     bench = Path(__file__).resolve().parents[2] / "benchmarks" / "fusion_start.py"
     fusion = runpy.run_path(str(bench))
     capsys.readouterr()
-    assert fusion["main"](["--demo", str(out), "--variants", "graph+trunk@1e-3,graph+frozen trunk",
+    assert fusion["main"](["--demo", str(out), "--variants", "graph+trunk@1e-3,graph+trunk layer4@1e-4",
                            "--epochs", "1"]) == 0
     printed = capsys.readouterr().out
     cfg = load_config(out / "fusion_start" / "graph+trunk@1e-3" / "orgposenet" / "config.yaml")
@@ -212,8 +212,10 @@ def _fusion_start(out: Path, capsys) -> None:
     assert cfg.model.image_weights == str(out / "posenet")
     assert cfg.optim.backbone_lr == 1e-3  # the variant's, where the demo's trained trunk has 1e-4
     assert not cfg.model.freeze_trunk
-    frozen = load_config(out / "fusion_start" / "graph+frozen_trunk" / "orgposenet" / "config.yaml")
-    assert frozen.model.freeze_trunk and frozen.model.image_weights == str(out / "posenet")
+    layer4 = load_config(out / "fusion_start" / "graph+trunk_layer4@1e-4" / "orgposenet"
+                         / "config.yaml")
+    assert layer4.model.freeze_trunk == "layer3"
+    assert layer4.model.image_weights == str(out / "posenet")
     assert cfg.dataset.kwargs["detections_root"] == \
         load_config(out / "orgonly" / "config.yaml").dataset.kwargs["detections_root"]
     rows = [line for line in printed.splitlines() if line.startswith("| graph+trunk@1e-3 |")]

@@ -309,6 +309,27 @@ def test_build_model_registry():
         MODELS.pop("tiny-test-model")
 
 
+def test_freeze_trunk_up_to_a_stage():
+    from org_pyg.pose.models import TRUNK_STAGES, freeze_trunk
+
+    model = PoseNet(backbone="resnet18")
+    trunk = freeze_trunk(model, "layer2")
+    model.train()
+    assert trunk.frozen_stages == TRUNK_STAGES[:3] and not trunk.frozen
+    assert not trunk.bn1.training and not trunk.layer2.training and trunk.layer3.training
+    assert not any(p.requires_grad for p in trunk.layer1.parameters())
+    assert all(p.requires_grad for p in trunk.layer3.parameters())
+    x = torch.rand(2, 3, 64, 64)
+    model(x)[:, :3].sum().backward()  # the backward pass stops at layer3
+    assert trunk.conv1.weight.grad is None and trunk.layer3[0].conv1.weight.grad is not None
+    stats = trunk.layer1[0].bn1.running_mean.clone()
+    model(x)
+    assert torch.equal(trunk.layer1[0].bn1.running_mean, stats)  # eval mode: no update
+    assert freeze_trunk(PoseNet(backbone="resnet18")).frozen  # the default: all of it
+    with pytest.raises(ValueError, match="stages are stem, layer1.*got 'layer5'"):
+        freeze_trunk(model, "layer5")
+
+
 def test_unknown_backbone():
     with pytest.raises(ValueError, match="backbone must be one of"):
         PoseNet(backbone="vgg16")

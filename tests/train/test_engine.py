@@ -294,6 +294,31 @@ def test_freeze_trunk_trains_the_rest_on_the_started_trunk(scene, tmp_path):
     assert all(torch.equal(after[k], trained["backbone." + k[len("image_branch.trunk."):]])
                for k in trunk_keys)
     assert not torch.equal(after["image_branch.conv.weight"], start["image_branch.conv.weight"])
-    # the setting is checked against the model
+    # frozen up to layer3: the stem and layers 1-3 keep PoseNet's weights and
+    # statistics, layer4 trains (in the backbone's group) and updates its statistics
+    cfg = tiny_config(scene, tmp_path / "layer4", "orgposenet",
+                      ["epochs=1", "val_every=0", "model.freeze_trunk=layer3",
+                       f"model.image_weights={tmp_path / 'posenet'}"])
+    trainer = Trainer(cfg)
+    trainer.model.train()
+    trunk = trunk_of(trainer.model)
+    assert trunk.frozen_stages == ("stem", "layer1", "layer2", "layer3") and not trunk.frozen
+    assert trunk.layer4.training and not trunk.layer3.training and not trunk.bn1.training
+    backbone = [g for g in trainer.optimizer.param_groups if g["name"] == "backbone"]
+    assert sum(p.numel() for g in backbone for p in g["params"]) == sum(
+        p.numel() for p in trunk.layer4.parameters())
+    trainer.fit()
+    after = load_checkpoint(tmp_path / "layer4" / "checkpoints" / "last.pt")["model"]
+    early = [k for k in trunk_keys if not k.startswith("image_branch.trunk.layer4.")]
+    late = [k for k in trunk_keys if k.startswith("image_branch.trunk.layer4.")]
+    assert early and late
+    assert all(torch.equal(after[k], trained["backbone." + k[len("image_branch.trunk."):]])
+               for k in early)
+    assert not all(torch.equal(after[k], trained["backbone." + k[len("image_branch.trunk."):]])
+                   for k in late if k.endswith("weight"))
+    # the setting is checked against the model and the stage names
     with pytest.raises(ConfigError, match="model.freeze_trunk: .*takes no images"):
         tiny_config(scene, tmp_path / "bad", "orgonly", ["model.freeze_trunk=true"])
+    with pytest.raises(ConfigError, match="model.freeze_trunk: expected true, false or a "
+                                          "trunk stage .*got 'layer5'"):
+        tiny_config(scene, tmp_path / "bad", "posenet", ["model.freeze_trunk=layer5"])

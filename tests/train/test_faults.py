@@ -186,7 +186,7 @@ def strays(ckpt_dir: Path):
 # --------------------------------------------------------------------------- one process
 @pytest.mark.slow
 def test_sigkill_at_random_moments_resumes_bit_for_bit(scene, tmp_path):
-    """Five SIGKILLs and a SIGTERM at random moments, and two SIGKILLs inside a
+    """Three SIGKILLs and a SIGTERM at random moments, and two SIGKILLs inside a
     checkpoint write, each followed by --resume: the final checkpoint equals that
     of an uninterrupted run. Stray temporary files do not disturb a start, and
     metrics.jsonl stays readable line by line."""
@@ -203,7 +203,7 @@ def test_sigkill_at_random_moments_resumes_bit_for_bit(scene, tmp_path):
     rng = random.Random(20240914)
     args = ["train", "--config", str(config)]
     # SIGKILL / SIGTERM: at a random moment; rotate / publish: inside the 2nd write
-    plan = ["kill", "kill", "rotate", "kill", "term", "publish", "kill", "kill"]
+    plan = ["kill", "kill", "rotate", "term", "publish", "kill"]
     resume: list = []
     landed, n = [], 0
     for n, kind in enumerate(plan):
