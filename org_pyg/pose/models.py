@@ -154,9 +154,10 @@ class ResNetTrunk(torch.nn.Module):
     def freeze(self, upto: str = "layer4") -> "ResNetTrunk":
         """Freezes the stages from the stem up to and including ``upto``
         (:data:`TRUNK_STAGES`; ``layer4``: the whole trunk). The later stages
-        train on; the backward pass stops at the first of them."""
+        train on; the backward pass stops at the first of them. Freezing is not
+        undone: a second call with an earlier stage keeps what the first froze."""
         self.stage(upto)  # checks the name
-        stages = TRUNK_STAGES[:TRUNK_STAGES.index(upto) + 1]
+        stages = TRUNK_STAGES[:max(TRUNK_STAGES.index(upto) + 1, len(self.frozen_stages))]
         for name in stages:
             for module in self.stage(name):
                 module.requires_grad_(False)

@@ -325,6 +325,7 @@ def test_freeze_trunk_up_to_a_stage():
     stats = trunk.layer1[0].bn1.running_mean.clone()
     model(x)
     assert torch.equal(trunk.layer1[0].bn1.running_mean, stats)  # eval mode: no update
+    assert freeze_trunk(model, "stem").frozen_stages == TRUNK_STAGES[:3]  # never undone
     assert freeze_trunk(PoseNet(backbone="resnet18")).frozen  # the default: all of it
     with pytest.raises(ValueError, match="stages are stem, layer1.*got 'layer5'"):
         freeze_trunk(model, "layer5")
