@@ -52,6 +52,8 @@ Usage::
     python benchmarks/synthetic_accuracy.py --detections oracle --write docs/benchmarks.md
     python benchmarks/synthetic_accuracy.py --no-ablation        # main table only
     python benchmarks/synthetic_accuracy.py --quick              # tiny preset, 1 epoch, 1 seed
+    python benchmarks/synthetic_accuracy.py --no-ablation --out runs/bench/keep0.6 \
+        --set orgonly,orgposenet:augment.keep_ratio=0.6            # a variant of the recipe
 """
 from __future__ import annotations
 
@@ -484,6 +486,23 @@ def ablation_table(cells, results: Dict[str, dict], tasks: Dict[str, str],
     return "\n".join(lines)
 
 
+def parse_model_sets(specs: Sequence[str], error) -> Dict[str, List[str]]:
+    """``--set MODELS:KEY=VALUE`` → ``{model: [KEY=VALUE, ...]}``; ``error`` reports
+    a malformed one (argparse's ``error``)."""
+    out: Dict[str, List[str]] = {}
+    for spec in specs:
+        names, sep, setting = spec.partition(":")
+        chosen = [m.strip() for m in names.split(",") if m.strip()]
+        unknown = sorted(set(chosen) - set(MODELS))
+        if not sep or "=" not in setting or not chosen or unknown:
+            error(f"--set {spec!r}: expected MODELS:KEY=VALUE with MODELS from "
+                  f"{list(MODELS)}, e.g. orgposenet:model.freeze_trunk=layer3"
+                  + (f" (unknown {unknown})" if unknown else ""))
+        for m in chosen:
+            out.setdefault(m, []).append(setting)
+    return out
+
+
 # --------------------------------------------------------------------------- main
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
@@ -505,6 +524,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "renderer's noisy boxes)")
     p.add_argument("--detector-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a train-detector setting (repeatable)")
+    p.add_argument("--set", action="append", default=[], dest="model_sets",
+                   metavar="MODELS:KEY=VALUE",
+                   help="override a setting of the listed models' runs after the recipe, "
+                        "e.g. orgonly,orgposenet:augment.keep_ratio=0.6 (repeatable; the "
+                        "runs are another configuration: give them their own --out)")
     p.add_argument("--out", default="runs/bench/synthetic_accuracy",
                    help="runs go to <out>/<detections>")
     p.add_argument("--data-root", default="", help="scene folder (default: the cache)")
@@ -534,6 +558,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for m in [m for m in models if m in WARM_STARTED]:
         models += [d for d in ("orgonly", WARM_STARTED[m]) if d not in models]  # its donors
     models = [m for m in MODELS if m in models]
+    model_sets = parse_model_sets(args.model_sets, p.error)
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     out = Path(args.out) / args.detections
     section_name = SECTIONS[args.detections]
@@ -566,7 +591,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              epochs=epochs_of(model, args.epochs), image_size=args.image_size,
                              backbone=args.backbone, out=out_dir, data_root=args.data_root,
                              warm=warm,
-                             detections_root=det and det["detections_root"]) + list(extra)
+                             detections_root=det and det["detections_root"]) + \
+            model_sets.get(model, []) + list(extra)
 
     def warm_start(model: str, seed: int, graph_run: Optional[str] = None):
         """``(runs it waits for, warm)``: ``model`` of ``seed`` starts from the graph

@@ -124,7 +124,8 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n\nkept text\n")
     argv = ["--quick", "--jobs", "1", "--models", "posenet,orgposenet", "--cells", "k3,keep0.6",
-            "--detections", "oracle", "--out", str(tmp_path / "acc"), "--write", str(doc)]
+            "--detections", "oracle", "--out", str(tmp_path / "acc"), "--write", str(doc),
+            "--set", "orgposenet:model.freeze_trunk=layer3"]
     assert accuracy.main(argv) == 0
     out = tmp_path / "acc" / "oracle"  # each graph source keeps its runs apart
     text = doc.read_text()
@@ -151,6 +152,10 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     warm = json.loads((runs / "orgposenet-seed0" / "result.json").read_text())["config"]
     assert warm["model"]["graph_weights"] == str(runs / "orgonly-seed0")
     assert warm["model"]["image_weights"] == str(runs / "posenet-seed0")
+    # --set reaches the listed model's runs only
+    assert warm["model"]["freeze_trunk"] == "layer3"
+    plain = json.loads((runs / "posenet-seed0" / "result.json").read_text())["config"]
+    assert plain["model"]["freeze_trunk"] is False
 
     cfg = load_config(None, accuracy.run_overrides(
         "posenet", preset="tiny", seed=0, epochs=1, image_size=32, backbone="resnet18",
@@ -242,3 +247,18 @@ def test_synthetic_accuracy_on_detector_graphs(tmp_path, accuracy):
     cfg = load_config(run / "config.yaml")
     paths = build_dataset(cfg, "shifted").detection_paths
     assert paths and all(Path(p).is_relative_to(root) for p in paths)
+
+
+def test_model_sets_name_their_models(accuracy):
+    errors = []
+    sets = accuracy.parse_model_sets(["orgonly,orgposenet:augment.keep_ratio=0.6",
+                                      "orgposenet:epochs=20"], errors.append)
+    assert sets == {"orgonly": ["augment.keep_ratio=0.6"],
+                    "orgposenet": ["augment.keep_ratio=0.6", "epochs=20"]} and not errors
+    for bad in ("augment.keep_ratio=0.6", "resnet:epochs=2", "orgonly:epochs"):
+        errors.clear()
+        accuracy.parse_model_sets([bad], errors.append)
+        assert len(errors) == 1 and f"--set {bad!r}: expected MODELS:KEY=VALUE" in errors[0]
+        assert ("(unknown ['resnet'])" in errors[0]) == bad.startswith("resnet")
+    with pytest.raises(SystemExit):  # through the command line
+        accuracy.main(["--quick", "--set", "resnet:epochs=2"])
