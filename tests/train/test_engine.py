@@ -290,9 +290,12 @@ def test_freeze_trunk_trains_the_rest_on_the_started_trunk(scene, tmp_path):
     after = load_checkpoint(tmp_path / "fused" / "checkpoints" / "last.pt")["model"]
     trunk_keys = [k for k in after if k.startswith("image_branch.trunk.")]
     assert trunk_keys
+
+    def kept(state, key):  # the trunk entry as the trained PoseNet has it
+        return torch.equal(state[key], trained["backbone." + key[len("image_branch.trunk."):]])
+
     # weights and BatchNorm statistics both stay PoseNet's
-    assert all(torch.equal(after[k], trained["backbone." + k[len("image_branch.trunk."):]])
-               for k in trunk_keys)
+    assert all(kept(after, k) for k in trunk_keys)
     assert not torch.equal(after["image_branch.conv.weight"], start["image_branch.conv.weight"])
     # frozen up to layer3: the stem and layers 1-3 keep PoseNet's weights and
     # statistics, layer4 trains (in the backbone's group) and updates its statistics
@@ -312,10 +315,8 @@ def test_freeze_trunk_trains_the_rest_on_the_started_trunk(scene, tmp_path):
     early = [k for k in trunk_keys if not k.startswith("image_branch.trunk.layer4.")]
     late = [k for k in trunk_keys if k.startswith("image_branch.trunk.layer4.")]
     assert early and late
-    assert all(torch.equal(after[k], trained["backbone." + k[len("image_branch.trunk."):]])
-               for k in early)
-    assert not all(torch.equal(after[k], trained["backbone." + k[len("image_branch.trunk."):]])
-                   for k in late if k.endswith("weight"))
+    assert all(kept(after, k) for k in early)
+    assert not all(kept(after, k) for k in late if k.endswith("weight"))
     # the setting is checked against the model and the stage names
     with pytest.raises(ConfigError, match="model.freeze_trunk: .*takes no images"):
         tiny_config(scene, tmp_path / "bad", "orgonly", ["model.freeze_trunk=true"])
