@@ -259,22 +259,23 @@ def test_trains_and_evaluates_from_a_config(tmp_path, capsys):
 def run_sfm(images: Path, work: Path, K: np.ndarray) -> Path:
     """pycolmap's pipeline on the images alone (the camera known and fixed):
     SIFT, sequential matching, incremental mapping; returns the largest model's
-    folder."""
+    folder. One thread each: with two, the mapper's result moved with the thread
+    schedule (a 15 cm median centre error in one run of several near 2 cm)."""
     work.mkdir(parents=True)
     db = work / "database.db"
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE"
     reader.camera_params = ",".join(str(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
     extract = pycolmap.FeatureExtractionOptions()
-    extract.num_threads = 2
+    extract.num_threads = 1
     pycolmap.extract_features(db, images, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extract,
                               device=pycolmap.Device.cpu)
     match = pycolmap.FeatureMatchingOptions()
-    match.num_threads = 2
+    match.num_threads = 1
     pycolmap.match_sequential(db, matching_options=match, device=pycolmap.Device.cpu)
     opts = pycolmap.IncrementalPipelineOptions()
-    opts.num_threads, opts.random_seed = 2, 0
+    opts.num_threads, opts.random_seed = 1, 0
     opts.ba_refine_focal_length = opts.ba_refine_extra_params = False
     opts.mapper.abs_pose_refine_focal_length = False
     (work / "sparse").mkdir()
@@ -310,9 +311,9 @@ def test_a_reconstruction_pycolmap_made_from_rendered_images(tmp_path, sfm_walk)
     rot_err = np.degrees(np.arccos(np.clip(cos, -1, 1)))
     print(f"registered {registered}/40, centre error median {np.median(err):.4f} m max "
           f"{err.max():.4f} m, rotation median {np.median(rot_err):.2f} deg")
-    # measured on 2 cores (AMD EPYC, pycolmap 4.2.1), two runs: 27 of 40 registered,
-    # centres 1.9-2.1 cm median / 4.3-5.7 cm max after alignment, rotations 3.2-4.7°
-    # median; the bounds leave margin for another pycolmap build or thread schedule
+    # measured on an AMD EPYC (AVX2), pycolmap 4.2.1, one thread: 27 of 40 registered,
+    # centres 2.4 cm median / 5.4 cm max after alignment, rotations 5.3° median, the
+    # same in every run; the bounds leave margin for another pycolmap build
     assert registered >= 18 and len(report["unregistered"]) == 40 - registered
     assert np.median(err) < 0.10 and err.max() < 0.5
     assert np.median(rot_err) < 10
