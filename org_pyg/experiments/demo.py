@@ -12,7 +12,9 @@ relocalization more robust to appearance change, in a few minutes on a CPU?
    renderer's boxes with simulated noise beside the images instead;
 2. trains PoseNet, ORGPoseNet and ORGOnly with one recipe (:data:`RECIPE`, the
    same augmentation, epochs, image size and schedule for every model; the graph
-   models add the graph), in parallel processes;
+   models add the graph), in parallel processes (:func:`_schedule`): a detector to
+   train trains beside PoseNet, which reads no graph, and the graph models wait
+   for it;
 3. evaluates each model on both test splits, beside the constant pose (the mean
    of the training poses), and checks the demo's targets (:func:`target_lines`;
    what each measures and what a miss means: :data:`TARGET_NOTES`);
@@ -409,12 +411,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(repeatable; a changed setting trains and caches another detector)")
 
 
-def _schedule(models: List[str], warm_start: bool) -> Dict[str, tuple]:
-    """Model → the models it must wait for (ORGPoseNet starts from ORGOnly and
-    PoseNet, see :data:`WARM_START`), in the order tasks are started."""
+#: The schedule's name of the detector's training (``--detections detector``, not cached).
+DETECTOR = "detector"
+
+
+def _schedule(models: List[str], warm_start: bool, detector: bool = False) -> Dict[str, tuple]:
+    """Task → the tasks it must wait for, in the order tasks are started: the
+    detector first (with ``detector``; every graph model waits for it, PoseNet
+    trains beside it), then ORGOnly, then the rest (ORGPoseNet starts from ORGOnly
+    and PoseNet, see :data:`WARM_START`)."""
     order = sorted(models, key=lambda m: 0 if m == "orgonly" else 1)
-    waits = tuple(WARM_START.values())
-    return {m: (waits if warm_start and m == "orgposenet" else ()) for m in order}
+    warm = tuple(WARM_START.values())
+    schedule = {DETECTOR: ()} if detector else {}
+    for m in order:
+        waits = (DETECTOR,) if detector and m != "posenet" else ()
+        if warm_start and m == "orgposenet":
+            waits += warm
+        schedule[m] = waits
+    return schedule
 
 
 def run(args: argparse.Namespace) -> int:
@@ -459,14 +473,21 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] graphs: {DETECTION_LABELS[args.detections]}" if takes_graphs else
           "[demo] graphs: none (no graph model among --models; no detector is trained)",
           flush=True)
-    detector = None
+    detector = train_detector = None
+    jobs = max(1, min(args.jobs, len(models)))
     if args.detections == "detector" and takes_graphs:
         from org_pyg.train.config import ConfigError
 
-        from .demo_detector import ensure_detections
+        from .demo_detector import detector_run, ensure_detections
 
         try:
-            det_root, detector = ensure_detections(root, SPLITS, args.detector_set, progress)
+            det_root, cached = detector_run(root, args.detector_set)
+            if cached or jobs == 1:
+                det_root, detector = ensure_detections(root, SPLITS, args.detector_set,
+                                                       progress)
+            else:  # trained in the schedule, beside PoseNet (which reads no graph)
+                train_detector = {"root": str(root), "overrides": list(args.detector_set),
+                                  "progress": progress}
         except (ConfigError, OSError, ValueError) as e:
             print(f"org-pyg demo: error: detector: {e}", file=sys.stderr)
             return 1
@@ -476,15 +497,21 @@ def run(args: argparse.Namespace) -> int:
     for line in notes:
         print("   " + line)
 
-    jobs = max(1, min(args.jobs, len(models)))
     threads = args.threads or (1 if jobs > 1 else None)
     print(f"[demo] training {', '.join(f'{m} ({epochs[m]} epochs)' for m in models)} "
           f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else "")
           + (", all cores for a model left training alone"
-             if jobs > 1 and not args.threads else ""),
-          flush=True)
-    results = _train_all(_schedule(models, warm_start), epochs, common, threads, jobs, out,
-                         solo_threads=args.threads)
+             if jobs > 1 and not args.threads else "")
+          + ((", the detector first" + (", posenet beside it" if "posenet" in models else ""))
+             if train_detector else ""), flush=True)
+    try:
+        results = _train_all(_schedule(models, warm_start, detector=bool(train_detector)),
+                             epochs, common, threads, jobs, out, solo_threads=args.threads,
+                             detector=train_detector)
+    except DetectorError as e:
+        print(f"org-pyg demo: error: {e}", file=sys.stderr)
+        return 1
+    detector = results.pop(DETECTOR, detector)
     rows = [results[m][0] for m in models]
     evaluations = {m: results[m][1] for m in models}
     errors = {s: {m: evaluations[m][s].errors for m in models} for s in SPLITS}
@@ -543,26 +570,31 @@ def run(args: argparse.Namespace) -> int:
 
 def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
                threads: Optional[int], jobs: int, out: Path,
-               solo_threads: Optional[int] = None, work=None) -> Dict[str, tuple]:
-    """Trains and evaluates every model of ``schedule``, ``jobs`` at a time, each
-    starting once the models it waits for are done; returns model → (row,
-    {split: Evaluation}).
-    A model that starts when no other is left trains with ``solo_threads`` threads
+               solo_threads: Optional[int] = None, work=None,
+               detector: Optional[dict] = None) -> Dict[str, Any]:
+    """Runs every task of ``schedule`` (see :func:`_schedule`), ``jobs`` at a time,
+    each starting once the tasks it waits for are done; returns model → (row,
+    {split: Evaluation}), and :data:`DETECTOR` → the detector's summary (the
+    :func:`~.demo_detector.ensure_detections` of ``detector``: ``{"root",
+    "overrides", "progress"}``).
+    A task that starts when no other is left runs with ``solo_threads`` threads
     (None: torch's choice, all cores); one that is left training alone while the
-    rest wait for it (PoseNet once ORGOnly is done) switches to that count at its
-    next step, so that no core idles. Every model is evaluated and timed with
-    ``threads``. With ``solo_threads == threads`` (``--threads N``) the thread
-    count never changes, and a run is deterministic for its seed. ``work`` trains
-    and evaluates one model (default :func:`_train_and_evaluate`; a module-level
+    rest wait for it (PoseNet once ORGOnly is done, the detector once PoseNet is)
+    switches to that count at its next step, so that no core idles. Every model is
+    evaluated and timed with ``threads``. With ``solo_threads == threads``
+    (``--threads N``) the thread count never changes, and a run is deterministic
+    for its seed. ``work`` runs one task (default :func:`_run_task`; a module-level
     function, as it runs in a worker process)."""
     import tempfile
 
-    work = work or _train_and_evaluate
+    work = work or _run_task
+    donors = set(WARM_START.values())
 
     def task(name, alone=False):
         warm = ({key: str(out / donor) for key, donor in WARM_START.items()}
-                if schedule[name] else None)
-        return (name, epochs[name], common, threads, jobs > 1, warm, solo_threads, alone,
+                if donors <= set(schedule[name]) else None)
+        return (name, detector if name == DETECTOR else epochs[name],
+                common, threads, jobs > 1, warm, solo_threads, alone,
                 str(flags / name) if jobs > 1 else None)
 
     if jobs == 1:
@@ -572,7 +604,7 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        results: Dict[str, tuple] = {}
+        results: Dict[str, Any] = {}
         pending = list(schedule)
         with ProcessPoolExecutor(max_workers=jobs,
                                  mp_context=mp.get_context("spawn")) as pool:
@@ -589,6 +621,63 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
                 for fut in done:
                     results[running.pop(fut)] = fut.result()
         return results
+
+
+class DetectorError(RuntimeError):
+    """The demo's detector could not be trained or run (the message says why)."""
+
+
+def _run_task(name: str, what, common: dict, threads: Optional[int], quiet: bool,
+              warm: Optional[Dict[str, str]], solo_threads: Optional[int], alone: bool,
+              alone_flag: Optional[str]):
+    """One task of :func:`_train_all`: the detector (``what``: its settings) or a
+    model (``what``: its epochs, see :func:`_train_and_evaluate`)."""
+    if name == DETECTOR:
+        return _train_detector(what, threads, quiet, solo_threads, alone, alone_flag)
+    return _train_and_evaluate(name, what, common, threads, quiet, warm, solo_threads,
+                               alone, alone_flag)
+
+
+def _all_cores(solo_threads: Optional[int]) -> int:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return solo_threads or cores or 1
+
+
+def _train_detector(detector: dict, threads: Optional[int], quiet: bool,
+                    solo_threads: Optional[int], alone: bool,
+                    alone_flag: Optional[str]) -> dict:
+    """Trains (or reuses) the demo's detector of ``detector["root"]`` with
+    ``threads`` torch threads (all cores when ``alone``, or from the step after the
+    file ``alone_flag`` appears), detects every frame and measures it; returns the
+    summary of :func:`~.demo_detector.ensure_detections`. Raises
+    :class:`DetectorError` where that fails."""
+    import torch
+
+    from org_pyg.train.config import ConfigError
+
+    from .demo_detector import ensure_detections
+
+    default_threads = torch.get_num_threads()  # a reused worker: the last task's count
+    all_cores = _all_cores(solo_threads)
+    torch.set_num_threads(all_cores if alone else (threads or default_threads))
+    progress = detector["progress"]
+
+    def hooks(trainer):
+        found = []
+        if progress and quiet:
+            found.append(_ProgressLine(DETECTOR, trainer, PROGRESS_EVERY))
+        if alone_flag and not alone:
+            found.append(_AllCoresWhenAlone(trainer, alone_flag, all_cores))
+        return (lambda epoch, step: [hook(epoch, step) for hook in found]) if found else None
+
+    try:
+        _, summary = ensure_detections(Path(detector["root"]), SPLITS, detector["overrides"],
+                                       progress and not quiet, trainer_hook=hooks)
+    except (ConfigError, OSError, ValueError) as e:
+        raise DetectorError(f"detector: {e}") from None
+    finally:
+        torch.set_num_threads(threads or default_threads)
+    return summary
 
 
 class _AllCoresWhenAlone:
@@ -664,8 +753,7 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
     from .commands.plot import write_curves
 
     default_threads = torch.get_num_threads()  # a reused worker: the last task's count
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    all_cores = solo_threads or cores or 1
+    all_cores = _all_cores(solo_threads)
     torch.set_num_threads(all_cores if alone else (threads or default_threads))
     lines = common["progress"] and quiet
     common = dict(common, progress=common["progress"] and not quiet)

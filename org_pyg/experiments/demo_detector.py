@@ -66,10 +66,22 @@ def fingerprint(cfg) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
 
+def detector_run(root: Path, overrides: Sequence[str] = ()) -> Tuple[Path, bool]:
+    """``(detections root, cached)`` of the demo's detector of the build at ``root``
+    with ``overrides``: the folder :func:`ensure_detections` writes its detections
+    into, and whether they are written already (nothing to train or detect).
+    Raises :class:`~org_pyg.train.config.ConfigError` for a bad override."""
+    run_dir = Path(root) / DETECTOR_DIR / fingerprint(detector_config(root, overrides, False))
+    return run_dir / "detections", (run_dir / SUMMARY_FILE).is_file()
+
+
 def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str] = (),
-                      progress: bool = True, log=print) -> Tuple[Path, Dict]:
+                      progress: bool = True, log=print,
+                      trainer_hook=None) -> Tuple[Path, Dict]:
     """Trains the demo's detector of the build at ``root`` (or reuses it), writes its
-    detections of every frame and measures it on ``splits``.
+    detections of every frame and measures it on ``splits``. ``trainer_hook``, if
+    given, is called with the :class:`~org_pyg.train.detector.DetectorTrainer`
+    before it trains and returns its ``on_step`` hook (or None).
 
     Returns:
         ``(detections root, summary)``: the folder whose tree mirrors ``root`` (the
@@ -79,7 +91,7 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
         "chosen_on"}, "splits": {split: {"ap", "ap50", "detections_per_frame",
         "objects_per_frame", "frames"}}}``.
     """
-    from org_pyg.train.detector import WEIGHTS_FILE, train_detector
+    from org_pyg.train.detector import WEIGHTS_FILE, DetectorTrainer
 
     root = Path(root)
     cfg = detector_config(root, overrides, progress)
@@ -100,7 +112,10 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
             f"{cfg.model.max_size}x{cfg.model.min_size}, {cfg.epochs} epochs, batch "
             f"{cfg.batch_size}) on {cfg.data.annotations} into {run_dir} ...", flush=True)
         t0 = time.perf_counter()
-        result = train_detector(cfg, overwrite=True)
+        trainer = DetectorTrainer(cfg, overwrite=True)
+        if trainer_hook is not None:
+            trainer.on_step = trainer_hook(trainer)
+        result = trainer.fit()
         atomic_write_json(trained_path, {"train_seconds": time.perf_counter() - t0,
                                          "epochs": result["epochs"],
                                          "steps": result["steps"]})

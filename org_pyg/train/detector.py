@@ -16,7 +16,7 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import Any, Dict
+from typing import Any, Dict, Optional
 
 import torch
 from torch.utils.data import DataLoader
@@ -32,7 +32,7 @@ from ..detect.train import DetectionImages, collate, detection_loss
 from .checkpoint import LAST, load_resume_state, load_weights, save_checkpoint
 from .config import ConfigError, config_to_dict
 from .detector_config import SHAPE_KEYS, DetectorConfig, architecture_of, dump_config
-from .engine import MetricsLog, restore_rng_state, rng_state, seed_everything
+from .engine import MetricsLog, StepHook, restore_rng_state, rng_state, seed_everything
 from .loop import EpochLoop, StopFlag
 from .runs import (changed_settings, prepare_new_run, record_resume_changes,
                    remove_stray_temporaries)
@@ -56,13 +56,21 @@ class DetectorTrainer(EpochLoop):
         cfg: the configuration (``data.images`` and ``data.annotations`` set).
         resume: ``True`` for ``<output>/checkpoints/last.pt``, or a file / run folder.
         overwrite: start over in an output folder that holds a run (else refused).
+        on_step: called as ``on_step(epoch, step_in_epoch)`` after every optimiser
+            step (``step_in_epoch`` counts from 1), as for
+            :class:`~org_pyg.train.engine.Trainer`; raising
+            :class:`KeyboardInterrupt` in it behaves like Ctrl-C.
 
     Attributes:
         model, optimizer, schedule, epoch (completed), global_step,
-        steps_per_epoch, class_names, architecture, last_val.
+        steps_per_epoch, class_names, architecture, last_val, last_step (the latest
+        step's loss and its parts, floats).
     """
 
-    def __init__(self, cfg: DetectorConfig, resume=None, overwrite: bool = False):
+    def __init__(self, cfg: DetectorConfig, resume=None, overwrite: bool = False,
+                 on_step: Optional[StepHook] = None):
+        self.on_step = on_step
+        self.last_step: Dict[str, float] = {}
         if not cfg.data.images or not cfg.data.annotations:
             raise ConfigError("data.images and data.annotations: the training boxes are "
                               "needed (--images DIR --annotations FILE.json)")
@@ -201,6 +209,7 @@ class DetectorTrainer(EpochLoop):
                 self.step_in_epoch += 1
                 self.global_step += 1
                 values = {"loss": float(loss.detach()), **parts}
+                self.last_step = values
                 for k, v in values.items():
                     sums[k] = sums.get(k, 0.0) + v
                 count += 1
@@ -210,6 +219,8 @@ class DetectorTrainer(EpochLoop):
                 if self.global_step % cfg.log_every == 0:
                     self.log.write("step", self.global_step, epoch=self.epoch + 1,
                                    lr=self.optimizer.param_groups[0]["lr"], **values)
+                if self.on_step is not None:
+                    self.on_step(self.epoch, self.step_in_epoch)
                 if stop.requested:
                     raise KeyboardInterrupt
         finally:
@@ -278,6 +289,7 @@ class DetectorTrainer(EpochLoop):
             self.log.close()
 
 
-def train_detector(cfg: DetectorConfig, resume=None, overwrite: bool = False) -> Dict[str, Any]:
+def train_detector(cfg: DetectorConfig, resume=None, overwrite: bool = False,
+                   on_step: Optional[StepHook] = None) -> Dict[str, Any]:
     """Builds a :class:`DetectorTrainer` and runs :meth:`DetectorTrainer.fit`."""
-    return DetectorTrainer(cfg, resume=resume, overwrite=overwrite).fit()
+    return DetectorTrainer(cfg, resume=resume, overwrite=overwrite, on_step=on_step).fit()

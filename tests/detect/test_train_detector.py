@@ -223,6 +223,30 @@ def test_train_resume_protect_and_load(fixture, tmp_path, capsys):
     assert 0.0 <= report["AP"] <= report["AP50"] <= 1.0
 
 
+def test_the_step_hook_sees_every_step_and_can_stop_the_run(fixture, tmp_path):
+    from org_pyg.train.detector import DetectorTrainer
+    from org_pyg.train.loop import TrainingInterrupted
+
+    images, ann = fixture
+    cfg = load_detector_config(None, TINY + ["epochs=2", f"data.images={images}",
+                                             f"data.annotations={ann}",
+                                             f"output={tmp_path / 'run'}"])
+    seen = []
+    trainer = DetectorTrainer(cfg, on_step=lambda e, s: seen.append(
+        (e, s, trainer.global_step, trainer.last_step["loss"])))
+    trainer.fit()
+    assert [x[:3] for x in seen] == [(0, 1, 1), (0, 2, 2), (1, 1, 3), (1, 2, 4)]
+    assert all(np.isfinite(x[3]) for x in seen)
+
+    def stop(epoch, step):  # a hook that raises KeyboardInterrupt acts as Ctrl-C
+        raise KeyboardInterrupt
+
+    cfg.output = str(tmp_path / "stopped")
+    with pytest.raises(TrainingInterrupted):
+        DetectorTrainer(cfg, on_step=stop).fit()
+    assert (tmp_path / "stopped" / "checkpoints" / "last.pt").is_file()
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_every_box_side_of_a_new_detector_gets_a_gradient(seed):
     """torchvision's zero bias left a side at 0 everywhere when its weights started

@@ -8,7 +8,7 @@ import torch
 from org_pyg.cli import main
 from org_pyg.train.builders import build_dataset
 from org_pyg.train.config import load_config
-from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, SPLITS, _schedule,
+from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, DETECTOR, SPLITS, _schedule,
                                      format_targets, target_lines, target_summary)
 
 
@@ -30,15 +30,17 @@ def _files(root: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_demo_tiny_end_to_end(tmp_path, capsys):
+def test_demo_tiny_end_to_end(tmp_path, capfd):
     from org_pyg.data.datasets.synthetic import SCENE, build_synthetic
 
     scene = build_synthetic("tiny", 0, root=tmp_path / "scene")
     oracle = _files(scene / SCENE)
     out = tmp_path / "demo"
     assert _demo(tmp_path, out) == 0  # --detections detector, the default
-    printed = capsys.readouterr().out
+    printed = capfd.readouterr().out
+    # the detector trains in a worker beside PoseNet (it prints there: capfd)
     assert "[demo] detector: training FCOS (resnet18" in printed
+    assert ", the detector first, posenet beside it" in printed
     assert "[demo] graphs: detector: FCOS trained on the training frames" in printed
     assert "reduced from the paper" in printed and "short side 64 px (paper: 256)" in printed
     assert "recipe     : rotation weight initialised at gamma = -1" in printed
@@ -128,12 +130,12 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
                for i, g in enumerate(graphs))
 
     # benchmarks/fusion_start.py retrains ORGPoseNet on this run's scene and graphs
-    _fusion_start(out, capsys)
+    _fusion_start(out, capfd)
 
     # a second run reuses the detector and its detections
     stamp = weights.stat().st_mtime_ns
     assert _demo(tmp_path, tmp_path / "again", "--models", "orgonly") == 0
-    assert "[demo] detector: reusing " in capsys.readouterr().out
+    assert "[demo] detector: reusing " in capfd.readouterr().out
     again = json.loads((tmp_path / "again" / "table.json").read_text())
     assert again["detector"]["reused"] and weights.stat().st_mtime_ns == stamp
     assert again["detector"]["splits"] == det["splits"] and _files(det_root) == written
@@ -141,7 +143,7 @@ def test_demo_tiny_end_to_end(tmp_path, capsys):
     # the oracle: the renderer's boxes, said so; no detector
     assert _demo(tmp_path, tmp_path / "oracle", "--models", "orgonly",
                  "--detections", "oracle") == 0
-    printed = capsys.readouterr().out
+    printed = capfd.readouterr().out
     assert "[demo] graphs: oracle: the renderer's visible-object boxes" in printed
     assert "graphs     : oracle: " in printed and "Detector (the graphs' source)" not in printed
     table = (tmp_path / "oracle" / "table.md").read_text()
@@ -234,29 +236,56 @@ def test_orgposenet_waits_for_the_models_it_starts_from():
     assert _schedule(["posenet", "orgposenet"], warm_start=False)["orgposenet"] == ()
 
 
-def _scheduled(name, epochs, common, threads, quiet, warm, solo_threads, alone, flag):
-    """A stand-in for one demo model in `_train_all`'s worker: "slow" trains until
-    the scheduler says it is alone (10 s at most), the others return at once."""
+def test_a_detector_to_train_starts_first_and_the_graph_models_wait_for_it():
+    schedule = _schedule(["posenet", "orgposenet", "orgonly"], warm_start=True, detector=True)
+    assert list(schedule) == [DETECTOR, "orgonly", "posenet", "orgposenet"]
+    assert schedule[DETECTOR] == schedule["posenet"] == ()  # PoseNet reads no graph
+    assert schedule["orgonly"] == (DETECTOR,)
+    assert schedule["orgposenet"] == (DETECTOR, "orgonly", "posenet")
+    assert _schedule(["orgposenet"], warm_start=False, detector=True)["orgposenet"] == (DETECTOR,)
+
+
+def _scheduled(name, what, common, threads, quiet, warm, solo_threads, alone, flag):
+    """A stand-in for one demo task in `_train_all`'s worker: the one named in
+    ``common["slow"]`` runs until the scheduler says it is alone (10 s at most), the
+    others return at once."""
     import os
     import time
 
     deadline = time.monotonic() + 10
-    while name == "slow" and not os.path.exists(flag) and time.monotonic() < deadline:
+    while name == common["slow"] and not os.path.exists(flag) and time.monotonic() < deadline:
         time.sleep(0.02)
-    return {"alone": alone, "told_alone": os.path.exists(flag), "warm": warm is not None}
+    return {"alone": alone, "told_alone": os.path.exists(flag), "warm": warm is not None,
+            "what": what}
 
 
 def test_a_model_left_alone_is_told_to_take_every_core(tmp_path):
     from org_pyg.experiments.demo import _train_all
 
-    # "quick" and "slow" start together; "last" waits for both, so once "quick" is
-    # done "slow" trains alone with a free core that nothing can take
-    schedule = {"quick": (), "slow": (), "last": ("quick", "slow")}
-    got = _train_all(schedule, dict.fromkeys(schedule, 1), {}, 1, 2, tmp_path,
-                     solo_threads=None, work=_scheduled)
-    assert got["slow"]["told_alone"] and not got["slow"]["alone"]
-    assert not got["quick"]["told_alone"]  # it never trained alone
-    assert got["last"]["alone"] and got["last"]["warm"]  # started alone: all cores at once
+    # orgonly and posenet start together; orgposenet waits for both, so once
+    # orgonly is done posenet trains alone with a free core that nothing can take
+    schedule = _schedule(["posenet", "orgposenet", "orgonly"], warm_start=True)
+    got = _train_all(schedule, dict.fromkeys(schedule, 1), {"slow": "posenet"}, 1, 2,
+                     tmp_path, solo_threads=None, work=_scheduled)
+    assert got["posenet"]["told_alone"] and not got["posenet"]["alone"]
+    assert not got["orgonly"]["told_alone"]  # it never trained alone
+    assert not got["orgonly"]["warm"] and not got["posenet"]["warm"]
+    # started alone: all cores at once; and from both donors
+    assert got["orgposenet"]["alone"] and got["orgposenet"]["warm"]
+
+
+def test_the_detector_trains_beside_posenet_and_takes_every_core_once_alone(tmp_path):
+    from org_pyg.experiments.demo import _train_all
+
+    schedule = _schedule(["posenet", "orgposenet", "orgonly"], warm_start=True, detector=True)
+    settings = {"root": "scene", "overrides": ["epochs=1"], "progress": False}
+    got = _train_all(schedule, {"posenet": 2, "orgposenet": 3, "orgonly": 4},
+                     {"slow": DETECTOR}, 1, 2, tmp_path, work=_scheduled, detector=settings)
+    assert list(got) == ["posenet", DETECTOR, "orgonly", "orgposenet"]  # in finishing order
+    assert got[DETECTOR]["what"] == settings and got["orgonly"]["what"] == 4
+    # posenet returned while the detector trained: the detector was told it is alone
+    assert got[DETECTOR]["told_alone"] and not got[DETECTOR]["alone"]
+    assert not got["orgonly"]["warm"] and got["orgposenet"]["warm"]
 
 
 def test_the_all_cores_hook_switches_threads_once_at_the_next_step(tmp_path):
