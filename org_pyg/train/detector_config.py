@@ -88,7 +88,7 @@ class DetectorConfig:
                                        metadata={"help": "optimiser and schedule"})
     augment: DetectorAugmentConfig = field(default_factory=DetectorAugmentConfig,
                                            metadata={"help": "training augmentation"})
-    epochs: int = _f(6, "training epochs (the cosine schedule spans them)")
+    epochs: int = _f(12, "training epochs (the cosine schedule spans them)")
     batch_size: int = _f(8, "images per optimiser step")
     seed: int = _f(0, "seed of initialisation, shuffling and augmentation")
     output: str = _f("runs/detector", "run folder: detector.pt, checkpoints/, metrics.jsonl, "
