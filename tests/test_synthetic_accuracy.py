@@ -55,6 +55,18 @@ def test_a_setting_added_since_a_run_counts_as_its_default(tmp_path):
     assert fingerprint(frozen) != fingerprint(cfg)
 
 
+def test_keeping_frames_in_memory_is_the_same_configuration():
+    """``dataset.in_memory`` (the demo's) does not change results: runs made
+    without it are reused."""
+    from org_pyg.experiments.ablate import fingerprint
+    from org_pyg.train.config import config_to_dict, load_config
+
+    cfg = config_to_dict(load_config(None, ["model.name=posenet"]))
+    kept = config_to_dict(load_config(None, ["model.name=posenet", "dataset.in_memory=true"]))
+    assert kept["dataset"]["in_memory"] and not cfg["dataset"]["in_memory"]
+    assert fingerprint(kept) == fingerprint(cfg)
+
+
 def test_mapnets_see_the_frames_of_their_twin(accuracy, tmp_path):
     from org_pyg.train.config import load_config
 

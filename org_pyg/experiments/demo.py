@@ -158,6 +158,7 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
         "dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
         f"dataset.kwargs.seed={seed}", f"dataset.image_size={image_size}",
         "dataset.test_split=shifted", "dataset.val_split=in_distribution",
+        "dataset.in_memory=true",  # 480 small frames, each read every epoch
         f"epochs={epochs}", f"batch_size={batch_size}", f"seed={seed}",
         f"optim.milestones=[{max(1, epochs // 2)}]", f"optim.backbone_lr={backbone_lr}",
         f"output={out / name}", "val_every=0", f"checkpoint_every={max(epochs, 1)}",

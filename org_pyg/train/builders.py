@@ -227,7 +227,8 @@ def build_dataset(cfg: TrainConfig, split: str, train: bool = False, *,
                  image_transform=_image_transform(cfg, train),
                  pose_stats=pose_stats if pose_stats is not None else resolve_pose_stats(d),
                  pixel_stats=pixel,
-                 load_images=_kind(cfg).takes_images, **_dataset_kwargs(d, split))
+                 load_images=_kind(cfg).takes_images, in_memory=train and d.in_memory,
+                 **_dataset_kwargs(d, split))
     if _kind(cfg).takes_graphs:
         check_class_ids(cfg, split)
     every = d.train_every if train else d.test_every

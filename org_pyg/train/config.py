@@ -236,6 +236,10 @@ class DatasetConfig:
                                  "none (mean 0, std 1) | a path")
     pixel_stats: str = _f("auto", "auto (stats.txt beside the scene, else ImageNet's) | "
                                   "imagenet | none | a path")
+    in_memory: bool = _f(False, "keep the training frames' decoded images and graphs in "
+                                "memory after their first read (augmentation still runs "
+                                "every epoch): for a small training split, as the demo's; "
+                                "does not change results")
     train_every: int = _f(1, "use every n-th training frame")
     test_every: int = _f(1, "use every n-th validation / test frame")
     kwargs: Dict[str, Any] = _f({}, "further dataset arguments (RobotCar: traversal, images; "

@@ -233,3 +233,40 @@ def test_load_images_false_reads_only_the_header(scene, monkeypatch):
     Path(light.image_paths[1]).unlink()
     with pytest.raises(FileNotFoundError, match="colour image of frame 1"):
         light[1]
+
+
+class _ScaleBoxesInPlace:
+    """A graph transform that changes its input in place, as PyG transforms may."""
+
+    def __call__(self, data):
+        data.x[:, :4] *= 2
+        return data
+
+
+@pytest.mark.parametrize("load_images", [True, False])
+def test_in_memory_decodes_each_frame_once_and_augments_every_read(scene, load_images):
+    root, _ = scene
+    noise = lambda img: img + 0.1 * torch.randn_like(img)  # noqa: E731
+    kept = _ds(root, detections="required", in_memory=True, load_images=load_images,
+               transform=_ScaleBoxesInPlace(), image_transform=noise)
+    plain = _ds(root, detections="required", load_images=load_images,
+                transform=_ScaleBoxesInPlace())
+    for i in range(len(kept)):
+        _write_dets(kept.image_paths[i], 3)
+    first = kept[1]
+    # the files are gone: the second read comes from memory
+    Path(kept.image_paths[1]).unlink()
+    Path(kept.detection_paths[1]).unlink()
+    second = kept[1]
+    with pytest.raises(FileNotFoundError):
+        plain[1]
+    # the in-place transform ran on a copy each time: the same graph both reads
+    assert torch.equal(first.graph.x, second.graph.x)
+    assert torch.equal(first.graph.x[:, 4], torch.tensor([0.0, 1.0, 2.0]))
+    assert torch.equal(first.pose, second.pose)
+    if load_images:  # augmentation runs on every read
+        assert first.image.shape == (3, 256, 341) and not torch.equal(first.image, second.image)
+    else:
+        assert first.image.shape == second.image.shape == (3, 0, 0)
+    # frames not read before still come from their files
+    np.testing.assert_allclose(kept[0].graph.x.numpy(), plain[0].graph.x.numpy())

@@ -71,6 +71,7 @@ def test_demo_tiny_end_to_end(tmp_path, capfd):
     # a trunk that starts trained trains at the paper's backbone lr; a random one at 1e-3
     plain = load_config(out / "posenet" / "config.yaml")
     assert (fused.optim.backbone_lr, plain.optim.backbone_lr) == (1e-4, 1e-3)
+    assert plain.dataset.in_memory and fused.dataset.in_memory  # each frame decoded once
     assert not fused.model.freeze_trunk  # the trunk trains on (freezing it: benchmarks.md)
     assert all(r["train_threads"] == 1 for r in data["rows"][:3])  # --threads 1 holds alone too
     assert data["rows"][1]["all_cores_from_step"] is None  # ORGPoseNet started alone

@@ -246,6 +246,12 @@ class RelocDataset(Dataset):
             --images ROOT --out DIR`` writes, see
             :func:`~org_pyg.detect.fcos.output_path`): the frame ``ROOT/a/b.png``
             has ``DIR/a.npz/b.npz``. (default: beside the images)
+        in_memory (bool): keep each frame's decoded, resized image and its graph
+            (before ``transform``) in memory after its first read, so that a small
+            dataset read every epoch is decoded once; ``transform`` and
+            ``image_transform`` (augmentation) still run on every read. It holds
+            ``H * W * 3`` bytes per frame at the resized size (the demo's 480 frames
+            at 64 x 85: 8 MB). (default: ``False``)
 
     Attributes:
         poses (np.ndarray): float64 ``[N, 4, 4]`` camera-to-world poses as read
@@ -273,7 +279,7 @@ class RelocDataset(Dataset):
                  image_transform: Optional[Callable[[Tensor], Tensor]] = None,
                  pose_stats: PoseStatsArg = "auto", pixel_stats: PixelStatsArg = "auto",
                  stats_dir: Optional[PathLike] = None, load_images: bool = True,
-                 detections_root: Optional[PathLike] = None):
+                 detections_root: Optional[PathLike] = None, in_memory: bool = False):
         super().__init__()
         if split not in self.splits:
             raise ValueError(f"{self.name}: unknown split {split!r}; expected one of "
@@ -296,6 +302,9 @@ class RelocDataset(Dataset):
         self.transform = transform
         self.image_transform = image_transform
         self.load_images = bool(load_images)
+        #: frame index -> (resized RGB or None, stored (width, height), graph before
+        #: ``transform``), kept after the first read when ``in_memory``; else None
+        self._memory: Optional[Dict[int, tuple]] = {} if in_memory else None
 
         index = self._index()
         n = len(index.image_paths)
@@ -438,11 +447,13 @@ class RelocDataset(Dataset):
             index += len(self)
         if not 0 <= index < len(self):
             raise IndexError(f"{self.name}: frame {index} out of range for {len(self)} frames")
-        if not self.load_images:
-            return Frame(torch.zeros(3, 0, 0), self._graph(index, self.stored_image_size(index)),
-                         torch.from_numpy(self.targets[index].copy()))
-        rgb, size = self.load_rgb(index)
-        self._check_shape(index, rgb.shape[:2])
+        rgb, size, graph = self._read(index)
+        if self.transform is not None:
+            # a transform may change its graph in place: never the one kept in memory
+            graph = self.transform(graph if self._memory is None else graph.clone())
+        target = torch.from_numpy(self.targets[index].copy())
+        if rgb is None:
+            return Frame(torch.zeros(3, 0, 0), graph, target)
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
         if self.image_transform is not None:
             img = self.image_transform(img)
@@ -450,7 +461,23 @@ class RelocDataset(Dataset):
             mean = torch.as_tensor(self.pixel_stats.mean, dtype=img.dtype).view(3, 1, 1)
             std = torch.as_tensor(self.pixel_stats.std, dtype=img.dtype).view(3, 1, 1)
             img = (img - mean) / std
-        return Frame(img, self._graph(index, size), torch.from_numpy(self.targets[index].copy()))
+        return Frame(img, graph, target)
+
+    def _read(self, index: int) -> Tuple[Optional[np.ndarray], Tuple[int, int], Data]:
+        """Frame ``index`` as stored: its resized RGB (None without ``load_images``),
+        the stored image's ``(width, height)`` and its graph before ``transform``;
+        from memory where ``in_memory`` kept it."""
+        if self._memory is not None and index in self._memory:
+            return self._memory[index]
+        if self.load_images:
+            rgb, size = self.load_rgb(index)
+            self._check_shape(index, rgb.shape[:2])
+        else:
+            rgb, size = None, self.stored_image_size(index)
+        read = (rgb, size, self.load_graph(index, size))
+        if self._memory is not None:
+            self._memory[index] = read
+        return read
 
     def _check_shape(self, index: int, shape: Tuple[int, int]) -> None:
         """Frames are batched into one tensor, so every frame must have the shape of
@@ -470,10 +497,6 @@ class RelocDataset(Dataset):
             f"dataset.image_size ({self.image_size}) sets the short side only, and the "
             f"frames of a batch must share one shape: rotate or crop the image to the "
             f"others' orientation and size, or leave it out")
-
-    def _graph(self, index: int, size: Tuple[int, int]) -> Data:
-        graph = self.load_graph(index, size)
-        return graph if self.transform is None else self.transform(graph)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(root={str(self.root)!r}, scene={self.scene!r}, "

@@ -33,8 +33,8 @@ KEEP_RATIOS = (0.2, 0.6, 0.8, 1.0)
 #: Relation-layer counts of the paper's "GNN Layers" rows.
 LAYER_COUNTS = (0, 1, 2, 3, 4)
 #: Config keys left out of a cell's fingerprint: they do not change its results.
-COSMETIC_KEYS = ("output", "device", "progress", "num_workers", "log_every",
-                 "checkpoint_every", "eval.plot", "eval.batch_size", "eval.dcre",
+COSMETIC_KEYS = ("output", "device", "progress", "num_workers", "dataset.in_memory",
+                 "log_every", "checkpoint_every", "eval.plot", "eval.batch_size", "eval.dcre",
                  "eval.dcre_stride", "eval.dcre_intrinsics")
 #: Where the graph models' ObjectRelationGraph settings live in a config.
 ORG_KEY = "model.org"
