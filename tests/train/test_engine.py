@@ -323,3 +323,20 @@ def test_freeze_trunk_trains_the_rest_on_the_started_trunk(scene, tmp_path):
     with pytest.raises(ConfigError, match="model.freeze_trunk: expected true, false or a "
                                           "trunk stage .*got 'layer5'"):
         tiny_config(scene, tmp_path / "bad", "posenet", ["model.freeze_trunk=layer5"])
+
+
+def test_frames_kept_in_memory_train_to_the_same_weights(tmp_path):
+    """``dataset.in_memory`` reads each frame once and changes nothing else: with
+    the image and graph augmentation on, the weights are bit-identical."""
+    root = make_scene(tmp_path / "data").parent
+    augment = RANDOM + ["augment.color_jitter=0.3", "augment.blur=1.0", "augment.noise=0.02"]
+    states = {}
+    for kept in (False, True):
+        cfg = tiny_config(root, tmp_path / f"run-{kept}", "orgposenet",
+                          augment + [f"dataset.in_memory={str(kept).lower()}", "val_every=0"])
+        trainer = Trainer(cfg)
+        trainer.fit()
+        memory = trainer.train_set._memory
+        assert (memory is not None and len(memory) == len(trainer.train_set)) == kept
+        states[kept] = trainer.model.state_dict()
+    assert_same_state(states[False], states[True])
