@@ -10,6 +10,7 @@ from org_pyg.train.builders import build_dataset
 from org_pyg.train.config import load_config
 from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, DETECTOR, SPLITS, _schedule,
                                      format_targets, target_lines, target_summary)
+from tests.experiments.scheduling_standin import scheduled
 
 
 #: A detector of a few steps on the tiny scene's 80 x 60 images.
@@ -246,20 +247,6 @@ def test_a_detector_to_train_starts_first_and_the_graph_models_wait_for_it():
     assert _schedule(["orgposenet"], warm_start=False, detector=True)["orgposenet"] == (DETECTOR,)
 
 
-def _scheduled(name, what, common, threads, quiet, warm, solo_threads, alone, flag):
-    """A stand-in for one demo task in `_train_all`'s worker: the one named in
-    ``common["slow"]`` runs until the scheduler says it is alone (10 s at most), the
-    others return at once."""
-    import os
-    import time
-
-    deadline = time.monotonic() + 10
-    while name == common["slow"] and not os.path.exists(flag) and time.monotonic() < deadline:
-        time.sleep(0.02)
-    return {"alone": alone, "told_alone": os.path.exists(flag), "warm": warm is not None,
-            "what": what}
-
-
 def test_a_model_left_alone_is_told_to_take_every_core(tmp_path):
     from org_pyg.experiments.demo import _train_all
 
@@ -267,7 +254,7 @@ def test_a_model_left_alone_is_told_to_take_every_core(tmp_path):
     # orgonly is done posenet trains alone with a free core that nothing can take
     schedule = _schedule(["posenet", "orgposenet", "orgonly"], warm_start=True)
     got = _train_all(schedule, dict.fromkeys(schedule, 1), {"slow": "posenet"}, 1, 2,
-                     tmp_path, solo_threads=None, work=_scheduled)
+                     tmp_path, solo_threads=None, work=scheduled)
     assert got["posenet"]["told_alone"] and not got["posenet"]["alone"]
     assert not got["orgonly"]["told_alone"]  # it never trained alone
     assert not got["orgonly"]["warm"] and not got["posenet"]["warm"]
@@ -281,7 +268,7 @@ def test_the_detector_trains_beside_posenet_and_takes_every_core_once_alone(tmp_
     schedule = _schedule(["posenet", "orgposenet", "orgonly"], warm_start=True, detector=True)
     settings = {"root": "scene", "overrides": ["epochs=1"], "progress": False}
     got = _train_all(schedule, {"posenet": 2, "orgposenet": 3, "orgonly": 4},
-                     {"slow": DETECTOR}, 1, 2, tmp_path, work=_scheduled, detector=settings)
+                     {"slow": DETECTOR}, 1, 2, tmp_path, work=scheduled, detector=settings)
     assert list(got) == ["posenet", DETECTOR, "orgonly", "orgposenet"]  # in finishing order
     assert got[DETECTOR]["what"] == settings and got["orgonly"]["what"] == 4
     # posenet returned while the detector trained: the detector was told it is alone
