@@ -483,7 +483,7 @@ def run(args: argparse.Namespace) -> int:
 
         try:
             det_root, cached = detector_run(root, args.detector_set)
-            if cached or jobs == 1:
+            if cached:
                 det_root, detector = ensure_detections(root, SPLITS, args.detector_set,
                                                        progress)
             else:  # trained in the schedule, beside PoseNet (which reads no graph)
@@ -503,7 +503,7 @@ def run(args: argparse.Namespace) -> int:
           f"in {jobs} process(es)" + (f", {threads} thread(s) each" if threads else "")
           + (", all cores for a model left training alone"
              if jobs > 1 and not args.threads else "")
-          + ((", the detector first" + (", posenet beside it" if "posenet" in models else ""))
+          + ((", the detector first" + (", posenet beside it" if "posenet" in models and jobs > 1 else ""))
              if train_detector else ""), flush=True)
     try:
         results = _train_all(_schedule(models, warm_start, detector=bool(train_detector)),
@@ -664,12 +664,8 @@ def _train_detector(detector: dict, threads: Optional[int], quiet: bool,
     progress = detector["progress"]
 
     def hooks(trainer):
-        found = []
-        if progress and quiet:
-            found.append(_ProgressLine(DETECTOR, trainer, PROGRESS_EVERY))
-        if alone_flag and not alone:
-            found.append(_AllCoresWhenAlone(trainer, alone_flag, all_cores))
-        return (lambda epoch, step: [hook(epoch, step) for hook in found]) if found else None
+        return _worker_hooks(DETECTOR, trainer, progress and quiet, alone_flag, alone,
+                             all_cores)[0]
 
     try:
         _, summary = ensure_detections(Path(detector["root"]), SPLITS, detector["overrides"],
@@ -679,6 +675,20 @@ def _train_detector(detector: dict, threads: Optional[int], quiet: bool,
     finally:
         torch.set_num_threads(threads or default_threads)
     return summary
+
+
+def _worker_hooks(name: str, trainer, lines: bool, alone_flag: Optional[str], alone: bool,
+                  all_cores: int):
+    """The step hook of a task of :func:`_train_all` (a model's or the detector's
+    trainer): progress lines when ``lines``, and the switch to ``all_cores`` threads
+    once ``alone_flag`` appears, unless the task started ``alone``. Returns
+    ``(on_step or None, the switch or None)``."""
+    hooks = [_ProgressLine(name, trainer, PROGRESS_EVERY)] if lines else []
+    switch = _AllCoresWhenAlone(trainer, alone_flag, all_cores) if alone_flag else None
+    if switch is not None and not alone:
+        hooks.append(switch)
+    on_step = (lambda epoch, step: [hook(epoch, step) for hook in hooks]) if hooks else None
+    return on_step, switch
 
 
 class _AllCoresWhenAlone:
@@ -761,14 +771,7 @@ def _train_and_evaluate(name: str, epochs: int, common: dict, threads: Optional[
     cfg = demo_config(name, epochs=epochs, warm=warm, extra=extra, **common)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, overwrite=True)  # each demo run replaces the last one's models
-    hooks = []
-    if lines:
-        hooks.append(_ProgressLine(name, trainer, PROGRESS_EVERY))
-    switch = _AllCoresWhenAlone(trainer, alone_flag, all_cores) if alone_flag else None
-    if switch is not None and not alone:
-        hooks.append(switch)
-    if hooks:
-        trainer.on_step = lambda epoch, step: [hook(epoch, step) for hook in hooks]
+    trainer.on_step, switch = _worker_hooks(name, trainer, lines, alone_flag, alone, all_cores)
     result = trainer.fit()
     train_s = time.perf_counter() - t0
     train_threads = torch.get_num_threads()

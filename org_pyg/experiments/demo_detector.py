@@ -71,8 +71,13 @@ def detector_run(root: Path, overrides: Sequence[str] = ()) -> Tuple[Path, bool]
     with ``overrides``: the folder :func:`ensure_detections` writes its detections
     into, and whether they are written already (nothing to train or detect).
     Raises :class:`~org_pyg.train.config.ConfigError` for a bad override."""
-    run_dir = Path(root) / DETECTOR_DIR / fingerprint(detector_config(root, overrides, False))
+    run_dir = _run_dir(root, detector_config(root, overrides, False))
     return run_dir / "detections", (run_dir / SUMMARY_FILE).is_file()
+
+
+def _run_dir(root: Path, cfg) -> Path:
+    """The cache folder of the detector ``cfg`` of the build at ``root``."""
+    return Path(root) / DETECTOR_DIR / fingerprint(cfg)
 
 
 def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str] = (),
@@ -95,7 +100,7 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
 
     root = Path(root)
     cfg = detector_config(root, overrides, progress)
-    run_dir = root / DETECTOR_DIR / fingerprint(cfg)
+    run_dir = _run_dir(root, cfg)
     out = run_dir / "detections"
     summary_path = run_dir / SUMMARY_FILE
     if summary_path.is_file():

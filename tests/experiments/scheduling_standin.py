@@ -10,5 +10,6 @@ def scheduled(name, what, common, threads, quiet, warm, solo_threads, alone, fla
     deadline = time.monotonic() + 10
     while name == common["slow"] and not os.path.exists(flag) and time.monotonic() < deadline:
         time.sleep(0.02)
-    return {"alone": alone, "told_alone": os.path.exists(flag), "warm": warm is not None,
+    return {"alone": alone, "told_alone": flag is not None and os.path.exists(flag),
+            "warm": warm is not None,
             "what": what}

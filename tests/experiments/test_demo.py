@@ -274,6 +274,11 @@ def test_the_detector_trains_beside_posenet_and_takes_every_core_once_alone(tmp_
     # posenet returned while the detector trained: the detector was told it is alone
     assert got[DETECTOR]["told_alone"] and not got[DETECTOR]["alone"]
     assert not got["orgonly"]["warm"] and got["orgposenet"]["warm"]
+    # one process: the same tasks one after the other, the detector first
+    got = _train_all(schedule, {"posenet": 2, "orgposenet": 3, "orgonly": 4},
+                     {"slow": None}, None, 1, tmp_path, work=scheduled, detector=settings)
+    assert list(got) == [DETECTOR, "orgonly", "posenet", "orgposenet"]
+    assert got[DETECTOR]["what"] == settings and not got[DETECTOR]["told_alone"]
 
 
 def test_the_all_cores_hook_switches_threads_once_at_the_next_step(tmp_path):
