@@ -70,3 +70,17 @@ def test_own_scene_benchmark_smoke(tmp_path, capsys, monkeypatch):
     assert float(const[3]) == pytest.approx(s * float(const[1]), rel=2e-3, abs=2e-3)
     assert "scale 2.703 m per model unit" in text
     sys.modules.pop("own_scene", None)
+
+
+def test_small_conv_benchmark_smoke(tmp_path, capsys, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import small_conv
+
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n\nkept text\n")
+    assert small_conv.main(["--rounds", "1", "--reps", "1", "--threads", "1",
+                            "--write", str(doc)]) == 0
+    text = doc.read_text()
+    assert "kept text" in text and text.count("<!-- small_conv:begin -->") == 1
+    assert "| 1 | layer4 3x3 512->512 | 6 |" in text and "ResNet-18 trunk step" in text
+    sys.modules.pop("small_conv", None)

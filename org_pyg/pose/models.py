@@ -30,6 +30,7 @@ from torch_geometric.data import Batch, Data
 from org_pyg.nn import LinearBlock, ObjectRelationGraph, ORGConfig
 from org_pyg.nn.config import DEFAULT_ORG_CHANNELS
 from org_pyg.nn.blocks import ActSpec, NormSpec, make_act, make_norm
+from org_pyg.pose.small_conv import use_small_output_convs
 
 __all__ = [
     "ResNetTrunk", "ImageBranch", "PoseHead", "PoseRegressor", "ModelKind", "model_kind",
@@ -134,6 +135,7 @@ class ResNetTrunk(torch.nn.Module):
         self.conv1, self.bn1, self.relu, self.maxpool = net.conv1, net.bn1, net.relu, net.maxpool
         self.layer1, self.layer2, self.layer3, self.layer4 = (net.layer1, net.layer2,
                                                               net.layer3, net.layer4)
+        use_small_output_convs(self)  # layer4 on small images trains faster on the CPU
         #: The stages (of :data:`TRUNK_STAGES`) that :meth:`freeze` froze: their
         #: parameters train no more, and ``train()`` leaves them in eval mode
         #: (BatchNorm on its running statistics).
