@@ -6,7 +6,10 @@ Shapes are those of the demo: batch 16, 64 × 85 px input, so ``layer3`` runs at
 4 × 6 and ``layer4`` at 2 × 3 positions. Every row is measured at 1 thread and at
 ``--threads`` (default: all cores), and the two variants alternate (A, B, A, B…)
 within each round, so drift on a shared machine falls on both alike. A trunk step
-is forward, ``sum().backward()`` and an Adam step.
+is forward, ``sum().backward()`` and an Adam step; the engine rows time the
+demo's whole training step (``--engine``: loss, backward, optimiser step) of
+PoseNet and ORGPoseNet, the two variants swapping the convolutions' class in one
+trainer.
 
 Usage::
 
@@ -103,7 +106,52 @@ def trunk_step(threads: int, rounds: int, reps: int) -> Tuple[float, float]:
     return a, b
 
 
-def report(threads: Sequence[int], rounds: int, reps: int) -> str:
+def _swap_convs(model: torch.nn.Module, cls) -> None:
+    from org_pyg.pose.small_conv import SmallOutputConv2d
+
+    for m in model.modules():
+        if type(m) in (torch.nn.Conv2d, SmallOutputConv2d):
+            m.__class__ = cls
+
+
+def engine_step(model: str, threads: int, rounds: int, steps: int, preset: str,
+                data_root: str) -> Tuple[float, float]:
+    """Median ms of the demo's training step of ``model`` (the engine's loss,
+    backward and optimiser step on the synthetic scene's batches; the oracle's
+    graphs), with stock convolutions and with small-output ones. One trainer: the
+    two variants swap the trunk's convolution class between rounds."""
+    import tempfile
+
+    from org_pyg.experiments.demo import demo_config
+    from org_pyg.pose.small_conv import SmallOutputConv2d
+    from org_pyg.train.engine import Trainer
+
+    torch.set_num_threads(threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = demo_config(model, preset=preset, data_root=data_root, out=Path(tmp),
+                          epochs=2, image_size=64, batch_size=16, backbone="resnet18",
+                          backbone_weights=None, seed=0, progress=False)
+        trainer = Trainer(cfg)
+        trainer.train_model.train()
+        batches = list(trainer._epoch_batches(0, 0))[:steps]
+
+        def run(cls):
+            _swap_convs(trainer.model, cls)
+
+            def go():
+                for batch in batches:
+                    loss, _ = trainer._loss(batch)
+                    trainer.optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    trainer.optimizer.step()
+            return go
+
+        a, b = _interleaved((run(torch.nn.Conv2d), run(SmallOutputConv2d)), rounds, 1)
+    return a / len(batches), b / len(batches)
+
+
+def report(threads: Sequence[int], rounds: int, reps: int,
+           engine: Sequence[str] = (), preset: str = "small", data_root: str = "") -> str:
     lines = ["| threads | convolution | output positions | oneDNN weight grad (ms) | "
              "GEMM (ms) | speed-up |", "|---:|---|---:|---:|---:|---:|"]
     steps = []
@@ -114,6 +162,14 @@ def report(threads: Sequence[int], rounds: int, reps: int) -> str:
     lines += ["", "| threads | ResNet-18 trunk step, stock (ms) | with `SmallOutputConv2d` (ms) "
                   "| speed-up |", "|---:|---:|---:|---:|"]
     lines += [f"| {t} | {a:.1f} | {b:.1f} | {a / b:.2f}× |" for t, a, b in steps]
+    if engine:
+        lines += ["", f"| threads | the demo's training step ({preset} scene, batch 16) | "
+                      "stock (ms) | with `SmallOutputConv2d` (ms) | speed-up |",
+                  "|---:|---|---:|---:|---:|"]
+        for t in threads:
+            for model in engine:
+                a, b = engine_step(model, t, rounds, max(2, reps), preset, data_root)
+                lines.append(f"| {t} | {model} | {a:.1f} | {b:.1f} | {a / b:.2f}× |")
     return "\n".join(lines)
 
 
@@ -123,6 +179,12 @@ def main(argv=None) -> int:
                    help="the second thread count (default: torch's, all cores)")
     p.add_argument("--rounds", type=int, default=7, help="interleaved rounds")
     p.add_argument("--reps", type=int, default=9, help="calls per round")
+    p.add_argument("--engine", default="posenet,orgposenet",
+                   help="demo models whose whole training step is timed too, on the "
+                        "synthetic scene (built into the cache on first use); '' for none")
+    p.add_argument("--preset", default="small", help="the engine rows' synthetic scene")
+    p.add_argument("--data-root", default="", help="the engine rows' scene folder "
+                                                   "(default: the cache)")
     p.add_argument("--quick", action="store_true", help="2 rounds of 3 calls")
     p.add_argument("--write", default=None, metavar="FILE",
                    help="write the section into this Markdown file")
@@ -132,7 +194,8 @@ def main(argv=None) -> int:
     most = args.threads or torch.get_num_threads()
     threads = sorted({1, most})
     t0 = time.perf_counter()
-    body = report(threads, args.rounds, args.reps)
+    engine = [m.strip() for m in args.engine.split(",") if m.strip()]
+    body = report(threads, args.rounds, args.reps, engine, args.preset, args.data_root)
     argv_text = " ".join(sys.argv[1:] if argv is None else argv)
     torch.set_num_threads(most)
     text = (common.header("Weight gradients of small convolutions", "small_conv.py", argv_text)

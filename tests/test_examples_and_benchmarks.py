@@ -79,8 +79,10 @@ def test_small_conv_benchmark_smoke(tmp_path, capsys, monkeypatch):
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n\nkept text\n")
     assert small_conv.main(["--rounds", "1", "--reps", "1", "--threads", "1",
+                            "--engine", "posenet", "--preset", "tiny",  # the session's cache
                             "--write", str(doc)]) == 0
     text = doc.read_text()
     assert "kept text" in text and text.count("<!-- small_conv:begin -->") == 1
     assert "| 1 | layer4 3x3 512->512 | 6 |" in text and "ResNet-18 trunk step" in text
+    assert "| 1 | posenet |" in text
     sys.modules.pop("small_conv", None)
