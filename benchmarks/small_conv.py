@@ -83,15 +83,12 @@ def conv_rows(threads: int, rounds: int, reps: int) -> List[Tuple[str, float, fl
 def trunk_step(threads: int, rounds: int, reps: int) -> Tuple[float, float]:
     """Median ms of a ResNet-18 trunk's training step, stock and with small-output convs."""
     from org_pyg.pose.models import ResNetTrunk
-    from org_pyg.pose.small_conv import SmallOutputConv2d
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     fast = ResNetTrunk("resnet18")
     stock = copy.deepcopy(fast)
-    for m in stock.modules():
-        if type(m) is SmallOutputConv2d:
-            m.__class__ = torch.nn.Conv2d
+    _swap_convs(stock, torch.nn.Conv2d)
     x = torch.rand(16, 3, 64, 85)
     steps = []
     for net in (stock, fast):

@@ -7,10 +7,10 @@ copies. When the output has few positions (ResNet's ``layer4`` on a 64 px image:
 2 × 3 per image) that sum is most of the work: on a 2-core AMD EPYC (AVX2) the
 weight gradient of a 512 → 512 3 × 3 convolution on ``[16, 512, 2, 3]`` took
 8–32 ms on two threads (the more, the busier the shared machine) and 10–13 ms on
-one, against 4–8 ms for the same product
-written as ``grad_out @ unfold(x)``, which a GEMM splits over its output instead. The forward
-pass and the input gradient are the stock kernels'; only the weight gradient's
-summation order differs (``benchmarks/small_conv.py`` measures it).
+one, against 4–8 ms for the same product written as ``grad_out @ unfold(x)``,
+which a GEMM splits over its output instead. The forward pass and the input
+gradient are the stock kernels'; only the weight gradient's summation order
+differs (``benchmarks/small_conv.py`` measures it).
 """
 from __future__ import annotations
 
