@@ -156,7 +156,7 @@ def train_overrides(model: str, *, root: Path, out: Path, epochs: int, image_siz
             "optim.backbone_lr=1e-3", f"output={out}", "val_every=0", "progress=false",
             f"log_every={10 ** 6}", "eval.plot=false", "eval.dcre=false", "device=cpu",
             f"checkpoint_every={epochs}"]
-    return sets + model_overrides(model, "resnet18", None) + recipe_overrides(model)
+    return sets + model_overrides(model, "resnet18", None) + recipe_overrides(model, epochs)
 
 
 def aligned_errors(pred: np.ndarray, truth: np.ndarray, sim) -> Dict[str, np.ndarray]:

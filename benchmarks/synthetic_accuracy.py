@@ -150,7 +150,7 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
             "progress=false", "log_every=50", "eval.batch_size=32", "eval.plot=false",
             "eval.dcre=false", "device=cpu"]
     sets += model_overrides(model, backbone, None)
-    sets += recipe_overrides(DEMO_TWIN.get(model, model))
+    sets += recipe_overrides(DEMO_TWIN.get(model, model), epochs)
     if model in DEMO_TWIN:
         sets += list(MAPNET_RECIPE)
     if warm:

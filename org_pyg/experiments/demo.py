@@ -115,9 +115,14 @@ def warm_overrides(warm: Dict[str, str], freeze_trunk: bool = False) -> List[str
 BACKBONE_LR = {"trained": 1e-4, "random": 1e-3}
 
 
-def recipe_overrides(name: str) -> List[str]:
-    """The recipe's ``--set`` overrides of one model."""
-    out = list(RECIPE)
+#: The recipe's weight averaging (``optim.average_from``, set from the epochs).
+AVERAGE_NOTE = ("the weights averaged over the epochs after the learning-rate drop, "
+                "the average evaluated (paper: the last weights)")
+
+
+def recipe_overrides(name: str, epochs: int) -> List[str]:
+    """The recipe's ``--set`` overrides of one model trained for ``epochs`` epochs."""
+    out = list(RECIPE) + [f"optim.average_from={epochs // 2}"]
     if name != "posenet":
         out += list(GRAPH_RECIPE)
     if name == "orgposenet":
@@ -167,7 +172,7 @@ def demo_config(name: str, *, preset: str, data_root: str, out: Path, epochs: in
     if detections_root:
         overrides.append(f"dataset.kwargs.detections_root={detections_root}")
     if not paper:
-        overrides += recipe_overrides(name)
+        overrides += recipe_overrides(name, epochs)
         if warm:
             overrides += warm_overrides(warm, freeze_trunk)
     return load_config(None, overrides + list(extra))
@@ -242,7 +247,8 @@ def reductions(args, epochs: Dict[str, int], frames: Dict[str, int]) -> List[str
     if args.paper_recipe:
         return lines + ["recipe     : the paper's (gamma -3, no augmentation, the head's lr "
                         "/ 10 at half the epochs)"]
-    notes = [n for table in (RECIPE, GRAPH_RECIPE, FUSION_RECIPE) for n in table.values() if n]
+    notes = [n for n in RECIPE.values() if n] + [AVERAGE_NOTE] + [
+        n for table in (GRAPH_RECIPE, FUSION_RECIPE) for n in table.values() if n]
     return lines + [f"recipe     : {n}" for n in notes]
 
 

@@ -274,6 +274,10 @@ class OptimConfig:
                                                    "(backbone | head | loss); the paper keeps "
                                                    "the backbone's lr constant")
     grad_clip: Optional[float] = _f(None, "clip the gradient norm to this value; null = off")
+    average_from: Optional[int] = _f(None, "average the weights (uniformly, BatchNorm statistics "
+                                           "included) at the end of every epoch after this "
+                                           "many, and validate, save and evaluate the "
+                                           "average; null = off (the paper)")
     fused: bool = _f(True, "torch's fused Adam kernel on CPU / CUDA (the same update, several "
                            "times faster per step than the per-tensor loop)")
 
@@ -615,6 +619,9 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
          "epochs >= 0", cfg.optim.milestones),
         (cfg.optim.grad_clip is None or cfg.optim.grad_clip > 0.0, "optim.grad_clip",
          "null or > 0", cfg.optim.grad_clip),
+        (cfg.optim.average_from is None or 0 <= cfg.optim.average_from < cfg.epochs,
+         "optim.average_from", f"null, or an epoch count from 0 to epochs - 1 = "
+         f"{cfg.epochs - 1} (at least one epoch is averaged)", cfg.optim.average_from),
         (cfg.loss.rotation_weight >= 0.0, "loss.rotation_weight", ">= 0",
          cfg.loss.rotation_weight),
         (cfg.dataset.max_objects is None or cfg.dataset.max_objects >= 0,

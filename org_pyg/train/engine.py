@@ -50,6 +50,7 @@ from .._io import atomic_write
 from ..eval.prediction import evaluate_predictions, predict
 from ..pose.models import model_kind
 from . import ddp
+from .averaging import WeightAverage
 from .builders import (build_criterion, build_dataset, build_model_from_config,
                        build_optimizer, build_train_dataset, collate_fn)
 from .checkpoint import (LAST, RESUME_KEYS, CheckpointError, check_training_state,
@@ -244,6 +245,8 @@ class Trainer(EpochLoop):
                                   "only; set sync_batchnorm: false for CPU processes")
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.optimizer, self.schedule = build_optimizer(cfg, self.model, self.criterion)
+        self.average = WeightAverage(self.model) if cfg.optim.average_from is not None \
+            else None
         if cfg.amp == "fp16" and self.device.type != "cuda":
             raise ConfigError(f"amp: fp16 (with its GradScaler) runs on CUDA only, but the "
                               f"device is {self.device}; use amp: bf16 or amp: off")
@@ -325,8 +328,12 @@ class Trainer(EpochLoop):
             frames = frames.dataset
         ps = getattr(frames, "pose_stats", None)
         px = getattr(frames, "pixel_stats", None)
+        averaged = self.average is not None and self.average.count > 0
         return {
-            "model": self.model.state_dict(),
+            # what evaluation and a warm start read: the average once it has begun
+            "model": self.average.state_dict() if averaged else self.model.state_dict(),
+            **({"trained_model": self.model.state_dict(),
+                "average_count": self.average.count} if averaged else {}),
             "criterion": self.criterion.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "schedule": self.schedule.state_dict(),
@@ -363,7 +370,16 @@ class Trainer(EpochLoop):
     def _resume(self, spec) -> None:
         path, state = load_resume_state(spec, self.run_dir, RESUME_KEYS)
         self.changes = check_resume(self.cfg, state, path)
-        load_weights(self.model, state["model"], path, "model", self.cfg.model.name)
+        trained = "trained_model" if "trained_model" in state else "model"
+        load_weights(self.model, state[trained], path, trained, self.cfg.model.name)
+        if self.average is not None and trained == "trained_model":
+            count = state.get("average_count")
+            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+                raise CheckpointError(f"{path}: key 'average_count' is {count!r}, expected "
+                                      f"the number of epochs averaged (an int >= 1)")
+            load_weights(self.average.module, state["model"], path, "model",
+                         self.cfg.model.name)
+            self.average.count = count
         load_weights(self.criterion, state["criterion"], path, "criterion")
         load_weights(self.optimizer, state["optimizer"], path, "optimizer")
         load_weights(self.schedule, state["schedule"], path, "schedule")
@@ -459,12 +475,25 @@ class Trainer(EpochLoop):
         out["seconds"] = time.perf_counter() - t0
         return out
 
+    @property
+    def inference_model(self) -> torch.nn.Module:
+        """The model that is validated and saved for evaluation: the weight average
+        (``optim.average_from``) once it has begun, else the trained model."""
+        if self.average is not None and self.average.count > 0:
+            return self.average.module
+        return self.model
+
+    def _end_epoch(self) -> None:
+        start = self.cfg.optim.average_from
+        if self.average is not None and self.epoch > start:
+            self.average.update(self.model)
+
     def validate(self) -> Dict[str, float]:
-        """Median / mean errors (metres, degrees) of the model on the validation
-        split (rank 0 computes; the others wait)."""
+        """Median / mean errors (metres, degrees) of :attr:`inference_model` on the
+        validation split (rank 0 computes; the others wait)."""
         result: Dict[str, float] = {}
         if self.val_set is not None and self.dist.is_main:
-            pred = predict(self.model, self.val_set, self.device,
+            pred = predict(self.inference_model, self.val_set, self.device,
                            batch_size=self.cfg.eval.batch_size,
                            num_workers=self.cfg.num_workers, amp=self.cfg.amp)
             s = evaluate_predictions(pred).overall

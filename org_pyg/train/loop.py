@@ -93,6 +93,9 @@ class EpochLoop:
     def _progress_line(self, last: Dict[str, float], with_val: bool) -> str:  # pragma: no cover
         raise NotImplementedError
 
+    def _end_epoch(self) -> None:
+        """Called after each completed epoch, before it is validated and saved."""
+
     def _epoch_extras(self) -> Dict[str, Any]:
         """More fields of the ``epoch`` record (e.g. the learning rates)."""
         return {}
@@ -126,6 +129,7 @@ class EpochLoop:
                     raise TrainingInterrupted(ckpt) from None
                 self.epoch += 1
                 self.step_in_epoch = 0
+                self._end_epoch()
                 self.log.write("epoch", self.global_step, epoch=self.epoch, **last,
                                **self._epoch_extras())
                 final = self.epoch == cfg.epochs

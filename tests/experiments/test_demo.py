@@ -8,6 +8,7 @@ import torch
 from org_pyg.cli import main
 from org_pyg.train.builders import build_dataset
 from org_pyg.train.config import load_config
+from org_pyg.train.checkpoint import load_checkpoint
 from org_pyg.experiments.demo import (CONSTANT, CONSTANT_LABEL, DETECTOR, SPLITS, _schedule,
                                      format_targets, target_lines, target_summary)
 from tests.experiments.scheduling_standin import scheduled
@@ -74,6 +75,10 @@ def test_demo_tiny_end_to_end(tmp_path, capfd):
     assert (fused.optim.backbone_lr, plain.optim.backbone_lr) == (1e-4, 1e-3)
     assert plain.dataset.in_memory and fused.dataset.in_memory  # each frame decoded once
     assert not fused.model.freeze_trunk  # the trunk trains on (freezing it: benchmarks.md)
+    # the recipe averages the weights after the lr drop (one epoch here: from 0 on)
+    assert plain.optim.average_from == fused.optim.average_from == 0
+    assert "recipe     : the weights averaged over the epochs after" in printed
+    assert load_checkpoint(out / "orgposenet" / "checkpoints" / "last.pt")["average_count"] == 1
     assert all(r["train_threads"] == 1 for r in data["rows"][:3])  # --threads 1 holds alone too
     assert data["rows"][1]["all_cores_from_step"] is None  # ORGPoseNet started alone
     assert len(data["targets"]) == 6 and all(t in table for t in data["targets"])
