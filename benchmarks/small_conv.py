@@ -83,12 +83,13 @@ def conv_rows(threads: int, rounds: int, reps: int) -> List[Tuple[str, float, fl
 def trunk_step(threads: int, rounds: int, reps: int) -> Tuple[float, float]:
     """Median ms of a ResNet-18 trunk's training step, stock and with small-output convs."""
     from org_pyg.pose.models import ResNetTrunk
+    from org_pyg.pose.small_conv import use_small_output_convs
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     fast = ResNetTrunk("resnet18")
     stock = copy.deepcopy(fast)
-    _swap_convs(stock, torch.nn.Conv2d)
+    use_small_output_convs(stock, enabled=False)
     x = torch.rand(16, 3, 64, 85)
     steps = []
     for net in (stock, fast):
@@ -103,14 +104,6 @@ def trunk_step(threads: int, rounds: int, reps: int) -> Tuple[float, float]:
     return a, b
 
 
-def _swap_convs(model: torch.nn.Module, cls) -> None:
-    from org_pyg.pose.small_conv import SmallOutputConv2d
-
-    for m in model.modules():
-        if type(m) in (torch.nn.Conv2d, SmallOutputConv2d):
-            m.__class__ = cls
-
-
 def engine_step(model: str, threads: int, rounds: int, steps: int, preset: str,
                 data_root: str) -> Tuple[float, float]:
     """Median ms of the demo's training step of ``model`` (the engine's loss,
@@ -120,7 +113,7 @@ def engine_step(model: str, threads: int, rounds: int, steps: int, preset: str,
     import tempfile
 
     from org_pyg.experiments.demo import demo_config
-    from org_pyg.pose.small_conv import SmallOutputConv2d
+    from org_pyg.pose.small_conv import use_small_output_convs
     from org_pyg.train.engine import Trainer
 
     torch.set_num_threads(threads)
@@ -132,8 +125,8 @@ def engine_step(model: str, threads: int, rounds: int, steps: int, preset: str,
         trainer.train_model.train()
         batches = list(trainer._epoch_batches(0, 0))[:steps]
 
-        def run(cls):
-            _swap_convs(trainer.model, cls)
+        def run(small):
+            use_small_output_convs(trainer.model, enabled=small)
 
             def go():
                 for batch in batches:
@@ -143,7 +136,7 @@ def engine_step(model: str, threads: int, rounds: int, steps: int, preset: str,
                     trainer.optimizer.step()
             return go
 
-        a, b = _interleaved((run(torch.nn.Conv2d), run(SmallOutputConv2d)), rounds, 1)
+        a, b = _interleaved((run(False), run(True)), rounds, 1)
     return a / len(batches), b / len(batches)
 
 

@@ -100,11 +100,14 @@ class SmallOutputConv2d(torch.nn.Conv2d):
         return super().forward(x)
 
 
-def use_small_output_convs(module: torch.nn.Module) -> torch.nn.Module:
+def use_small_output_convs(module: torch.nn.Module, enabled: bool = True) -> torch.nn.Module:
     """Makes every plain :class:`torch.nn.Conv2d` in ``module`` a
-    :class:`SmallOutputConv2d`, in place (parameters and state dict unchanged);
-    returns ``module``."""
+    :class:`SmallOutputConv2d` (``enabled=False``: every :class:`SmallOutputConv2d`
+    a plain :class:`torch.nn.Conv2d` again, the stock kernels throughout), in place
+    (parameters and state dict unchanged); returns ``module``."""
+    old, new = (torch.nn.Conv2d, SmallOutputConv2d) if enabled else \
+        (SmallOutputConv2d, torch.nn.Conv2d)
     for m in module.modules():
-        if type(m) is torch.nn.Conv2d:
-            m.__class__ = SmallOutputConv2d
+        if type(m) is old:
+            m.__class__ = new
     return module

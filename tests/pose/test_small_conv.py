@@ -93,10 +93,9 @@ def test_posenet_trains_to_the_stock_convolutions_gradients():
     stock convolutions give it, to float32 rounding."""
     torch.manual_seed(0)
     model = PoseNet(backbone="resnet18").train()
-    stock = copy.deepcopy(model)
-    for m in stock.modules():
-        if type(m) is SmallOutputConv2d:
-            m.__class__ = torch.nn.Conv2d
+    stock = use_small_output_convs(copy.deepcopy(model), enabled=False)
+    assert not any(type(m) is SmallOutputConv2d for m in stock.modules())
+    assert any(type(m) is torch.nn.Conv2d for m in stock.modules())
     x = torch.rand(4, 3, 64, 85)
     for net in (model, stock):
         torch.manual_seed(1)  # the same dropout masks
