@@ -9,18 +9,22 @@ the one it validates and saves as the checkpoint's ``model`` (what ``eval``,
 beside it as ``trained_model``, with the number of epochs averaged as
 ``average_count``, so that ``--resume`` continues both exactly.
 
-BatchNorm statistics are averaged with the weights, as their running estimates are
-(exponential moving averages over the same steps); integer buffers (the batch
-counters) take the latest value.
+Floating buffers are averaged with the weights and integer ones (the batch
+counters) take the latest value; but an average of BatchNorm running statistics is
+not the statistics of the averaged weights' activations, so before the average is
+validated or saved the trainer recomputes them (:func:`recompute_batchnorm`, as
+``torch.optim.swa_utils.update_bn`` does): one forward pass over the training
+frames, with the generator states put back afterwards so that training goes on
+exactly as without it.
 """
 from __future__ import annotations
 
 import copy
-from typing import Dict, Mapping
+from typing import Any, Callable, Dict, Iterable, Mapping
 
 import torch
 
-__all__ = ["WeightAverage"]
+__all__ = ["WeightAverage", "recompute_batchnorm"]
 
 
 class WeightAverage:
@@ -34,16 +38,20 @@ class WeightAverage:
     Attributes:
         module (torch.nn.Module): the averaged model, in eval mode, no gradients.
         count (int): states averaged so far (0: the average is empty).
+        stale (bool): the BatchNorm statistics are not yet recomputed for the
+            latest average (set by :meth:`update`; the trainer clears it).
     """
 
     def __init__(self, model: torch.nn.Module):
         self.module = copy.deepcopy(model).eval().requires_grad_(False)
         self.count = 0
+        self.stale = False
 
     @torch.no_grad()
     def update(self, model: torch.nn.Module) -> None:
         """Adds ``model``'s current state to the average."""
         self.count += 1
+        self.stale = True
         mine = self.module.state_dict()
         for name, value in model.state_dict().items():
             avg = mine[name]
@@ -60,3 +68,34 @@ class WeightAverage:
         """Restores an average of ``count`` states saved as ``state``."""
         self.module.load_state_dict(state)
         self.count = int(count)
+        self.stale = False
+
+
+@torch.no_grad()
+def recompute_batchnorm(model: torch.nn.Module, batches: Iterable[Any],
+                        forward: Callable[[torch.nn.Module, Any], Any]) -> int:
+    """Sets the running statistics of ``model``'s BatchNorm layers to their
+    cumulative mean over ``batches`` (``forward(model, batch)`` runs one), in train
+    mode, without gradients. Layers that stay in eval mode in train mode (a frozen
+    trunk's) keep theirs. Returns the number of layers recomputed; with none,
+    ``batches`` is not read."""
+    was_training = model.training
+    model.train()
+    norms = [m for m in model.modules()
+             if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.training
+             and m.track_running_stats]
+    try:
+        if norms:
+            momenta = [m.momentum for m in norms]
+            for m in norms:
+                m.reset_running_stats()
+                m.momentum = None  # a cumulative mean over the batches
+            try:
+                for batch in batches:
+                    forward(model, batch)
+            finally:
+                for m, momentum in zip(norms, momenta):
+                    m.momentum = momentum
+    finally:
+        model.train(was_training)
+    return len(norms)

@@ -50,7 +50,7 @@ from .._io import atomic_write
 from ..eval.prediction import evaluate_predictions, predict
 from ..pose.models import model_kind
 from . import ddp
-from .averaging import WeightAverage
+from .averaging import WeightAverage, recompute_batchnorm
 from .builders import (build_criterion, build_dataset, build_model_from_config,
                        build_optimizer, build_train_dataset, collate_fn)
 from .checkpoint import (LAST, RESUME_KEYS, CheckpointError, check_training_state,
@@ -331,7 +331,7 @@ class Trainer(EpochLoop):
         averaged = self.average is not None and self.average.count > 0
         return {
             # what evaluation and a warm start read: the average once it has begun
-            "model": self.average.state_dict() if averaged else self.model.state_dict(),
+            "model": self.inference_model.state_dict(),
             **({"trained_model": self.model.state_dict(),
                 "average_count": self.average.count} if averaged else {}),
             "criterion": self.criterion.state_dict(),
@@ -380,6 +380,7 @@ class Trainer(EpochLoop):
             load_weights(self.average.module, state["model"], path, "model",
                          self.cfg.model.name)
             self.average.count = count
+            self.average.stale = False  # saved with its statistics recomputed
         load_weights(self.criterion, state["criterion"], path, "criterion")
         load_weights(self.optimizer, state["optimizer"], path, "optimizer")
         load_weights(self.schedule, state["schedule"], path, "schedule")
@@ -478,10 +479,29 @@ class Trainer(EpochLoop):
     @property
     def inference_model(self) -> torch.nn.Module:
         """The model that is validated and saved for evaluation: the weight average
-        (``optim.average_from``) once it has begun, else the trained model."""
-        if self.average is not None and self.average.count > 0:
-            return self.average.module
-        return self.model
+        (``optim.average_from``) once it has begun, its BatchNorm statistics
+        recomputed for its weights, else the trained model."""
+        if self.average is None or self.average.count == 0:
+            return self.model
+        if self.average.stale:
+            self._recompute_average_batchnorm()
+        return self.average.module
+
+    def _recompute_average_batchnorm(self) -> None:
+        """One pass over the last completed epoch's training batches (its order and
+        augmentation), the generator states restored after it."""
+        states = rng_state()
+        try:
+            loader = self._epoch_batches(max(self.epoch - 1, 0), 0)
+            recompute_batchnorm(self.average.module, loader, self._forward_only)
+        finally:
+            set_rng_state(states)
+        self.average.stale = False
+
+    def _forward_only(self, model: torch.nn.Module, batch) -> None:
+        images, graphs, _ = batch.to(self.device, non_blocking=True)
+        with autocast(self.device, self.cfg.amp):
+            model(images, graphs)
 
     def _end_epoch(self) -> None:
         start = self.cfg.optim.average_from

@@ -4,7 +4,7 @@ and resuming continues it exactly."""
 import pytest
 import torch
 
-from org_pyg.train.averaging import WeightAverage
+from org_pyg.train.averaging import WeightAverage, recompute_batchnorm
 from org_pyg.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from org_pyg.train.config import ConfigError
 from org_pyg.train.engine import Trainer, TrainingInterrupted, train
@@ -41,6 +41,40 @@ def test_weight_average_is_the_running_mean():
     assert all(p.requires_grad for p in net.parameters())  # the trained model is untouched
 
 
+class _Frozen(torch.nn.BatchNorm1d):
+    def train(self, mode=True):  # stays in eval mode, as a frozen trunk's layers do
+        return super().train(False)
+
+
+def test_recompute_batchnorm_is_the_mean_over_the_batches():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4), _Frozen(4))
+    net.eval()
+    frozen = net[2].running_mean.clone()
+    batches = [torch.randn(6, 3) * (i + 1) for i in range(3)]
+    assert recompute_batchnorm(net, batches, lambda m, b: m(b)) == 1
+    with torch.no_grad():
+        h = [net[0](b) for b in batches]
+    torch.testing.assert_close(net[1].running_mean, sum(x.mean(0) for x in h) / 3)
+    torch.testing.assert_close(net[1].running_var, sum(x.var(0) for x in h) / 3)
+    assert int(net[1].num_batches_tracked) == 3 and net[1].momentum == 0.1
+    assert torch.equal(net[2].running_mean, frozen)  # a layer kept in eval mode: untouched
+    assert not net.training  # the mode it had
+
+
+def test_averaging_leaves_the_training_unchanged(scene, tmp_path):
+    """The statistics' pass (at every validation here) draws nothing from the
+    generators that training uses: the trained weights are those of a run without
+    averaging."""
+    train(tiny_config(scene, tmp_path / "plain", "orgposenet", RANDOM + ["epochs=3"]))
+    train(tiny_config(scene, tmp_path / "avg", "orgposenet",
+                      RANDOM + ["epochs=3", "optim.average_from=0", "val_every=1"]))
+    plain = load_checkpoint(tmp_path / "plain" / "checkpoints" / "last.pt")
+    averaged = load_checkpoint(tmp_path / "avg" / "checkpoints" / "last.pt")
+    assert_same_state(averaged["trained_model"], plain["model"])
+    assert averaged["average_count"] == 3
+
+
 def _epoch_end_states(trainer):
     """Hook recording the trained model's state after the last step of each epoch."""
     states = []
@@ -60,11 +94,16 @@ def test_checkpoint_holds_the_average_of_the_last_epochs(scene, tmp_path):
     state = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
     assert state["average_count"] == 2
     assert_same_state(state["trained_model"], states[-1])
-    bn = next(k for k in states[-1] if k.endswith("running_var"))
+    stats = [k for k in states[-1] if k.endswith(("running_mean", "running_var"))]
+    assert stats
     for k, v in state["model"].items():
-        if v.is_floating_point():
+        if v.is_floating_point() and k not in stats:
             torch.testing.assert_close(v, (states[2][k] + states[3][k]) / 2)
-    assert not torch.equal(state["model"][bn], states[-1][bn])
+    # the BatchNorm statistics are recomputed for the averaged weights: neither the
+    # trained model's nor the average of its statistics
+    for k in stats:
+        assert not torch.allclose(state["model"][k], states[-1][k]), k
+        assert not torch.allclose(state["model"][k], (states[2][k] + states[3][k]) / 2), k
     # evaluation reads the average, and it is what the last validation measured
     from org_pyg.experiments.evaluate import evaluate
 
