@@ -105,8 +105,10 @@ def _traced_max_pool(x: Tensor, batch: Tensor, size: int) -> Tensor:
     no data-dependent shape); on ties the gradient is shared among the maximising
     nodes."""
     index = batch[:, None].expand(-1, x.size(1))
-    return x.new_zeros(size, x.size(1)).scatter_reduce(0, index, x, "amax",
-                                                       include_self=False)
+    # include_self=True on a -inf start: inductor generates this reduction itself,
+    # while include_self=False falls back to two aten scatters, several times slower
+    top = x.new_full((size, x.size(1)), float("-inf")).scatter_reduce(0, index, x, "amax")
+    return top.masked_fill((graph_sizes(batch, size) == 0)[:, None], 0.0)
 
 
 def _max_pool_dense(x: Tensor, batch: Tensor, size: int, counts: Tensor,

@@ -201,3 +201,20 @@ def test_inductor_compiles_the_module_with_the_eager_result():
             x, b = batch_of(sizes, seed=step)
             torch.testing.assert_close(compiled(x, b, len(sizes)), org(x, b, len(sizes)),
                                        atol=1e-5, rtol=1e-4)
+
+
+def test_compiled_max_pool_keeps_negative_maxima_and_zeros_for_empty_graphs():
+    """The traced max pool starts from -inf (the reduction inductor generates): all
+    negative graphs keep their max, graphs without nodes give zeros, and the gradient
+    reaches the maximising node."""
+    from org_pyg.nn.pool import global_max_pool
+
+    pooled = torch.compile(global_max_pool, dynamic=True, fullgraph=True, backend="aot_eager")
+    x = -torch.rand(7, 3) - 1.0  # every value negative
+    x.requires_grad_(True)
+    batch = torch.tensor([0, 0, 0, 2, 2, 3, 3])  # graph 1 has no nodes
+    out = pooled(x, batch, 4)
+    torch.testing.assert_close(out, global_max_pool(x.detach(), batch, 4))
+    assert out[1].eq(0).all() and out[0].lt(-1).all()
+    out.sum().backward()
+    assert x.grad.sum(0).eq(3).all()  # one unit per non-empty graph and channel
