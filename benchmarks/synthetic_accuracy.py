@@ -71,7 +71,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "benchmarks") not in sys.path:
     sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from common import header, mean_std, write_section  # noqa: E402  (benchmarks/common.py)
+from common import header, mean_std, source_digest, write_section  # noqa: E402  (benchmarks/common.py)
 
 #: The Markdown section of each graph source.
 SECTIONS = {"oracle": "synthetic_accuracy", "detector": "synthetic_accuracy_detector"}
@@ -202,7 +202,12 @@ def run_task(task: dict) -> dict:
     config = config_to_dict(cfg)
     result_path = run_dir / "result.json"
     if _same_config(result_path, config):
-        return json.loads(result_path.read_text())
+        done = json.loads(result_path.read_text())
+        if task.get("code") and done.get("code") != task["code"]:
+            print(f"[accuracy] {task['name']}: reusing the finished run, trained by other "
+                  f"code (source {done.get('code') or 'not recorded'}, now {task['code']}); "
+                  f"a new --out trains it again", flush=True)
+        return done
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if task.get("checkpoint_of"):
@@ -228,13 +233,27 @@ def run_task(task: dict) -> dict:
               "eval_seconds": time.perf_counter() - t0 - train_s,
               "splits": {s: to_json(e.overall.to_dict()) for s, e in evaluations.items()},
               "frames": {s: e.frames for s, e in evaluations.items()},
-              "ms_per_frame": evaluations[SPLITS[0]].ms_per_frame}
+              "ms_per_frame": evaluations[SPLITS[0]].ms_per_frame,
+              "code": task.get("code")}
     _write_json(result_path, result)
     print(f"[accuracy] {task['name']}: {trained['epochs']} epochs in {train_s:.0f} s; median "
           + ", ".join(f"{s} {result['splits'][s]['median_translation']:.3f} m / "
                       f"{result['splits'][s]['median_rotation']:.1f}°" for s in splits),
           flush=True)
     return result
+
+
+def code_line(results: Dict[str, dict], code: str) -> str:
+    """Which code trained the runs: the source digest of this invocation, and the
+    finished runs, reused for their unchanged configuration, that other (or
+    unrecorded) code trained."""
+    other = sorted(name for name, r in results.items() if r.get("code") != code)
+    text = f"Code: `org_pyg` source digest {code} (`benchmarks/common.py`, `source_digest`)"
+    if not other:
+        return text + "; every run listed was trained by it."
+    return (text + f"; {len(other)} of the {len(results)} runs were trained by other or "
+            f"unrecorded code and reused because their configuration is unchanged: "
+            + ", ".join(f"`{n}`" for n in other) + " (a new `--out` trains them again).")
 
 
 def epoch_seconds(run_dir: Path) -> Optional[float]:
@@ -604,8 +623,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return [graph_run, image_run], {"model.graph_weights": run_dir(graph_run),
                                         "model.image_weights": run_dir(image_run)}
 
+    code = source_digest()
+
     def task(name, model, seed, out_dir, extra=(), after=(), warm=None, **kw):
-        return {"name": name, "dir": out_dir, "threads": args.threads,
+        return {"name": name, "dir": out_dir, "threads": args.threads, "code": code,
                 "sets": sets_of(model, seed, out_dir, extra, warm),
                 "after": list(after), "model": model, "seed": seed, **kw}
 
@@ -722,7 +743,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 "Medians are the mean over the seeds ± their standard deviation; the "
                 "training seconds (the sum of the epochs' times in each run's `metrics.jsonl`, "
                 "so a resumed run counts every epoch once) are indicative: the machine is "
-                "shared."
+                "shared. " + code_line(results, code)
                 + (" Written with `--report-only` from the finished runs (a run not "
                    "finished is marked `not run`)."
                    if args.report_only else ""),

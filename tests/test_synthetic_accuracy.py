@@ -224,6 +224,18 @@ def test_synthetic_accuracy_smoke(tmp_path, accuracy):
     assert "6 of 7 runs finished" in again and _table(again, "Machine:")["posenet"][1] == "0"
     assert _table(again, "### Ablation grid")["`k3`"] == abl["`k3`"]
 
+    # which code trained the runs: this invocation's source digest, and a reused run
+    # that other code trained is named
+    digest = accuracy.source_digest()
+    assert f"source digest {digest}" in again and "every run listed was trained by it" in again
+    assert json.loads((runs / "orgonly-seed0" / "result.json").read_text())["code"] == digest
+    stale = runs / "orgposenet-seed0" / "result.json"
+    stale.write_text(json.dumps({**json.loads(stale.read_text()), "code": "0" * 12}))
+    assert accuracy.main(argv + ["--report-only"]) == 0
+    marked = doc.read_text().split(BEGIN, 1)[1].split(END, 1)[0]
+    assert "1 of the 6 runs were trained by other or unrecorded code" in marked
+    assert "`orgposenet-seed0`" in marked.split("Code:", 1)[1].split("\n", 1)[0]
+
 
 @pytest.mark.slow
 def test_synthetic_accuracy_on_detector_graphs(tmp_path, accuracy):
