@@ -35,7 +35,9 @@ both test splits, beside the direction Table IV of the paper reports.
 Runs are scheduled two at a time (``--jobs``) in the order of importance: the main
 table's seeds first, then the ablation cells. Every run is resumable: a finished
 one (``result.json`` with the same configuration) is skipped, an interrupted one
-resumes from its checkpoint. With ``--write`` the Markdown section is rewritten
+resumes from its checkpoint. Each result records the source digest of the code that
+trained it (``common.source_digest``); the section names the reused runs that other
+code trained. With ``--write`` the Markdown section is rewritten
 after every finished run, so an interrupted benchmark leaves the table of what is
 done.
 
