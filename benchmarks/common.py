@@ -13,6 +13,7 @@ import torch
 
 from org_pyg import _optional
 from org_pyg._io import atomic_write
+from org_pyg._source import source_digest  # noqa: F401  (the benchmarks' import of it)
 
 
 def _cpu():
@@ -52,23 +53,6 @@ def machine() -> str:
     return (f"{cpu}, {torch.get_num_threads()} torch threads, Python "
             f"{platform.python_version()}, torch {torch.__version__}, "
             f"accelerators {_optional.available()}")
-
-
-def source_digest(root: Optional[Path] = None) -> str:
-    """The first 12 hex digits of a SHA-256 over the package's source (``.py`` and
-    ``.yaml`` files under ``root``, default the installed ``org_pyg``, with their
-    relative paths): which code trained a run, where there is no git checkout."""
-    import hashlib
-
-    import org_pyg
-
-    root = Path(org_pyg.__file__).parent if root is None else Path(root)
-    digest = hashlib.sha256()
-    for path in sorted(p for p in root.rglob("*") if p.suffix in (".py", ".yaml")
-                       and "__pycache__" not in p.parts):
-        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
-        digest.update(path.read_bytes() + b"\0")
-    return digest.hexdigest()[:12]
 
 
 def median_ms(fn: Callable[[], object], reps: int, warmup: int = 2,

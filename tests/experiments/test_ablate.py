@@ -200,6 +200,17 @@ def test_ablate_two_cells_table_and_resume(tmp_path, capsys):
     assert done["ran"] == [] and done["skipped"] == ["base", "keep0.6"]
     assert [p.stat().st_mtime_ns for p in watched] == mtimes
     assert table(out / "ablation.md") == rows
+    # a cell that other code trained is still reused, and said so
+    from org_pyg._source import source_digest
+
+    assert json.loads((cells / "base" / "result.json").read_text())["code"] == source_digest()
+    stale = cells / "keep0.6" / "result.json"
+    stale.write_text(json.dumps({**json.loads(stale.read_text()), "code": "0" * 12}))
+    capsys.readouterr()
+    ablate.run_ablation(BASE, out, TINY + [f"dataset.root={tmp_path / 'scene'}"], ["keep0.6"])
+    log = capsys.readouterr().err
+    assert "keep0.6: finished, skipped" in log and "trained by other code (source 000000000000" in log
+    assert "base: finished, skipped" in log and log.count("trained by other code") == 1
 
     # a half-finished cell (trained, not evaluated) is resumed from its checkpoint
     steps = events(base_run).count("step")

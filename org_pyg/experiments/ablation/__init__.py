@@ -65,7 +65,9 @@ or delete the folder), so a result is never reused for other settings. Settings
 that do not change the results (``output``, ``device``, ``progress``,
 ``num_workers``, ``log_every``, ``checkpoint_every``, ``eval.plot``,
 ``eval.batch_size`` and the DCRE settings ``eval.dcre*``, which the table does not
-show) are not compared.
+show) are not compared. Nor is the code: ``result.json`` records the source
+digest of the code that produced it (``code``), and a skipped cell that other code
+trained is said so in the log.
 
 A custom grid: ``--grid FILE.yaml`` with a list of cells, each
 ``{name: ..., group: ..., label: ..., set: [KEY=VALUE, ...]}``; the ``base`` cell

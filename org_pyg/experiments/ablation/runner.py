@@ -15,6 +15,7 @@ from typing import Any, Dict, Optional, Sequence
 
 import torch
 
+from ..._source import source_digest
 from ...eval.prediction import to_json
 from ...train.builders import org_config
 from ...train.checkpoint import LAST
@@ -184,9 +185,13 @@ def run_ablation(base_config: Optional[PathLike], out: PathLike,
     if jobs < 1:
         raise AblationError(f"jobs must be >= 1, got {jobs}")
     ran, skipped, todo = [], [], []
+    code = source_digest()
     for c in chosen:
         if c.name in results:
-            _log(f"{c.name}: finished, skipped ({prepared[c.name].result_path})", quiet)
+            trained_by = results[c.name].get("code")
+            note = ("" if trained_by == code else f"; trained by other code (source "
+                    f"{trained_by or 'not recorded'}, now {code}): a new --out runs it again")
+            _log(f"{c.name}: finished, skipped ({prepared[c.name].result_path}){note}", quiet)
             skipped.append(c.name)
         else:
             todo.append(c)
@@ -266,7 +271,7 @@ def _run_cell(p: _Prepared, results: Dict[str, Dict[str, Any]],
               "training": training, "metrics": _summary(evaluation),
               "eval_dir": str(p.cell_dir / "eval"),
               "seconds": {"train": train_seconds, "eval": time.perf_counter() - t1},
-              "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+              "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": source_digest()}
     write_json_atomic(p.result_path, result)
     ov = result["metrics"].get("overall") or {}
     _log(f"{cell.name}: median {format_value(ov.get('median_translation'), 3)} m, "
