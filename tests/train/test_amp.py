@@ -11,16 +11,9 @@ from org_pyg.train.builders import build_dataset
 from org_pyg.train.checkpoint import load_checkpoint
 from org_pyg.train.config import ConfigError, TrainConfig, config_to_dict, load_config
 from org_pyg.train.engine import Trainer, TrainingInterrupted, autocast, train
-from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
+from tests.train.helpers import RANDOM, assert_same_state, tiny_config
 
 BF16 = ["amp=bf16", "val_every=0"]
-
-
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    root = tmp_path_factory.mktemp("scene")
-    make_scene(root, frames=4)
-    return root
 
 
 # --------------------------------------------------------------------------- config

@@ -8,14 +8,7 @@ from org_pyg.train.averaging import WeightAverage, recompute_batchnorm
 from org_pyg.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from org_pyg.train.config import ConfigError
 from org_pyg.train.engine import Trainer, TrainingInterrupted, train
-from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
-
-
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    root = tmp_path_factory.mktemp("scene")
-    make_scene(root, frames=4)
-    return root
+from tests.train.helpers import RANDOM, assert_same_state, tiny_config
 
 
 def test_weight_average_is_the_running_mean():

@@ -11,13 +11,6 @@ from org_pyg.train.engine import Trainer, TrainingInterrupted, train
 from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
 
 
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    root = tmp_path_factory.mktemp("scene")
-    make_scene(root, frames=4)
-    return root
-
-
 def records(run_dir, event):
     lines = (run_dir / "metrics.jsonl").read_text().splitlines()
     return [r for r in map(json.loads, lines) if r["event"] == event]

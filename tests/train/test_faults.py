@@ -25,7 +25,7 @@ import torch
 from org_pyg.train.checkpoint import load_checkpoint
 from org_pyg.train.config import dump_config
 from org_pyg.train.engine import Trainer, TrainingAborted, train
-from tests.train.helpers import RANDOM, assert_same_state, make_scene, tiny_config
+from tests.train.helpers import RANDOM, assert_same_state, tiny_config
 
 ENV = dict(os.environ, OMP_NUM_THREADS="1")
 #: Seconds one launch may take before the test gives up on it.
@@ -51,13 +51,6 @@ os.replace = replace
 from org_pyg.cli import main
 sys.exit(main(sys.argv[3:]))
 """
-
-
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    root = tmp_path_factory.mktemp("scene")
-    make_scene(root, frames=4)  # 8 training frames
-    return root
 
 
 # --------------------------------------------------------------------------- helpers

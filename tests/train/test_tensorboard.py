@@ -8,14 +8,7 @@ import pytest
 from org_pyg.cli import main
 from org_pyg.train.config import ConfigError, load_config
 from org_pyg.train.engine import train
-from tests.train.helpers import make_scene, tiny_config
-
-
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    root = tmp_path_factory.mktemp("scene")
-    make_scene(root, frames=4)
-    return root
+from tests.train.helpers import tiny_config
 
 
 class FakeWriter:
