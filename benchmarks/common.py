@@ -13,7 +13,6 @@ import torch
 
 from org_pyg import _optional
 from org_pyg._io import atomic_write
-from org_pyg._source import source_digest  # noqa: F401  (the benchmarks' import of it)
 
 
 def _cpu():

@@ -36,7 +36,7 @@ Runs are scheduled two at a time (``--jobs``) in the order of importance: the ma
 table's seeds first, then the ablation cells. Every run is resumable: a finished
 one (``result.json`` with the same configuration) is skipped, an interrupted one
 resumes from its checkpoint. Each result records the source digest of the code that
-trained it (``common.source_digest``); the section names the reused runs that other
+trained it (``org_pyg._source.source_digest``); the section names the reused runs that other
 code trained. With ``--write`` the Markdown section is rewritten
 after every finished run, so an interrupted benchmark leaves the table of what is
 done.
@@ -73,7 +73,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "benchmarks") not in sys.path:
     sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from common import header, mean_std, source_digest, write_section  # noqa: E402  (benchmarks/common.py)
+from common import header, mean_std, write_section  # noqa: E402  (benchmarks/common.py)
+
+from org_pyg._source import source_digest  # noqa: E402
 
 #: The Markdown section of each graph source.
 SECTIONS = {"oracle": "synthetic_accuracy", "detector": "synthetic_accuracy_detector"}
@@ -250,7 +252,7 @@ def code_line(results: Dict[str, dict], code: str) -> str:
     finished runs, reused for their unchanged configuration, that other (or
     unrecorded) code trained."""
     other = sorted(name for name, r in results.items() if r.get("code") != code)
-    text = f"Code: `org_pyg` source digest {code} (`benchmarks/common.py`, `source_digest`)"
+    text = f"Code: `org_pyg` source digest {code} (`org_pyg._source.source_digest`)"
     if not other:
         return text + "; every run listed was trained by it."
     return (text + f"; {len(other)} of the {len(results)} runs were trained by other or "

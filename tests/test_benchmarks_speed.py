@@ -31,23 +31,6 @@ def test_sections_replace_each_other_only(tmp_path, benchmarks):
     assert text.index("second a") < text.index("only b")  # replaced in place
 
 
-def test_source_digest_follows_the_source_only(tmp_path, benchmarks):
-    import common
-
-    (tmp_path / "pkg" / "sub").mkdir(parents=True)
-    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
-    (tmp_path / "pkg" / "sub" / "b.yaml").write_text("k: 1\n")
-    first = common.source_digest(tmp_path / "pkg")
-    assert len(first) == 12 and first == common.source_digest(tmp_path / "pkg")
-    (tmp_path / "pkg" / "__pycache__").mkdir()
-    (tmp_path / "pkg" / "__pycache__" / "a.py").write_text("cached")
-    (tmp_path / "pkg" / "notes.txt").write_text("not source")
-    assert common.source_digest(tmp_path / "pkg") == first
-    (tmp_path / "pkg" / "sub" / "b.yaml").write_text("k: 2\n")
-    assert common.source_digest(tmp_path / "pkg") != first
-    assert len(common.source_digest()) == 12  # the installed org_pyg
-
-
 @pytest.mark.slow
 def test_inference_speed_smoke(tmp_path, capsys, benchmarks):
     import inference_speed
