@@ -1,0 +1,176 @@
+"""benchmarks/step_variants.py and benchmarks/detector_diagnosis.py at their
+smallest size: the tiny scene, a detector of a few steps (no timing is checked)."""
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+#: A detector of a few steps on the tiny scene's 80 x 60 images (as tests/experiments/test_demo.py).
+TINY_DETECTOR = ["epochs=1", "model.min_size=60", "model.max_size=80", "model.fpn_channels=32",
+                 "model.head_convs=0", "optim.warmup_steps=1"]
+
+
+def _detector_args():
+    return [a for s in TINY_DETECTOR for a in ("--detector-set", s)]
+
+
+@pytest.fixture
+def benchmarks(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    yield
+    for name in ("step_variants", "detector_diagnosis", "compile_speed", "common"):
+        sys.modules.pop(name, None)
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory):
+    from org_pyg.data.datasets.synthetic import build_synthetic
+
+    return build_synthetic("tiny", 0, root=tmp_path_factory.mktemp("diagnosis") / "scene")
+
+
+def _rows(out: str):
+    """``{name: (ms, speed-up)}`` of step_variants' printed table."""
+    return {m[1]: (float(m[2]), float(m[3])) for m in
+            re.finditer(r"^  (\S.*?)\s+([\d.]+) ms\s+([\d.]+)x", out, re.M)}
+
+
+def test_posenet_step_variants(benchmarks, capsys):
+    import torch
+
+    import step_variants
+
+    threads = torch.get_num_threads()
+    try:
+        assert step_variants.main(["posenet", "channels_last_weights", "--quick"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    rows = _rows(capsys.readouterr().out)
+    assert set(rows) == {"stock", "channels_last_weights"}
+    assert rows["stock"][1] == 1.0 and all(ms > 0 for ms, _ in rows.values())
+    with pytest.raises(SystemExit):
+        step_variants.main(["posenet", "gemm_layer4"])  # a detector variant
+    with pytest.raises(SystemExit):
+        step_variants.main(["detector", "gemm_layer4"])  # no --scene
+
+
+def test_detector_step_variants_on_real_batches(benchmarks, build, capsys):
+    import torch
+
+    import step_variants
+    from org_pyg.pose import small_conv
+
+    threads, limit = torch.get_num_threads(), small_conv.MAX_OUTPUT_POSITIONS
+    try:
+        assert step_variants.main(["detector", "gemm_layer4", "--scene", str(build),
+                                   "--quick"] + _detector_args()) == 0
+    finally:
+        torch.set_num_threads(threads)
+        small_conv.MAX_OUTPUT_POSITIONS = limit
+    rows = _rows(capsys.readouterr().out)
+    assert set(rows) == {"stock", "gemm_layer4"}
+
+
+def test_the_variant_trains_the_same_weights(benchmarks):
+    """A layout change is a speed variant only: both start from the same weights
+    and give the same outputs."""
+    import torch
+
+    import step_variants
+
+    steps, batches = step_variants.posenet_steps("channels_last", image_size=(32, 43),
+                                                 batch_size=2, n_batches=1)
+    assert set(steps) == {"stock", "channels_last"}
+    models = [step.model for step in steps.values()]
+    x = batches[0]
+    with torch.no_grad():
+        a = models[0].eval()(x)
+        b = models[1].eval()(x.contiguous(memory_format=torch.channels_last))
+    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_inductor_option_variant_compiles(benchmarks, capsys):
+    import torch
+
+    import step_variants
+
+    threads = torch.get_num_threads()
+    try:
+        assert step_variants.main(["org", "inductor", "--quick", "--option",
+                                   "cpp_wrapper=False"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+        torch._dynamo.reset()
+    rows = _rows(capsys.readouterr().out)
+    assert set(rows) == {"eager", "compiled", "compiled, cpp_wrapper=False"}
+
+
+def test_option_parser():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import step_variants
+
+        assert step_variants._option("cpp_wrapper=True") == ("cpp_wrapper", True)
+        assert step_variants._option("threads=4") == ("threads", 4)
+        assert step_variants._option("mode=max") == ("mode", "max")
+        with pytest.raises(Exception, match="KEY=VALUE"):
+            step_variants._option("cpp_wrapper")
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+        sys.modules.pop("step_variants", None)
+        sys.modules.pop("common", None)
+
+
+def test_thresholds_and_augmented_training_detections(benchmarks, build, tmp_path, capsys):
+    import torch
+
+    import detector_diagnosis
+    from org_pyg.data.detections import load_npz
+    from org_pyg.experiments.demo_detector import detector_run
+
+    threads = torch.get_num_threads()
+    try:
+        assert detector_diagnosis.main(["thresholds", "--scene", str(build)]
+                                       + _detector_args()) == 0
+        out = capsys.readouterr().out
+        for split in ("train", "in_distribution", "shifted"):
+            line = next(ln for ln in out.splitlines() if ln.strip().startswith(split + " "))
+            f1, p, r = (float(v) for v in re.findall(r"(?:F1|precision|recall) ([\d.]+)", line))
+            assert 0 <= p <= 1 and 0 <= r <= 1 and 0 <= f1 <= 1
+
+        alt = tmp_path / "alt"
+        assert detector_diagnosis.main(["augmented-train", "--scene", str(build), "--out",
+                                        str(alt)] + _detector_args()) == 0
+        assert "AP50" in capsys.readouterr().out
+        # a second run into the same folder refuses instead of overwriting it
+        with pytest.raises(SystemExit, match="not empty"):
+            detector_diagnosis.main(["augmented-train", "--scene", str(build), "--out",
+                                     str(alt)] + _detector_args())
+    finally:
+        torch.set_num_threads(threads)
+
+    from org_pyg.data.datasets.synthetic import SCENE
+    from org_pyg.data.datasets.synthetic.coco import coco_path
+    from org_pyg.detect.coco import read_coco
+    from org_pyg.detect.fcos import output_path
+
+    demo_tree, cached = detector_run(build, TINY_DETECTOR)
+    assert cached
+    ours = sorted(p.relative_to(alt) for p in alt.rglob("*.color.npz"))
+    assert ours and ours == sorted(p.relative_to(demo_tree)
+                                   for p in demo_tree.rglob("*.color.npz"))
+    train = {output_path(im.path, build, alt).relative_to(alt)
+             for im in read_coco(coco_path(build, "train"), build / SCENE).images}
+    assert train < set(ours)
+    changed = {"train": 0, "test": 0}
+    for rel in ours:
+        a, b = load_npz(alt / rel), load_npz(demo_tree / rel)
+        same = a.boxes.shape == b.boxes.shape and np.allclose(np.asarray(a.boxes),
+                                                              np.asarray(b.boxes))
+        changed["train" if rel in train else "test"] += not same
+    assert changed["test"] == 0  # the test splits' detections are the demo's
+    assert changed["train"] > 0  # the training frames', from augmented images, are not
