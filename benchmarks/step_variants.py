@@ -12,7 +12,8 @@ EPYC*): the step of
 - ``org``: the ORG module's compiled training step of
   ``benchmarks/compile_speed.py`` (float32, its batches); variant ``inductor``,
   the compile with the inductor options of ``--option KEY=VALUE`` against the
-  plain compile, eager as the reference.
+  plain compile, eager as the reference; in float32, or under bf16 autocast
+  with ``--bf16``.
 
 Every variant starts from a copy of the reference's weights, and the steps take
 turns, the order reversed every round (A, B, B, A, …), so drift on a shared
@@ -128,10 +129,11 @@ def detector_steps(variant: str, scene: Path, out: Path, max_positions: int = 20
              variant: _optimised(other, loss, torch.optim.AdamW, 1e-4)}, batches)
 
 
-def org_steps(options: Dict[str, object], quick: bool = False):
-    """``(steps, batches)`` of the ORG module's float32 step (compile_speed.py's
-    model and batches, its ``--quick`` ones with ``quick``): eager, compiled,
-    compiled with the inductor ``options``."""
+def org_steps(options: Dict[str, object], quick: bool = False, bf16: bool = False):
+    """``(steps, batches)`` of the ORG module's step (compile_speed.py's model and
+    batches, its ``--quick`` ones with ``quick``; in float32, or under bf16
+    autocast with ``bf16``): eager, compiled, compiled with the inductor
+    ``options``."""
     import compile_speed as cs  # noqa: E402  (benchmarks/compile_speed.py)
 
     args = cs.parse_args(["--quick"] if quick else [])
@@ -139,12 +141,12 @@ def org_steps(options: Dict[str, object], quick: bool = False):
     base = cs.build(args)
     eager, plain, tuned = (copy.deepcopy(base) for _ in range(3))
     torch._dynamo.reset()
-    return ({"eager": cs.runner(eager, eager, "train step", False),
+    return ({"eager": cs.runner(eager, eager, "train step", bf16),
              "compiled": cs.runner(plain, torch.compile(plain, dynamic=True, fullgraph=True),
-                                   "train step", False),
+                                   "train step", bf16),
              "compiled, " + ", ".join(f"{k}={v}" for k, v in options.items()):
                  cs.runner(tuned, torch.compile(tuned, dynamic=True, fullgraph=True,
-                                                options=options), "train step", False)},
+                                                options=options), "train step", bf16)},
             batches)
 
 
@@ -179,6 +181,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="detector: override a train-detector setting (repeatable)")
     p.add_argument("--option", action="append", type=_option, default=[], metavar="KEY=VALUE",
                    help="org inductor: an inductor option (repeatable)")
+    p.add_argument("--bf16", action="store_true", help="org: the step under bf16 autocast")
     p.add_argument("--quick", action="store_true",
                    help="smoke-test size: one round; PoseNet batch 4 at 32 x 43 px, 8 "
                         "detector frames, compile_speed.py's --quick ORG module")
@@ -202,10 +205,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             steps, batches = detector_steps(args.variant, args.scene, args.run_dir or Path(tmp),
                                             args.max_positions, args.frames, args.detector_set)
         else:
-            steps, batches = org_steps(dict(args.option), args.quick)
+            steps, batches = org_steps(dict(args.option), args.quick, args.bf16)
         ms = interleave(steps, batches, args.rounds)
     ref = next(iter(ms))
-    print(f"{args.model} training step, {len(batches)} batches x {args.rounds} rounds; "
+    precision = " under bf16 autocast" if args.model == "org" and args.bf16 else ""
+    print(f"{args.model} training step{precision}, {len(batches)} batches x {args.rounds} rounds; "
           f"{common.machine()}")
     for name, value in ms.items():
         print(f"  {name:<40} {value:9.1f} ms  {ms[ref] / value:5.3f}x {ref}")

@@ -100,12 +100,14 @@ def test_inductor_option_variant_compiles(benchmarks, capsys):
 
     threads = torch.get_num_threads()
     try:
-        assert step_variants.main(["org", "inductor", "--quick", "--option",
+        assert step_variants.main(["org", "inductor", "--quick", "--bf16", "--option",
                                    "cpp_wrapper=False"]) == 0
     finally:
         torch.set_num_threads(threads)
         torch._dynamo.reset()
-    rows = _rows(capsys.readouterr().out)
+    out = capsys.readouterr().out
+    assert "org training step under bf16 autocast" in out
+    rows = _rows(out)
     assert set(rows) == {"eager", "compiled", "compiled, cpp_wrapper=False"}
 
 
