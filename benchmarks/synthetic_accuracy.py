@@ -43,7 +43,9 @@ done.
 
 The graphs come, as in ``org-pyg demo``, from an FCOS detector trained on each
 scene's training frames (:mod:`org_pyg.experiments.demo_detector`, cached beside the
-scene; its detections on every split, the training frames included), or with
+scene; its detections on every split, the training frames included; a detector
+not cached yet trains as one more task of the pool, the seed's graph runs waiting
+for it and the image runs beside it), or with
 ``--detections oracle`` from the renderer's noisy visible-object boxes. The two
 sources write sections of their own (``synthetic_accuracy_detector`` and
 ``synthetic_accuracy``) and keep their runs apart (``--out``/``<source>``).
@@ -75,6 +77,7 @@ if str(ROOT / "benchmarks") not in sys.path:
 
 from common import header, mean_std, write_section  # noqa: E402  (benchmarks/common.py)
 
+from org_pyg._catalogue import kind_of  # noqa: E402
 from org_pyg._source import source_digest  # noqa: E402
 
 #: The Markdown section of each graph source.
@@ -97,6 +100,9 @@ MAPNET_RECIPE = ("loss.rel_gamma=-1",)
 TUPLE_STEPS = 3
 #: Frames per optimiser step of the single-frame models (the demo's batch).
 BATCH = 16
+#: The ``kind`` of a task that trains a scene's detector (named ``detector-seed<s>``);
+#: the seed's graph runs wait for it, the others run beside it.
+DETECTOR_TASK = "detector"
 #: Splits evaluated, in table order (the training split is the underfitting check).
 SPLITS = ("in_distribution", "shifted")
 #: Baseline rows.
@@ -201,6 +207,8 @@ def run_task(task: dict) -> dict:
     from org_pyg.train.engine import train
 
     torch.set_num_threads(task["threads"])
+    if task.get("kind") == DETECTOR_TASK:
+        return train_detector_task(task)
     run_dir = Path(task["dir"])
     cfg = load_config(None, list(task["sets"]))
     config = config_to_dict(cfg)
@@ -245,6 +253,19 @@ def run_task(task: dict) -> dict:
                       f"{result['splits'][s]['median_rotation']:.1f}°" for s in splits),
           flush=True)
     return result
+
+
+def train_detector_task(task: dict) -> dict:
+    """Trains (or reuses) the demo detector of one scene and detects its frames
+    (:func:`org_pyg.experiments.demo_detector.ensure_detections`); returns its
+    summary with ``detections_root``."""
+    from org_pyg.experiments.demo_detector import ensure_detections
+
+    prefix = f"[accuracy] seed {task['seed']}:"
+    det_root, summary = ensure_detections(
+        Path(task["root"]), SPLITS, task["overrides"], progress=False,
+        log=lambda m, **kw: print(m.replace("[demo]", prefix), **kw))
+    return dict(summary, detections_root=str(det_root))
 
 
 def code_line(results: Dict[str, dict], code: str) -> str:
@@ -588,7 +609,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     t_start = time.perf_counter()
 
     # the scenes, and their detectors (cached beside each scene)
-    scene_roots, detectors = {}, {}
+    scene_roots, detectors, det_roots = {}, {}, {}
     for s in seeds:
         cfg = load_config(None, run_overrides(models[0], preset=args.preset, seed=s, epochs=1,
                                               image_size=args.image_size,
@@ -596,25 +617,24 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                               data_root=args.data_root))
         scene_roots[s], _ = ensure_synthetic(cfg.dataset, progress=False)
         print(f"[accuracy] scene seed {s}: {scene_roots[s]}", flush=True)
-        if args.detections == "detector":
-            from org_pyg.experiments.demo_detector import ensure_detections
+        if args.detections == "detector":  # its folder now, its training in the pool
+            from org_pyg.experiments.demo_detector import detector_run
 
-            det_root, summary = ensure_detections(
-                scene_roots[s], SPLITS, args.detector_set, progress=False,
-                log=lambda m, **kw: print(m.replace("[demo]", f"[accuracy] seed {s}:"), **kw))
-            detectors[s] = dict(summary, detections_root=str(det_root))
+            det_roots[s], cached = detector_run(scene_roots[s], args.detector_set)
+            if cached:
+                detectors[s] = train_detector_task({"seed": s, "root": str(scene_roots[s]),
+                                                    "overrides": args.detector_set})
 
     def run_dir(name: str) -> str:
         return str(out / "runs" / name)
 
     def sets_of(model: str, seed: int, out_dir: str, extra: Sequence[str] = (),
                 warm: Optional[Dict[str, str]] = None) -> List[str]:
-        det = detectors.get(seed)
+        det = det_roots.get(seed)
         return run_overrides(model, preset=args.preset, seed=seed,
                              epochs=epochs_of(model, args.epochs), image_size=args.image_size,
                              backbone=args.backbone, out=out_dir, data_root=args.data_root,
-                             warm=warm,
-                             detections_root=det and det["detections_root"]) + \
+                             warm=warm, detections_root=det and str(det)) + \
             model_sets.get(model, []) + list(extra)
 
     def warm_start(model: str, seed: int, graph_run: Optional[str] = None):
@@ -634,12 +654,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 "sets": sets_of(model, seed, out_dir, extra, warm),
                 "after": list(after), "model": model, "seed": seed, **kw}
 
+    # the detectors not trained yet, first: each seed's graph runs wait for its own,
+    # the image models train beside them
+    tasks: List[dict] = [
+        {"name": f"detector-seed{s}", "kind": DETECTOR_TASK, "seed": s, "after": [],
+         "root": str(scene_roots[s]), "overrides": list(args.detector_set),
+         "threads": args.threads}
+        for s in seeds if s in det_roots and s not in detectors]
+    detector_tasks = {t["seed"]: t["name"] for t in tasks}
+
     # the main table: seed by seed, ORGOnly first (the warm starts wait for it and
     # for their image twin)
-    tasks: List[dict] = []
     for s in seeds:
         for m in sorted(models, key=lambda m: 0 if m == "orgonly" else 1):
             after, warm = warm_start(m, s)
+            if s in detector_tasks and kind_of(m).takes_graphs:
+                after = after + [detector_tasks[s]]
             tasks.append(task(f"{m}-seed{s}", m, s, run_dir(f"{m}-seed{s}"), after=after,
                               warm=warm))
     main_names = {t["name"] for t in tasks}
@@ -715,9 +745,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    if a != "--report-only")
     machine_line = None
 
-    dirs = {t["name"]: t["dir"] for t in tasks}
+    dirs = {t["name"]: t["dir"] for t in tasks if "dir" in t}
 
     def render(results: Dict[str, dict], failed: Dict[str, str]) -> str:
+        trained_detectors = {t["seed"]: results[t["name"]] for t in tasks
+                             if t.get("kind") == DETECTOR_TASK and t["name"] in results}
+        results = {n: r for n, r in results.items() if n in dirs}
         results = {n: {**r, "train_seconds": epoch_seconds(Path(dirs[n])) or r["train_seconds"]}
                    if r.get("train_seconds") else r for n, r in results.items()}
         per_model = {m: [results[f"{m}-seed{s}"] for s in seeds if f"{m}-seed{s}" in results]
@@ -741,7 +774,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 f"{args.image_size} px short side; epochs {epochs} (batch {BATCH} frames, "
                 f"the MapNets {batch_of('mapnet')} tuples of {TUPLE_STEPS} frames: the same "
                 f"frames seen). {args.jobs} run(s) at a time with {args.threads} thread(s) "
-                f"each; {len(results)} of {len(tasks)} runs finished, "
+                f"each; {len(results)} of {len(dirs)} runs finished, "
                 f"{cpu_minutes:.0f} process-minutes of training and evaluation "
                 f"(this invocation: {wall / 60:.0f} min; finished runs are reused). "
                 "Medians are the mean over the seeds ± their standard deviation; the "
@@ -751,7 +784,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 + (" Written with `--report-only` from the finished runs (a run not "
                    "finished is marked `not run`)."
                    if args.report_only else ""),
-                "", graphs_line(args.detections, detectors), "",
+                "", graphs_line(args.detections, {**detectors, **trained_detectors}), "",
                 format_table(per_model, base_rows), "",
                 "Per seed (median translation, m):", "",
                 format_seeds(per_model, base_rows, seeds), "", "Checks:", ""]
@@ -783,7 +816,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     if args.report_only:
         results = {}
-        for t in tasks:
+        for t in [t for t in tasks if "dir" in t]:  # a detector is read when cached
             path = Path(t["dir"]) / "result.json"
             from org_pyg.train.config import config_to_dict
 

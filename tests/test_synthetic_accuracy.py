@@ -273,6 +273,31 @@ def test_synthetic_accuracy_on_detector_graphs(tmp_path, accuracy):
     assert paths and all(Path(p).is_relative_to(root) for p in paths)
 
 
+def test_a_detector_to_train_is_a_task_that_only_the_graph_runs_wait_for(tmp_path, accuracy,
+                                                                        monkeypatch):
+    from tests.experiments.test_demo import TINY_DETECTOR
+
+    seen = []
+    monkeypatch.setattr(accuracy, "run_all", lambda tasks, jobs, on_done=None:
+                        seen.extend(tasks) or {})
+    argv = ["--quick", "--models", "posenet,orgposenet", "--no-ablation",
+            "--data-root", str(tmp_path / "scene"), "--out", str(tmp_path / "acc")]
+    for setting in TINY_DETECTOR:
+        argv += ["--detector-set", setting]
+    accuracy.main(argv)
+    tasks = {t["name"]: t for t in seen}
+    assert seen[0]["name"] == "detector-seed0" and seen[0]["kind"] == accuracy.DETECTOR_TASK
+    assert "detector-seed0" in tasks["orgonly-seed0"]["after"]
+    assert "detector-seed0" in tasks["orgposenet-seed0"]["after"]
+    assert "detector-seed0" not in tasks["posenet-seed0"]["after"]
+    # the graph runs read the detections folder the task will write
+    from org_pyg.experiments.demo_detector import detector_run
+
+    root, cached = detector_run(tmp_path / "scene", TINY_DETECTOR)
+    assert not cached
+    assert f"dataset.kwargs.detections_root={root}" in tasks["orgonly-seed0"]["sets"]
+
+
 def test_model_sets_name_their_models(accuracy):
     errors = []
     sets = accuracy.parse_model_sets(["orgonly,orgposenet:augment.keep_ratio=0.6",
