@@ -2,7 +2,7 @@
 spellings of a name resolve, a file on disk wins over a name, an unknown name says
 what is close, ``org-pyg configs`` lists and prints them, and a wheel carries them."""
 import argparse
-import importlib.util
+import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -235,7 +235,13 @@ def test_the_command_imports_no_torch():
 def test_a_wheel_carries_the_configs(tmp_path):
     for module, what in (("pip", "pip (the build front end)"),
                          ("setuptools", "setuptools (the build backend)")):
-        if importlib.util.find_spec(module) is None:  # not imported: setuptools patches distutils
+        # asked of the installed distributions, not the import system: a find_spec of
+        # "pip" makes setuptools' distutils hack give up on its own distutils for the
+        # rest of the process (Python < 3.12), and a later first import of setuptools
+        # (torch.compile's C++ build does one) then fails
+        try:
+            importlib.metadata.distribution(module)
+        except importlib.metadata.PackageNotFoundError:
             pytest.skip(f"{what} is not installed, so no wheel can be built")
     src = tmp_path / "src"  # a copy, so the build leaves no build/ or egg-info in the tree
     src.mkdir()
