@@ -100,15 +100,35 @@ def test_inductor_option_variant_compiles(benchmarks, capsys):
 
     threads = torch.get_num_threads()
     try:
-        assert step_variants.main(["org", "inductor", "--quick", "--bf16", "--option",
+        assert step_variants.main(["org", "inductor", "--quick", "--option",
                                    "cpp_wrapper=False"]) == 0
     finally:
         torch.set_num_threads(threads)
         torch._dynamo.reset()
-    out = capsys.readouterr().out
-    assert "org training step under bf16 autocast" in out
-    rows = _rows(out)
+    rows = _rows(capsys.readouterr().out)
     assert set(rows) == {"eager", "compiled", "compiled, cpp_wrapper=False"}
+
+
+def test_bf16_flag_reaches_the_org_step(benchmarks, capsys, monkeypatch):
+    """(A bf16 compile takes a minute here; the plumbing is what this checks.)"""
+    import torch
+
+    import step_variants
+
+    seen = []
+
+    def org_steps(options, quick=False, bf16=False):
+        seen.append((options, quick, bf16))
+        return {"eager": lambda b: None, "compiled": lambda b: None}, [0]
+    monkeypatch.setattr(step_variants, "org_steps", org_steps)
+    threads = torch.get_num_threads()
+    try:
+        assert step_variants.main(["org", "inductor", "--bf16", "--option", "a=1",
+                                   "--rounds", "1"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    assert seen == [({"a": 1}, False, True)]
+    assert "org training step under bf16 autocast" in capsys.readouterr().out
 
 
 def test_option_parser():
