@@ -178,7 +178,7 @@ def measure(precision: str, mode: str, batches, args,
 
 #: The operators of matrix products in a profile (torch.profiler names).
 MATMUL_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addmv",
-              "aten::mv", "aten::addr")
+              "aten::mv", "aten::addr", "mkldnn::_linear_pointwise")
 
 
 def matmul_share(batches, args, precision: str = "float32") -> float:

@@ -13,7 +13,9 @@ EPYC*): the step of
   ``benchmarks/compile_speed.py`` (float32, its batches); variant ``inductor``,
   the compile with the inductor options of ``--option KEY=VALUE`` against the
   plain compile, eager as the reference; in float32, or under bf16 autocast
-  with ``--bf16``.
+  with ``--bf16``; variant ``gemm``, the float32 step eager and compiled with
+  the layers' products on torch's GEMM (``aten``: MKL on x86) and on oneDNN
+  (:mod:`org_pyg.nn.linear`), eager on ``aten`` as the reference.
 
 Every variant starts from a copy of the reference's weights, and the steps take
 turns, the order reversed every round (A, B, B, A, …), so drift on a shared
@@ -25,6 +27,7 @@ Usage::
     python benchmarks/step_variants.py posenet channels_last --threads 2
     python benchmarks/step_variants.py detector gemm_layer4 --scene <build> --threads 1
     python benchmarks/step_variants.py org inductor --option cpp_wrapper=True
+    python benchmarks/step_variants.py org gemm
 """
 from __future__ import annotations
 
@@ -44,7 +47,7 @@ import common  # noqa: E402  (benchmarks/common.py)
 
 VARIANTS = {"posenet": ("channels_last", "channels_last_weights"),
             "detector": ("channels_last", "gemm_layer4"),
-            "org": ("inductor",)}
+            "org": ("inductor", "gemm")}
 Step = Callable[[object], None]
 
 
@@ -150,6 +153,37 @@ def org_steps(options: Dict[str, object], quick: bool = False, bf16: bool = Fals
             batches)
 
 
+def org_gemm_steps(quick: bool = False):
+    """``(steps, batches)`` of the ORG module's float32 step, eager and compiled, on
+    each library of :func:`org_pyg.nn.linear.gemm_backend` (set around every call)."""
+    import compile_speed as cs  # noqa: E402  (benchmarks/compile_speed.py)
+    from org_pyg.nn.linear import set_gemm_backend
+
+    def on(library, step):
+        def run(batch):
+            previous = set_gemm_backend(library)
+            try:
+                step(batch)
+            finally:
+                set_gemm_backend(previous)
+        run.model = step.model
+        return run
+
+    args = cs.parse_args(["--quick"] if quick else [])
+    batches = cs.make_batches(args)
+    base = cs.build(args)
+    torch._dynamo.reset()
+    steps = {}
+    for compiled in (False, True):
+        for library in ("aten", "onednn"):
+            model = copy.deepcopy(base)
+            fn = torch.compile(model, dynamic=True, fullgraph=True) if compiled else model
+            step = cs.runner(model, fn, "train step", False)
+            step.model = model
+            steps[f"{'compiled' if compiled else 'eager'}, {library}"] = on(library, step)
+    return steps, batches
+
+
 def _option(text: str):
     key, sep, value = text.partition("=")
     if not sep or not key:
@@ -193,8 +227,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 f"{', '.join(VARIANTS[args.model])}")
     if args.model == "detector" and not (args.scene and (args.scene / "synthetic").is_dir()):
         p.error("detector: --scene must be a scene build (the folder holding synthetic/)")
-    if args.model == "org" and not args.option:
+    if args.model == "org" and args.variant == "inductor" and not args.option:
         p.error("org inductor: give at least one --option KEY=VALUE")
+    if args.model == "org" and args.variant == "gemm" and args.bf16:
+        p.error("org gemm: float32 only (under bf16 autocast the products are oneDNN's)")
     torch.set_num_threads(args.threads)
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -204,6 +240,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         elif args.model == "detector":
             steps, batches = detector_steps(args.variant, args.scene, args.run_dir or Path(tmp),
                                             args.max_positions, args.frames, args.detector_set)
+        elif args.variant == "gemm":
+            steps, batches = org_gemm_steps(args.quick)
         else:
             steps, batches = org_steps(dict(args.option), args.quick, args.bf16)
         ms = interleave(steps, batches, args.rounds)

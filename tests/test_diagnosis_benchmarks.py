@@ -196,3 +196,28 @@ def test_thresholds_and_augmented_training_detections(benchmarks, build, tmp_pat
         changed["train" if rel in train else "test"] += not same
     assert changed["test"] == 0  # the test splits' detections are the demo's
     assert changed["train"] > 0  # the training frames', from augmented images, are not
+
+
+@pytest.mark.slow
+def test_gemm_variant_times_both_libraries_eager_and_compiled(benchmarks, capsys):
+    import torch
+
+    import step_variants
+    from org_pyg.nn import linear
+
+    threads, before = torch.get_num_threads(), linear._ACTIVE
+    try:
+        assert step_variants.main(["org", "gemm", "--quick"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+        torch._dynamo.reset()
+    assert linear._ACTIVE == before  # every step restores the library it found
+    rows = _rows(capsys.readouterr().out)
+    assert set(rows) == {"eager, aten", "eager, onednn", "compiled, aten", "compiled, onednn"}
+
+
+def test_gemm_variant_is_float32_only(benchmarks):
+    import step_variants
+
+    with pytest.raises(SystemExit):
+        step_variants.main(["org", "gemm", "--bf16"])

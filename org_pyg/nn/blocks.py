@@ -10,6 +10,7 @@ from torch_geometric.nn.norm import BatchNorm
 from torch_geometric.nn.resolver import activation_resolver
 
 from ._autograd import stats_dtype
+from .linear import linear
 
 NormSpec = Union[str, None, Callable[[int], torch.nn.Module]]
 ActSpec = Union[str, None, Callable[..., torch.nn.Module]]
@@ -223,7 +224,11 @@ class LinearBlock(torch.nn.Module):
             self.norm.reset_parameters()
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.post(self.lin(x))
+        return self.post(self.linear(x))
+
+    def linear(self, x: Tensor) -> Tensor:
+        """The block's linear map alone (:func:`org_pyg.nn.linear.linear`)."""
+        return linear(x, self.lin.weight, self.lin.bias)
 
     def post(self, x: Tensor, mask: Optional[Tensor] = None) -> Tensor:
         """The norm and activation of the block, on rows of the linear map's output;

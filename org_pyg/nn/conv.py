@@ -13,6 +13,7 @@ from .blocks import (ActSpec, NormSpec, float_input, init_linear, make_act, make
                      norm_rows, normalize_with, param_dtype, plain_batch_norm)
 from .fused_max import fused_slope, relation_max
 from .knn import NeighborTable, knn, knn_table
+from .linear import linear
 
 PairTensor = Tuple[Tensor, Tensor]
 _AGGRS = ("max", "sum", "add", "mean")
@@ -139,7 +140,7 @@ class ObjectRelationConv(MessagePassing):
             return x.new_zeros(num_nodes, self.out_channels)
         w_i, w_d = self.lin.weight[:, :self.in_channels], self.lin.weight[:, self.in_channels:]
         # One matmul for both per-node terms: (W1 - W2) x_i and W2 x_j.
-        both = x @ torch.cat([w_i - w_d, w_d], dim=0).t()
+        both = linear(x, torch.cat([w_i - w_d, w_d], dim=0))
         bn = plain_batch_norm(self.norm)
         if self.aggr == "max" and is_monotone(self.act) and (bn is not None or self.norm is None):
             slope = fused_slope(self.act)

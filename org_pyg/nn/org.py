@@ -229,14 +229,14 @@ class ObjectRelationGraph(torch.nn.Module):
         pooled = torch.cat([top, mean], dim=-1)
         nonempty = graph_sizes(batch, num_graphs) > 0
         if torch.compiler.is_compiling():  # the same without a sync or indexing
-            rows = self.head.post(self.head.lin(pooled), nonempty)
+            rows = self.head.post(self.head.linear(pooled), nonempty)
             return rows.masked_fill(~nonempty[:, None], 0.0)
         if bool(nonempty.all()):
             return self.head(pooled)
         # The linear map runs on every row (an empty graph's zeros cost nothing and
         # keep the matmul's shape that of the batch, which the bf16 kernels tile far
         # better than an odd row count); its norm and activation see real graphs only.
-        rows = self.head.post(self.head.lin(pooled)[nonempty])
+        rows = self.head.post(self.head.linear(pooled)[nonempty])
         out = rows.new_zeros(num_graphs, self.out_channels)
         out[nonempty] = rows
         return out
