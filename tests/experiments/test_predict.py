@@ -71,7 +71,9 @@ def test_localizer_from_python_resizes_other_image_sizes(run):
     bigger = cv2.resize(rgb, (rgb.shape[1] * 3, rgb.shape[0] * 3),
                         interpolation=cv2.INTER_NEAREST)
     t2, q2 = loc([rgb, bigger], [det, det])  # an array, and one of another size
-    np.testing.assert_allclose(t2[0], t[0], rtol=1e-6)
+    # the same image alone and in a batch of two: float32 products may round
+    # differently with the batch's row count (oneDNN's kernels do)
+    np.testing.assert_allclose(t2[0], t[0], rtol=1e-5, atol=1e-6)
     assert t2.shape == (2, 3) and q2.shape == (2, 4)
     assert np.abs(t2[1] - t[0]).max() < 0.5  # resized like the training images
     with pytest.raises(ValueError, match="one Detections per image"):
