@@ -84,11 +84,13 @@ def linear(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None) -> Tensor:
 
     Shapes: ``x`` :math:`(N, F_{in})`, ``weight`` :math:`(F_{out}, F_{in})`, ``bias``
     :math:`(F_{out})` or ``None`` → :math:`(N, F_{out})`. Other ranks, dtypes,
-    devices and autocast go to :func:`torch.nn.functional.linear`.
+    devices, autocast and :mod:`torch.func` transforms (``vmap``, ``grad``, …) go
+    to :func:`torch.nn.functional.linear`.
     """
     if (x.dim() == 2 and x.device.type == "cpu" and x.dtype == torch.float32
             and weight.dtype == torch.float32 and (bias is None or bias.dtype == torch.float32)
-            and not torch.is_autocast_enabled("cpu") and _ACTIVE == "onednn"):
+            and not torch.is_autocast_enabled("cpu") and _ACTIVE == "onednn"
+            and not torch._C._are_functorch_transforms_active()):
         return _onednn_linear(x, weight, bias)
     return torch.nn.functional.linear(x, weight, bias)
 
@@ -131,3 +133,4 @@ def _backward(ctx, grad):
 
 
 _onednn_linear.register_autograd(_backward, setup_context=_setup_context)
+

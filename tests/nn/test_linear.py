@@ -173,3 +173,23 @@ def test_inductor_calls_the_operator_with_trainable_weights(library):
         loss(x_ref).backward()
         torch.testing.assert_close(x.grad, x_ref.grad)
     dynamo.reset()
+
+
+@pytest.mark.parametrize("library", ["onednn"], indirect=True)
+def test_torch_func_transforms_work_through_functional_linear(library):
+    """``vmap`` and ``grad`` (per-sample gradients, say) see torch's product."""
+    from torch.func import grad, vmap
+
+    gen = torch.Generator().manual_seed(2)
+    w, b = torch.randn(4, 3, generator=gen), torch.randn(4, generator=gen)
+    xs = torch.randn(5, 7, 3, generator=gen)
+    torch.testing.assert_close(vmap(lambda x: linear(x, w, b))(xs),
+                               torch.nn.functional.linear(xs, w, b))
+
+    def loss(weight, x):
+        return linear(x, weight, b).square().sum()
+    per_sample = vmap(grad(loss), in_dims=(None, 0))(w, xs)
+    for i in range(len(xs)):
+        ref = w.clone().requires_grad_()
+        torch.nn.functional.linear(xs[i], ref, b).square().sum().backward()
+        torch.testing.assert_close(per_sample[i], ref.grad)
