@@ -85,9 +85,11 @@ def linear(x: Tensor, weight: Tensor, bias: Optional[Tensor] = None) -> Tensor:
     Shapes: ``x`` :math:`(N, F_{in})`, ``weight`` :math:`(F_{out}, F_{in})`, ``bias``
     :math:`(F_{out})` or ``None`` → :math:`(N, F_{out})`. Other ranks, dtypes,
     devices, autocast and :mod:`torch.func` transforms (``vmap``, ``grad``, …) go
-    to :func:`torch.nn.functional.linear`.
+    to :func:`torch.nn.functional.linear`, and so do mismatched widths, which it
+    refuses with its own error.
     """
-    if (x.dim() == 2 and x.device.type == "cpu" and x.dtype == torch.float32
+    if (x.dim() == 2 and weight.dim() == 2 and x.size(1) == weight.size(1)
+            and x.device.type == "cpu" and x.dtype == torch.float32
             and weight.dtype == torch.float32 and (bias is None or bias.dtype == torch.float32)
             and not torch.is_autocast_enabled("cpu") and _ACTIVE == "onednn"
             and not torch._C._are_functorch_transforms_active()):

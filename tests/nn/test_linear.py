@@ -193,3 +193,9 @@ def test_torch_func_transforms_work_through_functional_linear(library):
         ref = w.clone().requires_grad_()
         torch.nn.functional.linear(xs[i], ref, b).square().sum().backward()
         torch.testing.assert_close(per_sample[i], ref.grad)
+
+
+@pytest.mark.parametrize("library", LIBRARIES, indirect=True)
+def test_mismatched_widths_get_torchs_error(library):
+    with pytest.raises(RuntimeError, match="cannot be multiplied"):
+        linear(torch.randn(4, 3), torch.randn(5, 2))
