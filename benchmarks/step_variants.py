@@ -132,18 +132,25 @@ def detector_steps(variant: str, scene: Path, out: Path, max_positions: int = 20
              variant: _optimised(other, loss, torch.optim.AdamW, 1e-4)}, batches)
 
 
-def org_steps(options: Dict[str, object], quick: bool = False, bf16: bool = False):
-    """``(steps, batches)`` of the ORG module's step (compile_speed.py's model and
-    batches, its ``--quick`` ones with ``quick``; in float32, or under bf16
-    autocast with ``bf16``): eager, compiled, compiled with the inductor
-    ``options``."""
+def _org_module(quick: bool):
+    """``(compile_speed, module, batches)``: compile_speed.py's ORG module and batches
+    (its ``--quick`` ones with ``quick``), dynamo's caches emptied."""
     import compile_speed as cs  # noqa: E402  (benchmarks/compile_speed.py)
 
     args = cs.parse_args(["--quick"] if quick else [])
     batches = cs.make_batches(args)
     base = cs.build(args)
-    eager, plain, tuned = (copy.deepcopy(base) for _ in range(3))
     torch._dynamo.reset()
+    return cs, base, batches
+
+
+def org_steps(options: Dict[str, object], quick: bool = False, bf16: bool = False):
+    """``(steps, batches)`` of the ORG module's step (compile_speed.py's model and
+    batches, its ``--quick`` ones with ``quick``; in float32, or under bf16
+    autocast with ``bf16``): eager, compiled, compiled with the inductor
+    ``options``."""
+    cs, base, batches = _org_module(quick)
+    eager, plain, tuned = (copy.deepcopy(base) for _ in range(3))
     return ({"eager": cs.runner(eager, eager, "train step", bf16),
              "compiled": cs.runner(plain, torch.compile(plain, dynamic=True, fullgraph=True),
                                    "train step", bf16),
@@ -156,7 +163,6 @@ def org_steps(options: Dict[str, object], quick: bool = False, bf16: bool = Fals
 def org_gemm_steps(quick: bool = False):
     """``(steps, batches)`` of the ORG module's float32 step, eager and compiled, on
     each library of :func:`org_pyg.nn.linear.gemm_backend` (set around every call)."""
-    import compile_speed as cs  # noqa: E402  (benchmarks/compile_speed.py)
     from org_pyg.nn.linear import set_gemm_backend
 
     def on(library, step):
@@ -169,10 +175,7 @@ def org_gemm_steps(quick: bool = False):
         run.model = step.model
         return run
 
-    args = cs.parse_args(["--quick"] if quick else [])
-    batches = cs.make_batches(args)
-    base = cs.build(args)
-    torch._dynamo.reset()
+    cs, base, batches = _org_module(quick)
     steps = {}
     for compiled in (False, True):
         for library in ("aten", "onednn"):
