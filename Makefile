@@ -30,7 +30,7 @@ test-fast: $(PY)
 
 # Every benchmark script present, in this order, each rewriting its own section of
 # docs/benchmarks.md; one missing from the checkout is skipped with a note.
-BENCHMARKS := layer_speed knn_scale inference_speed compile_speed train_throughput small_conv graph_leaderboard synthetic_accuracy
+BENCHMARKS := layer_speed knn_scale inference_speed compile_speed malloc_speed train_throughput small_conv graph_leaderboard synthetic_accuracy
 
 bench: $(PY)
 	@for b in $(BENCHMARKS); do \

@@ -18,7 +18,9 @@ Per row: the median milliseconds per batch, timed interleaved (all variants of a
 precision and mode in turns, batch by batch, rep by rep, the order reversed every
 other rep), the speed against ``eager`` and against stock PyG in float32, and for
 ``compiled`` the compile time (first pass over the batches minus the steady-state
-time of that pass), the graphs compiled and the graph breaks.
+time of that pass), the graphs compiled and the graph breaks. The process keeps
+freed memory for reuse, as ``org-pyg``'s do (:func:`org_pyg.train.keep_freed_memory`;
+``ORG_PYG_MALLOC=system`` measures with glibc's own settings).
 
 Usage::
 
@@ -50,6 +52,7 @@ import common  # noqa: E402  (benchmarks/common.py)
 import layer_speed  # noqa: E402  (the stock PyG composition)
 
 from org_pyg.nn import ObjectRelationConv, ObjectRelationGraph  # noqa: E402
+from org_pyg.train.malloc import keep_freed_memory  # noqa: E402
 
 NAME = "compile_speed"
 PRECISIONS = ("float32", "bf16")
@@ -300,6 +303,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    keep_freed_memory()  # as in org-pyg's processes; ORG_PYG_MALLOC=system for glibc's own
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
     rows = run(args)

@@ -20,7 +20,9 @@ EPYC*): the step of
 Every variant starts from a copy of the reference's weights, and the steps take
 turns, the order reversed every round (A, B, B, A, …), so drift on a shared
 machine falls on all alike. Prints the median ms of each and its speed-up over
-the first (the stock step).
+the first (the stock step). The process keeps freed memory for reuse, as
+``org-pyg``'s do (:func:`org_pyg.train.keep_freed_memory`; ``ORG_PYG_MALLOC=system``
+measures with glibc's own settings).
 
 Usage::
 
@@ -234,6 +236,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         p.error("org inductor: give at least one --option KEY=VALUE")
     if args.model == "org" and args.variant == "gemm" and args.bf16:
         p.error("org gemm: float32 only (under bf16 autocast the products are oneDNN's)")
+    from org_pyg.train.malloc import keep_freed_memory
+
+    kept = keep_freed_memory()  # as in org-pyg's processes; ORG_PYG_MALLOC=system: glibc's own
     torch.set_num_threads(args.threads)
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -251,7 +256,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ref = next(iter(ms))
     precision = " under bf16 autocast" if args.model == "org" and args.bf16 else ""
     print(f"{args.model} training step{precision}, {len(batches)} batches x {args.rounds} rounds; "
-          f"{common.machine()}")
+          f"{common.machine()}; freed memory {'kept' if kept else 'as glibc does'}")
     for name, value in ms.items():
         print(f"  {name:<40} {value:9.1f} ms  {ms[ref] / value:5.3f}x {ref}")
     return 0

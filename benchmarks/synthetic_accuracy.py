@@ -79,6 +79,7 @@ from common import header, mean_std, write_section  # noqa: E402  (benchmarks/co
 
 from org_pyg._catalogue import kind_of  # noqa: E402
 from org_pyg._source import source_digest  # noqa: E402
+from org_pyg.train.malloc import keep_freed_memory  # noqa: E402
 
 #: The Markdown section of each graph source.
 SECTIONS = {"oracle": "synthetic_accuracy", "detector": "synthetic_accuracy_detector"}
@@ -334,7 +335,8 @@ def run_all(tasks: List[dict], jobs: int, on_done=None) -> Dict[str, dict]:
         return results
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                             initializer=keep_freed_memory) as pool:
         running = {}
         while pending or running:
             for t in list(pending):
@@ -590,6 +592,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.quick:
         args.preset, args.seeds, args.epochs, args.image_size = "tiny", "0", 1, 32
         args.cells = args.cells or "k3,keep0.6"
+    keep_freed_memory()  # as org-pyg does for its commands (org_pyg/train/malloc.py)
     import org_pyg  # noqa: F401
     from org_pyg.experiments.ablate import default_grid, select_cells
     from org_pyg.train.builders import ensure_synthetic

@@ -17,6 +17,7 @@ import warnings
 from typing import Optional, Sequence
 
 from ._errors import INPUT_ERRORS
+from .train.malloc import keep_freed_memory
 
 #: Command name → the module that defines it, in ``--help`` order.
 COMMANDS = {
@@ -85,6 +86,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     shown = warnings.showwarning
     warnings.showwarning = show
     try:
+        keep_freed_memory()  # every command's process, and what it spawns, trains faster
         return int(args._run(args) or 0)
     except INPUT_ERRORS as e:
         # bad input (a config, a data file, a checkpoint), named by the message

@@ -613,8 +613,10 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
 
         results: Dict[str, Any] = {}
         pending = list(schedule)
-        with ProcessPoolExecutor(max_workers=jobs,
-                                 mp_context=mp.get_context("spawn")) as pool:
+        from ..train.malloc import keep_freed_memory
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=keep_freed_memory) as pool:
             running = {}
             while pending or running:
                 for name in list(pending):

@@ -1,6 +1,7 @@
 """Training: YAML configurations (:mod:`.config`), the objects built from them
 (:mod:`.builders`), the loop with checkpoints and ``torchrun`` support
-(:mod:`.engine`, :mod:`.checkpoint`, :mod:`.ddp`). Names load on first use."""
+(:mod:`.engine`, :mod:`.checkpoint`, :mod:`.ddp`), the allocator's setting for
+training processes (:mod:`.malloc`). Names load on first use."""
 from .._lazy import attach
 
 __getattr__, __dir__, __all__ = attach(
@@ -8,4 +9,4 @@ __getattr__, __dir__, __all__ = attach(
         "TrainConfig": "config", "ConfigError": "config", "load_config": "config",
         "apply_overrides": "config", "dump_config": "config", "CheckpointError": "checkpoint",
         "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
-        "Trainer": "engine", "train": "engine"})
+        "Trainer": "engine", "train": "engine", "keep_freed_memory": "malloc"})

@@ -286,6 +286,24 @@ def test_the_detector_trains_beside_posenet_and_takes_every_core_once_alone(tmp_
     assert got[DETECTOR]["what"] == settings and not got[DETECTOR]["told_alone"]
 
 
+def test_the_worker_processes_keep_freed_memory(tmp_path, monkeypatch):
+    from org_pyg.experiments.demo import _train_all
+    from org_pyg.train.malloc import _glibc
+
+    if _glibc() is None:
+        pytest.skip("the allocator setting is glibc's; this C library is not glibc")
+    schedule = _schedule(["posenet", "orgonly"], warm_start=False)
+    common = {"slow": None, "probe": True}
+    got = _train_all(schedule, dict.fromkeys(schedule, 1), common, 1, 2, tmp_path,
+                     work=scheduled)
+    monkeypatch.setenv("ORG_PYG_MALLOC", "system")
+    system = _train_all(schedule, dict.fromkeys(schedule, 1), common, 1, 2, tmp_path,
+                        work=scheduled)
+    for name in schedule:
+        assert system[name]["faults"] > 60_000  # each 64 MiB block faulted in again
+        assert got[name]["faults"] < system[name]["faults"] / 4
+
+
 def test_the_all_cores_hook_switches_threads_once_at_the_next_step(tmp_path):
     from types import SimpleNamespace
 

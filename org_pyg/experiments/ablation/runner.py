@@ -21,6 +21,7 @@ from ...train.builders import org_config
 from ...train.checkpoint import LAST
 from ...train.config import config_to_dict
 from ...train.engine import train
+from ...train.malloc import keep_freed_memory
 from ..evaluate import evaluate
 from .grid import (BASE_CELL, COSMETIC_KEYS, AblationError, Cell, PathLike, _flatten,
                    cell_config, default_grid, fingerprint, load_grid, select_cells)
@@ -227,7 +228,8 @@ def _run_parallel(cells: Sequence[_Prepared], jobs: int, threads: int, quiet: bo
     _log(f"training {len(cells)} cell(s) in {min(jobs, len(cells))} processes, "
          f"{threads} thread(s) each", quiet)
     with ProcessPoolExecutor(max_workers=min(jobs, len(cells)),
-                             mp_context=mp.get_context("spawn")) as pool:
+                             mp_context=mp.get_context("spawn"),
+                             initializer=keep_freed_memory) as pool:
         pending = {pool.submit(_run_cell_in_worker, p, threads, quiet): p.cell.name
                    for p in cells}
         while pending:
