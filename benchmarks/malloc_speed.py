@@ -3,8 +3,8 @@
 ``org_pyg.train.keep_freed_memory`` (what ``org-pyg`` applies to every command) keeps
 freed blocks in the heap instead of unmapping them (org_pyg/train/malloc.py). The
 setting is per process and cannot be undone, so every measurement is a process of
-its own, started alternately with ``ORG_PYG_MALLOC=system`` and ``keep`` (A, B, A,
-B, ...), each running the same work:
+its own, started alternately with ``ORG_PYG_MALLOC=system`` and ``keep`` (A, B, B,
+A, ...), each running the same work:
 
 * ``org``: the training step of ``compile_speed.py`` (ObjectRelationGraph at the
   paper's widths, 64 graphs of 0-32 nodes, float32, eager);
@@ -26,6 +26,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import resource
@@ -48,12 +49,8 @@ def _org_step():
     batches = compile_speed.make_batches(args)
     model = compile_speed.build(args)
     step = compile_speed.runner(model, model, "train step", False)
-    state = {"i": 0}
-
-    def one():
-        step(batches[state["i"] % len(batches)])
-        state["i"] += 1
-    return one
+    turns = itertools.cycle(batches)
+    return lambda: step(next(turns))
 
 
 def _posenet_step():
@@ -113,7 +110,7 @@ def _spawn(cmd: List[str], setting: str) -> Dict[str, float]:
     wall = time.perf_counter() - t
     if status != 0:
         raise SystemExit(f"{' '.join(cmd)} failed under ORG_PYG_MALLOC={setting}")
-    return {"out": out, "wall": wall, "sys": usage.ru_stime, "faults": usage.ru_minflt,
+    return {"out": out, "wall": wall, "faults": usage.ru_minflt,
             "rss_mb": usage.ru_maxrss / 1024}
 
 
@@ -139,7 +136,7 @@ def measure(args) -> List[dict]:
                       f"{run['ms'] if 'ms' in run else run['wall']:.1f}", file=sys.stderr)
         rows.append({"workload": name, "command": name not in WORKLOADS, **{
             s: {key: statistics.median(run[key] for run in got[s])
-                for key in ("ms" if name in WORKLOADS else "wall", "faults", "rss_mb", "sys")}
+                for key in ("ms" if name in WORKLOADS else "wall", "faults", "rss_mb")}
             for s in SETTINGS}})
     return rows
 

@@ -86,7 +86,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     shown = warnings.showwarning
     warnings.showwarning = show
     try:
-        keep_freed_memory()  # every command's process, and what it spawns, trains faster
+        keep_freed_memory()  # this process; spawned worker pools apply it as their initializer
         return int(args._run(args) or 0)
     except INPUT_ERRORS as e:
         # bad input (a config, a data file, a checkpoint), named by the message

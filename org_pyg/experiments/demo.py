@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 from .._io import atomic_write, atomic_write_json
+from ..train.malloc import keep_freed_memory
 
 HELP = ("build the small synthetic scene, train PoseNet / ORGPoseNet / ORGOnly briefly on "
         "the CPU, evaluate them on the in-distribution and appearance-shifted test splits "
@@ -613,8 +614,6 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
 
         results: Dict[str, Any] = {}
         pending = list(schedule)
-        from ..train.malloc import keep_freed_memory
-
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
                                  initializer=keep_freed_memory) as pool:
             running = {}
