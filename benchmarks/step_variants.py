@@ -5,10 +5,11 @@ EPYC*): the step of
 - ``posenet``: the demo's PoseNet (ResNet-18, batch 16 at 64 × 85 px, Adam);
   variants ``channels_last`` (weights and inputs) and ``channels_last_weights``;
 - ``detector``: the demo's FCOS detector on real training batches of a scene
-  build (``--scene``, batch 8, AdamW); variants ``channels_last`` and
+  build (``--scene``, batch 8, AdamW); variants ``channels_last``,
   ``gemm_layer4`` (the GEMM weight gradient of :mod:`org_pyg.pose.small_conv`
   up to ``--max-positions`` output positions an image, which takes in the
-  backbone's bias-free ``layer4``: 4 × 5 there);
+  backbone's bias-free ``layer4``: 4 × 5 there) and ``p2_p4`` (the pyramid levels P2–P4 instead of the
+  default P3–P5: another network, from its own random weights);
 - ``org``: the ORG module's compiled training step of
   ``benchmarks/compile_speed.py`` (float32, its batches); variant ``inductor``,
   the compile with the inductor options of ``--option KEY=VALUE`` against the
@@ -28,6 +29,7 @@ Usage::
 
     python benchmarks/step_variants.py posenet channels_last --threads 2
     python benchmarks/step_variants.py detector gemm_layer4 --scene <build> --threads 1
+    python benchmarks/step_variants.py detector p2_p4 --scene <build> --threads 1
     python benchmarks/step_variants.py org inductor --option cpp_wrapper=True
     python benchmarks/step_variants.py org gemm
 """
@@ -48,7 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402  (benchmarks/common.py)
 
 VARIANTS = {"posenet": ("channels_last", "channels_last_weights"),
-            "detector": ("channels_last", "gemm_layer4"),
+            "detector": ("channels_last", "gemm_layer4", "p2_p4"),
             "org": ("inductor", "gemm")}
 Step = Callable[[object], None]
 
@@ -124,6 +126,11 @@ def detector_steps(variant: str, scene: Path, out: Path, max_positions: int = 20
     stock = trainer.model
     if variant == "channels_last":
         other = copy.deepcopy(stock).to(memory_format=torch.channels_last)
+    elif variant == "p2_p4":
+        levels = detector_config(scene, [*overrides, "model.min_level=2", "model.max_level=4"],
+                                 progress=False)
+        levels.output = str(out / "p2_p4")
+        other = DetectorTrainer(levels, overwrite=True).model
     else:
         small_conv.MAX_OUTPUT_POSITIONS = max_positions  # read at every call
         other = small_conv.use_small_output_convs(copy.deepcopy(stock))

@@ -57,7 +57,8 @@ def test_posenet_step_variants(benchmarks, capsys):
         step_variants.main(["detector", "gemm_layer4"])  # no --scene
 
 
-def test_detector_step_variants_on_real_batches(benchmarks, build, capsys):
+@pytest.mark.parametrize("variant", ["gemm_layer4", "p2_p4"])
+def test_detector_step_variants_on_real_batches(benchmarks, build, capsys, variant):
     import torch
 
     import step_variants
@@ -65,13 +66,29 @@ def test_detector_step_variants_on_real_batches(benchmarks, build, capsys):
 
     threads, limit = torch.get_num_threads(), small_conv.MAX_OUTPUT_POSITIONS
     try:
-        assert step_variants.main(["detector", "gemm_layer4", "--scene", str(build),
+        assert step_variants.main(["detector", variant, "--scene", str(build),
                                    "--quick"] + _detector_args()) == 0
     finally:
         torch.set_num_threads(threads)
         small_conv.MAX_OUTPUT_POSITIONS = limit
     rows = _rows(capsys.readouterr().out)
-    assert set(rows) == {"stock", "gemm_layer4"}
+    assert set(rows) == {"stock", variant}
+    assert all(ms > 0 for ms, _ in rows.values())
+
+
+def test_the_p2_p4_variant_is_the_other_pyramid(benchmarks, build, tmp_path):
+    """p2_p4 times the detector with the levels P2..P4 against the default P3..P5."""
+    import torch
+
+    import step_variants
+
+    steps, batches = step_variants.detector_steps("p2_p4", build, tmp_path, frames=2)
+    strides = {}
+    for name, step in steps.items():
+        with torch.no_grad():
+            feats = step.model.backbone(torch.rand(1, 3, 64, 64))
+        strides[name] = [64 // f.shape[-1] for f in feats.values()]
+    assert strides == {"stock": [8, 16, 32], "p2_p4": [4, 8, 16]}
 
 
 def test_the_variant_trains_the_same_weights(benchmarks):

@@ -263,6 +263,19 @@ def test_every_box_side_of_a_new_detector_gets_a_gradient(seed):
             assert (sides > 0).all()
 
 
+def test_levels_p2_to_p4_read_strides_4_to_16_without_resnets_last_stage():
+    """model.min_level=2, model.max_level=4: small objects of a 160 x 120 frame go
+    to the stride-4 level, and layer4 (which only P5 needs) is not run."""
+    from org_pyg.train.detector_config import architecture_of
+
+    cfg = load_detector_config(None, ["model.min_level=2", "model.max_level=4"])
+    model = build_detector(architecture_of(cfg, num_classes=3)).eval()
+    with torch.no_grad():
+        feats = model.backbone(torch.rand(1, 3, 120, 160))
+    assert [tuple(f.shape[-2:]) for f in feats.values()] == [(30, 40), (15, 20), (8, 10)]
+    assert not any(name.startswith("layer4") for name, _ in model.backbone.body.named_children())
+
+
 @pytest.mark.slow
 def test_weights_file_rebuilds_its_architecture(tmp_path, fixture):
     """A weights file of another architecture than the default rebuilds to the same
