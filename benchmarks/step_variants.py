@@ -8,8 +8,9 @@ EPYC*): the step of
   build (``--scene``, batch 8, AdamW); variants ``channels_last``,
   ``gemm_layer4`` (the GEMM weight gradient of :mod:`org_pyg.pose.small_conv`
   up to ``--max-positions`` output positions an image, which takes in the
-  backbone's bias-free ``layer4``: 4 × 5 there) and ``p2_p4`` (the pyramid levels P2–P4 instead of the
-  default P3–P5: another network, from its own random weights);
+  backbone's bias-free ``layer4``: 4 × 5 there) and ``p2_p4`` (the pyramid
+  levels P2–P4 instead of the default P3–P5: another network, from its own
+  random weights);
 - ``org``: the ORG module's compiled training step of
   ``benchmarks/compile_speed.py`` (float32, its batches); variant ``inductor``,
   the compile with the inductor options of ``--option KEY=VALUE`` against the
@@ -112,6 +113,7 @@ def detector_steps(variant: str, scene: Path, out: Path, max_positions: int = 20
                    frames: int = 64, overrides: Sequence[str] = ()):
     """``(steps, batches)`` of the demo's detector step on the first ``frames``
     training frames of the build at ``scene`` (its trainer's folder: ``out``)."""
+    from org_pyg.detect.model import build_detector
     from org_pyg.detect.train import collate, detection_loss
     from org_pyg.experiments.demo_detector import detector_config
     from org_pyg.pose import small_conv
@@ -127,10 +129,8 @@ def detector_steps(variant: str, scene: Path, out: Path, max_positions: int = 20
     if variant == "channels_last":
         other = copy.deepcopy(stock).to(memory_format=torch.channels_last)
     elif variant == "p2_p4":
-        levels = detector_config(scene, [*overrides, "model.min_level=2", "model.max_level=4"],
-                                 progress=False)
-        levels.output = str(out / "p2_p4")
-        other = DetectorTrainer(levels, overwrite=True).model
+        other = build_detector({**trainer.architecture, "min_level": 2, "max_level": 4},
+                               cfg.model.backbone_weights).to(trainer.device)
     else:
         small_conv.MAX_OUTPUT_POSITIONS = max_positions  # read at every call
         other = small_conv.use_small_output_convs(copy.deepcopy(stock))
