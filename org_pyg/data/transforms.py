@@ -272,6 +272,89 @@ class BoxJitter(BaseTransform):
                 f"seed={self.seed})")
 
 
+def _append_nodes(data: Data, source: Tensor) -> Data:
+    """``data`` with copies of its nodes ``source`` appended (every per-node
+    attribute copied, as :func:`select_nodes` selects them); the copies have no
+    edges."""
+    n = data.num_nodes or 0
+    out = copy.copy(data)
+    for key, value in data:
+        if key in GRAPH_KEYS:
+            continue
+        if isinstance(value, Tensor) and value.dim() > 0 and value.size(0) == n:
+            out[key] = torch.cat([value, value[source.to(value.device)]])
+        elif isinstance(value, (list, tuple)) and not isinstance(value, str) and len(value) == n:
+            picked = list(value) + [value[i] for i in source.tolist()]
+            out[key] = type(value)(picked) if isinstance(value, tuple) else picked
+    out.num_nodes = n + int(source.numel())
+    return out
+
+
+class FalseDetections(BaseTransform):
+    r"""Adds false detections to each graph, of the two kinds that a detector makes
+    on frames unlike its training frames and seldom on those frames themselves:
+
+    * **background**: a box of the graph moved to a random place (same size and
+      class, centre uniform over the positions that keep it inside the image);
+    * **confusion**: a box of the graph given the class (id and name) of another
+      node of a different class; in a graph of one class it is a background box.
+
+    A graph of ``n`` nodes gets :math:`m = \lfloor r\,n + u \rfloor` new nodes,
+    :math:`u \sim U(0, 1)` (:math:`r\,n` on average), each kind with probability
+    1/2. A new node copies every attribute of a random node of the graph (its
+    ``score`` among them) before its box or class is changed; new nodes come after
+    the original ones and have no edges. Empty graphs pass through unchanged.
+
+    Args:
+        ratio (float): false detections added per detection, on average (``>= 0``).
+        seed (int, optional): seed of this transform's own generator.
+    """
+
+    def __init__(self, ratio: float, seed: Optional[int] = None):
+        if not float(ratio) >= 0:
+            raise ValueError(f"FalseDetections ratio must be >= 0; got {ratio}")
+        self.ratio = float(ratio)
+        self.seed = seed
+        self.generator = _generator(seed)
+
+    def forward(self, data: Data) -> Data:
+        n = data.num_nodes or 0
+        if n == 0 or self.ratio == 0:
+            return data
+        g = self.generator
+        m = int(math.floor(self.ratio * n + torch.rand((), generator=g).item()))
+        if m == 0:
+            return data
+        source = torch.randint(n, (m,), generator=g)
+        out = _append_nodes(data, source)
+        x = out.x[n:].clone()
+        cls = class_ids(data.x).cpu()
+        # confusion: the class of a random node among those of another class
+        donor = torch.randint(n, (m, n), generator=g)
+        other = cls[donor] != cls[source][:, None]
+        has_other = other.any(dim=1)
+        confused = (torch.rand(m, generator=g) < 0.5) & has_other
+        pick = donor.gather(1, other.long().argmax(dim=1, keepdim=True)).squeeze(1)
+        dev = x.device
+        x[confused.to(dev), CLASS_COLUMN] = data.x[pick[confused].to(dev), CLASS_COLUMN]
+        names = getattr(data, "class_names", None)
+        if isinstance(names, (list, tuple)) and len(names) == n:
+            new_names = list(out.class_names)
+            for i in confused.nonzero().flatten().tolist():
+                new_names[n + i] = names[int(pick[i])]
+            out.class_names = type(names)(new_names)
+        # background: the box's centre anywhere that keeps it inside [0, 1]
+        moved = (~confused).to(dev)
+        size = x[moved][:, 2:4].clamp(0, 1)
+        u = torch.rand(size.shape, generator=g).to(dev, x.dtype)
+        x[moved, 0:2] = size / 2 + u * (1 - size)
+        out.x = torch.cat([data.x, x])
+        return out
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}(ratio={self.ratio}, seed={self.seed})"
+
+
 class PixelBoxes(BaseTransform):
     r"""Scales the normalised box columns of ``x`` (``cx, cy, w, h``, the first four)
     by the graph's ``image_size = (width, height)``: :math:`(c_x W, c_y H, w W, h H)`,

@@ -10,5 +10,6 @@ __getattr__, __dir__, __all__ = attach(__name__, ("fcos", "model", "coco", "trai
         "output_path", "read_class_names", "read_image", "COCO_CATEGORIES", "CLASS_PRESETS",
         "OUTDOOR_STATIC", "INDOOR_STATIC", "DYNAMIC")},
     **{n: "model" for n in ("build_detector", "save_detector", "DEFAULT_ARCHITECTURE")},
-    **{n: "coco" for n in ("read_coco", "coco_evaluate", "evaluate_detector", "CocoBoxes")},
+    **{n: "coco" for n in ("read_coco", "coco_evaluate", "evaluate_detector", "CocoBoxes",
+                           "detection_errors")},
 })

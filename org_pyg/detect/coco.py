@@ -1,6 +1,7 @@
 r"""Boxes in the COCO JSON format: reading and checking a file (:func:`read_coco`),
 writing one (:func:`coco_dict`), and detection quality measured by ``pycocotools``
-(:func:`coco_evaluate`, :func:`evaluate_detector`).
+(:func:`coco_evaluate`, :func:`evaluate_detector`) with its errors by kind
+(:func:`detection_errors`).
 
 A COCO file holds ``images`` (``id``, ``file_name`` relative to an image folder,
 ``width``, ``height``), ``annotations`` (``image_id``, ``category_id``, ``bbox``
@@ -326,6 +327,84 @@ def best_f1_threshold(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
         return none
     return {"score_threshold": float(scores[best]), "f1": float(f1[best]),
             "precision": float(precision[best]), "recall": float(recall[best])}
+
+
+#: The kinds of false detection :func:`detection_errors` tells apart (after Hoiem et
+#: al., "Diagnosing error in object detectors", ECCV 2012).
+FALSE_POSITIVE_KINDS = ("duplicate", "localization", "confusion", "background")
+#: The overlap below which a false detection is not near a box (Hoiem et al.'s 0.1).
+NEAR_IOU = 0.1
+
+
+def detection_errors(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
+                     score_threshold: float, iou: float = 0.5) -> Dict[str, Any]:
+    """What the detections scoring at least ``score_threshold`` get right and wrong,
+    per frame: the true positives and the missed boxes (``pycocotools``' matching:
+    a detection is right when matched to a box of its class at IoU >= ``iou``, area
+    ``all``, 100 detections per image), and the false detections by kind:
+
+    * ``duplicate``: IoU >= ``iou`` with a box of its class that a higher-scoring
+      detection already took;
+    * ``localization``: IoU in ``[0.1, iou)`` with a box of its class;
+    * ``confusion``: IoU >= 0.1 with a box of another class only;
+    * ``background``: IoU < 0.1 with every box.
+
+    These are the errors a graph built from the detections carries: a miss is a
+    missing node, a false detection a node that is not there.
+
+    Returns:
+        ``{"score_threshold", "iou", "frames", "objects_per_frame",
+        "true_positives_per_frame", "missed_per_frame", "false_positives_per_frame",
+        "false_positive_kinds": {kind: per frame}, "precision", "recall"}``
+        (``precision`` / ``recall`` ``None`` without detections / boxes).
+    """
+    from pycocotools import mask as mask_utils
+    from pycocotools.cocoeval import COCOeval
+
+    frames = max(len(coco), 1)
+    kept = [dict(r) for r in results if r["score"] >= score_threshold]
+    gt_data = _ground_truth(coco)
+    objects = sum(1 for a in gt_data["annotations"] if not a["iscrowd"])
+    tp, missed = 0, objects
+    kinds = dict.fromkeys(FALSE_POSITIVE_KINDS, 0)
+    kinds["background"] = len(kept) if not objects else 0
+    if kept and objects:
+        missed = 0
+        with contextlib.redirect_stdout(io.StringIO()):
+            gt = _pycocotools_index(gt_data)
+            ev = COCOeval(gt, gt.loadRes(kept), iouType="bbox")
+            ev.params.iouThrs = np.array([iou])
+            ev.params.areaRng, ev.params.areaRngLbl = [ev.params.areaRng[0]], ["all"]
+            ev.evaluate()
+        for entry in ev.evalImgs:
+            if entry is None:
+                continue
+            gt_ignore = np.asarray(entry["gtIgnore"], dtype=bool)
+            missed += int(((np.asarray(entry["gtMatches"][0]) == 0) & ~gt_ignore).sum())
+            matched = np.asarray(entry["dtMatches"][0]) > 0
+            ignored = np.asarray(entry["dtIgnore"][0], dtype=bool)
+            tp += int((matched & ~ignored).sum())
+            false = [d for d, m, i in zip(entry["dtIds"], matched, ignored) if not (m or i)]
+            if not false:
+                continue
+            boxes = [a for a in gt.imgToAnns[entry["image_id"]] if not a["iscrowd"]]
+            dt = [ev.cocoDt.anns[d]["bbox"] for d in false]
+            overlap = (mask_utils.iou(dt, [a["bbox"] for a in boxes], [0] * len(boxes))
+                       if boxes else np.zeros((len(dt), 0)))
+            same = np.array([a["category_id"] == entry["category_id"] for a in boxes], bool)
+            for row in np.asarray(overlap).reshape(len(dt), len(boxes)):
+                own = row[same].max(initial=0.0)
+                other = row[~same].max(initial=0.0)
+                kind = ("duplicate" if own >= iou else "localization" if own >= NEAR_IOU
+                        else "confusion" if other >= NEAR_IOU else "background")
+                kinds[kind] += 1
+    return {"score_threshold": float(score_threshold), "iou": float(iou), "frames": len(coco),
+            "objects_per_frame": objects / frames, "true_positives_per_frame": tp / frames,
+            "missed_per_frame": missed / frames,
+            "false_positives_per_frame": sum(kinds.values()) / frames,
+            "false_positive_kinds": {k: v / frames for k, v in kinds.items()},
+            "precision": tp / len(kept) if kept else None,
+            "recall": tp / objects if objects else None}
 
 
 def detection_results(coco: CocoBoxes, detections: Mapping[int, Any],

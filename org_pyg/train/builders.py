@@ -163,10 +163,11 @@ def _root_scene(cfg: DatasetConfig) -> Tuple[Path, str]:
 
 def graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     """The graph transforms of a split: class filter, ``max_objects``, training
-    augmentation (or the test-time keep ratio) and, last, :class:`PixelBoxes` for
+    augmentation (kept ratio, false detections, box jitter; or the test-time keep
+    ratio) and, last, :class:`PixelBoxes` for
     ``dataset.box_units: pixels`` (the others work in normalised units)."""
-    from org_pyg.data.transforms import (BoxJitter, FilterClasses, KeepRatio, MaxObjects,
-                                         PixelBoxes)
+    from org_pyg.data.transforms import (BoxJitter, FalseDetections, FilterClasses, KeepRatio,
+                                         MaxObjects, PixelBoxes)
 
     d, a = cfg.dataset, cfg.augment
     steps: List[Callable] = []
@@ -177,6 +178,8 @@ def graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     if train:
         if a.keep_ratio < 1.0:
             steps.append(KeepRatio(a.keep_ratio))  # global torch RNG: checkpointed
+        if a.false_ratio > 0:
+            steps.append(FalseDetections(a.false_ratio))
         if a.box_jitter > 0:
             steps.append(BoxJitter(a.box_jitter))
     elif cfg.eval.keep_ratio < 1.0:

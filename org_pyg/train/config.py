@@ -314,6 +314,9 @@ class AugmentConfig:
     keep_ratio: float = _f(1.0, "KeepRatio: fraction of the detections kept per frame, "
                                 "drawn at random each time (1 = all)")
     box_jitter: float = _f(0.0, "BoxJitter sigma in normalised image units; 0 = off")
+    false_ratio: float = _f(0.0, "FalseDetections: false detections added per frame, as a "
+                                 "fraction of its detections (boxes moved to a random place "
+                                 "or given another class of the frame); 0 = off")
 
 
 @dataclass
@@ -585,6 +588,7 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         (0.0 <= cfg.augment.keep_ratio <= 1.0, "augment.keep_ratio", "in [0, 1]",
          cfg.augment.keep_ratio),
         (cfg.augment.box_jitter >= 0.0, "augment.box_jitter", ">= 0", cfg.augment.box_jitter),
+        (cfg.augment.false_ratio >= 0.0, "augment.false_ratio", ">= 0", cfg.augment.false_ratio),
         (0.0 <= cfg.eval.keep_ratio <= 1.0, "eval.keep_ratio", "in [0, 1]",
          cfg.eval.keep_ratio),
         (cfg.dataset.box_units in BOX_UNITS, "dataset.box_units", f"one of {list(BOX_UNITS)}",

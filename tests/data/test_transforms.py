@@ -4,7 +4,8 @@ import torch
 from torch_geometric.data import Batch
 
 from org_pyg.data import Detections
-from org_pyg.data.transforms import BoxJitter, FilterClasses, KeepRatio, MaxObjects, select_nodes
+from org_pyg.data.transforms import (BoxJitter, FalseDetections, FilterClasses, KeepRatio,
+                                     MaxObjects, select_nodes)
 
 NAMES = ["car", "building", "person", "bench", "building"]
 
@@ -135,6 +136,66 @@ def test_box_jitter_effect_and_reproducibility():
     assert BoxJitter(0.1, seed=0)(Detections.empty((8, 8)).to_data()).num_nodes == 0
 
 
+def test_false_detections_add_moved_and_confused_copies():
+    d = graph()
+    ids = {"car": 2, "building": 10, "person": 0, "bench": 13}
+    kinds = {"moved": 0, "confused": 0}
+    added = []
+    for seed in range(40):
+        out = FalseDetections(0.5, seed=seed)(d)
+        n, m = d.num_nodes, out.num_nodes - d.num_nodes
+        added.append(m)
+        assert m in (2, 3)  # floor(0.5 * 5 + u)
+        assert torch.equal(out.x[:n], d.x) and out.class_names[:n] == d.class_names
+        assert out.x.shape[0] == len(out.class_names) == out.score.shape[0] == out.num_nodes
+        assert out.image_size == (640, 480)
+        for row, name, score in zip(out.x[n:].tolist(), out.class_names[n:], out.score[n:].tolist()):
+            assert ids[name] == row[4]  # class id and name move together
+            assert any(score == pytest.approx(v) for v in d.score.tolist())  # a copy's score
+            src = [i for i, r in enumerate(d.x.tolist()) if r[2:4] == pytest.approx(row[2:4])]
+            assert src, "a false detection keeps the size of a box of the frame"
+            if row[:2] == pytest.approx(d.x[src[0], :2].tolist()):
+                assert row[4] != d.x[src[0], 4]  # same box, another class of the frame
+                kinds["confused"] += 1
+            else:
+                assert d.x[src, 4].tolist().count(row[4])  # moved, class kept
+                kinds["moved"] += 1
+            half = row[2] / 2, row[3] / 2
+            assert half[0] - 1e-6 <= row[0] <= 1 - half[0] + 1e-6
+            assert half[1] - 1e-6 <= row[1] <= 1 - half[1] + 1e-6
+    assert kinds["moved"] > 10 and kinds["confused"] > 10
+    assert np.mean(added) == pytest.approx(2.5, abs=0.25)
+    # reproducible with a seed, input untouched, identity at 0 and on empty graphs
+    a, b = FalseDetections(0.5, seed=3)(d), FalseDetections(0.5, seed=3)(d)
+    assert torch.equal(a.x, b.x) and a.class_names == b.class_names
+    assert d.num_nodes == 5 and d.x.shape[0] == 5 and len(d.class_names) == 5
+    assert torch.equal(FalseDetections(0.0)(d).x, d.x)
+    assert FalseDetections(1.0, seed=0)(Detections.empty((8, 8)).to_data()).num_nodes == 0
+    with pytest.raises(ValueError, match="ratio"):
+        FalseDetections(-0.1)
+
+
+def test_false_detections_of_a_one_class_graph_are_moved_boxes():
+    d = graph(["building", "building"])
+    out = FalseDetections(2.0, seed=0)(d)
+    assert out.num_nodes == 6 and out.class_names == ["building"] * 6
+    assert not torch.equal(out.x[2:, :2], d.x[[0, 0, 0, 0], :2])
+
+
+def test_false_detections_in_the_training_graphs():
+    """``augment.false_ratio`` adds the transform to the training split's graphs
+    only."""
+    from org_pyg.train.builders import graph_transform
+    from org_pyg.train.config import load_config
+
+    cfg = load_config(None, ["augment.false_ratio=0.3", "augment.keep_ratio=0.8"])
+    train = graph_transform(cfg, train=True)
+    assert [type(t).__name__ for t in train.transforms] == ["KeepRatio", "FalseDetections"]
+    assert train.transforms[1].ratio == 0.3
+    assert graph_transform(cfg, train=False) is None
+    assert graph_transform(load_config(None, []), train=True) is None
+
+
 def test_transforms_in_batch():
     graphs = [KeepRatio(0.5, seed=0)(graph()), FilterClasses(keep=["x"])(graph())]
     batch = Batch.from_data_list(graphs)
@@ -150,6 +211,8 @@ def test_transforms_on_device(device):
     assert out.score.device.type == device.type and out.class_names == ["car", "building"]
     j = BoxJitter(0.01, seed=0)(d)
     assert j.x.device.type == device.type
+    f = FalseDetections(1.0, seed=0)(d)
+    assert f.x.device.type == device.type and f.num_nodes == 10
     torch.testing.assert_close(j.x.cpu(), BoxJitter(0.01, seed=0)(graph()).x)
 
 

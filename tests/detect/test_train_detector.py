@@ -217,10 +217,24 @@ def test_train_resume_protect_and_load(fixture, tmp_path, capsys):
     report_path = tmp_path / "report.json"
     assert main(["eval-detector", "--weights", str(weights), "--images", str(images),
                  "--annotations", str(ann), "--out", str(report_path), "--device", "cpu",
-                 "--no-progress"]) == 0
+                 "--no-progress", "--errors-at", "0.3"]) == 0
     report = json.loads(report_path.read_text())
     assert set(report["per_class"]) == {"red_box", "blue_box"}
     assert 0.0 <= report["AP"] <= report["AP50"] <= 1.0
+    # the errors at the graphs' threshold: every box is found or missed
+    errors = report["errors"]
+    assert errors["score_threshold"] == 0.3 and errors["frames"] == 4
+    assert errors["true_positives_per_frame"] + errors["missed_per_frame"] == pytest.approx(
+        errors["objects_per_frame"])
+    assert sum(errors["false_positive_kinds"].values()) == pytest.approx(
+        errors["false_positives_per_frame"])
+    assert "missed" in capsys.readouterr().out
+    # a threshold below the kept scores is refused in one line
+    assert main(["eval-detector", "--weights", str(weights), "--images", str(images),
+                 "--annotations", str(ann), "--device", "cpu", "--no-progress",
+                 "--errors-at", "0.01"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--errors-at" in err
 
 
 def test_the_step_hook_sees_every_step_and_can_stop_the_run(fixture, tmp_path):
