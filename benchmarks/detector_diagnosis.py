@@ -1,5 +1,6 @@
-"""Two diagnoses of the demo's detector on a scene build (docs/benchmarks.md,
-*Graphs of augmented training frames* and *The score threshold is not the lever*).
+"""Diagnoses of the demo's detector on a scene build (docs/benchmarks.md,
+*Graphs of augmented training frames*, *The score threshold is not the lever* and
+*What the shift costs the graph: false detections or misses*).
 
 ``thresholds``: the best-F1 score threshold (IoU 0.5, pycocotools' matching) with
 its F1, precision and recall on the training frames and on each test split. The
@@ -13,6 +14,17 @@ the graph models can be trained on detector noise like the test walks'; prints
 the detector's AP50 and detections per frame on those augmented frames, and the
 ``org-pyg train`` override that uses the tree.
 
+``errors``: at the demo's threshold, per split, the boxes found and missed and the
+false detections by kind (``org_pyg.detect.coco.detection_errors``).
+
+``corrected --out DIR [--runs RUN ...]``: two detections trees beside the demo's,
+the test splits corrected with their ground truth: ``true_positives`` (the false
+detections removed) and ``filled`` (the missed boxes added too, score 1); then each
+trained run (a run folder of a graph model on the demo's graphs) is evaluated on both
+test splits with the demo's graphs and with each tree: how much of the graph
+model's error under the shift comes from false detections and how much from misses.
+A diagnosis with the ground truth, never a setting.
+
 The detector is the demo's of the build (``--detector-set`` as in ``org-pyg demo``),
 trained first when the build has none yet.
 
@@ -20,6 +32,9 @@ Usage::
 
     python benchmarks/detector_diagnosis.py thresholds --scene <build>
     python benchmarks/detector_diagnosis.py augmented-train --scene <build> --out <dir>
+    python benchmarks/detector_diagnosis.py errors --scene <build>
+    python benchmarks/detector_diagnosis.py corrected --scene <build> --out <dir> \
+        --runs <orgonly run> <orgposenet run>
 """
 from __future__ import annotations
 
@@ -27,7 +42,7 @@ import argparse
 import shutil
 import sys
 from pathlib import Path
-from typing import Dict, Optional, Sequence
+from typing import Dict, List, Optional, Sequence
 
 import torch
 
@@ -37,6 +52,8 @@ import common  # noqa: E402  (benchmarks/common.py)
 #: Scores kept for the AP and F1 curves (that of ``org-pyg eval-detector``).
 LOW_SCORE = 0.05
 SPLITS = ("train", "in_distribution", "shifted")
+#: The corrected trees of ``corrected``, beside the demo's own graphs ("detector").
+CORRECTIONS = ("true_positives", "filled")
 
 
 def _detector(scene: Path, overrides: Sequence[str]):
@@ -112,6 +129,114 @@ def augmented_train(scene: Path, out: Path, overrides: Sequence[str] = (),
             "objects_per_frame": float(np.mean([len(im.labels) for im in train.images]))}
 
 
+def _split_results(det, scene: Path, split: str):
+    """``(coco, detections by image id, result entries, result → (image id, index))``
+    of the demo detector on one split, at :data:`LOW_SCORE`."""
+    from org_pyg.data.datasets.synthetic import SCENE
+    from org_pyg.data.datasets.synthetic.coco import coco_path
+    from org_pyg.detect.coco import detection_results, detections_by_id, read_coco
+
+    coco = read_coco(coco_path(scene, split), scene / SCENE)
+    found = dict(det.detect_files([im.path for im in coco.images], progress=False))
+    by_id = detections_by_id(coco, found)
+    results, owner = [], []
+    for im in coco.images:  # one image at a time, so each entry's detection is known
+        d = by_id.get(im.id)
+        if d is None:
+            continue
+        entries = detection_results(coco, {im.id: d}, det.class_names)
+        results += entries
+        owner += [(im.id, i) for i in range(len(entries))]
+    return coco, by_id, results, owner
+
+
+def errors(scene: Path, overrides: Sequence[str] = ()) -> Dict[str, dict]:
+    """``{split: detection_errors(...)}`` of the demo detector at the demo's threshold."""
+    from org_pyg.detect.coco import detection_errors
+
+    det, _, summary = _detector(scene, overrides)
+    threshold = summary["score_threshold"]["value"]
+    return {split: detection_errors(coco, results, threshold)
+            for split in SPLITS
+            for coco, _, results, _ in [_split_results(det, scene, split)]}
+
+
+def corrected(scene: Path, out: Path, overrides: Sequence[str] = ()) -> Dict[str, Path]:
+    """Writes the :data:`CORRECTIONS` trees under ``out`` (the demo's detections, the
+    test splits' corrected); returns ``{name: tree}``."""
+    import numpy as np
+
+    from org_pyg.data.detections import Detections, save_npz
+    from org_pyg.detect.coco import match_detections
+    from org_pyg.detect.fcos import canonical, output_path
+    from org_pyg.experiments.demo import SPLITS as TEST_SPLITS
+
+    if out.exists() and any(out.iterdir()):
+        raise SystemExit(f"{out}: not empty; give a new folder")
+    det, run_dir, summary = _detector(scene, overrides)
+    threshold = summary["score_threshold"]["value"]
+    trees = {name: out / name for name in CORRECTIONS}
+    for tree in trees.values():
+        shutil.copytree(run_dir / "detections", tree)
+    class_of = {canonical(n): i for i, n in enumerate(det.class_names)}
+    for split in TEST_SPLITS:
+        coco, by_id, results, owner = _split_results(det, scene, split)
+        right, missed = match_detections(coco, results, threshold)
+        name_of = dict(zip(coco.category_ids, coco.class_names))
+        for im in coco.images:
+            d = by_id[im.id]
+            keep = np.zeros(len(d), bool)
+            for (iid, i), ok in zip(owner, right):
+                if iid == im.id and ok:
+                    keep[i] = True
+            true = Detections(d.boxes[keep], d.class_ids[keep], d.scores[keep],
+                              [n for n, k in zip(d.class_names, keep) if k], d.image_size)
+            save_npz(output_path(im.path, scene, trees["true_positives"]), true)
+            lost = [m for m in missed if m["image_id"] == im.id]
+            names = [det.class_names[class_of[canonical(name_of[m["category_id"]])]]
+                     for m in lost]
+            boxes = np.array([[(x + w / 2) / im.width, (y + h / 2) / im.height,
+                               w / im.width, h / im.height] for x, y, w, h in
+                              (m["bbox"] for m in lost)], np.float32).reshape(-1, 4)
+            filled = Detections(np.concatenate([true.boxes, boxes]),
+                                np.concatenate([true.class_ids,
+                                                [class_of[canonical(n)] for n in names]]),
+                                np.concatenate([true.scores, np.ones(len(lost), np.float32)]),
+                                true.class_names + names, d.image_size)
+            save_npz(output_path(im.path, scene, trees["filled"]), filled)
+    return trees
+
+
+def evaluate_corrected(runs: Sequence[Path], trees: Dict[str, Path], out: Path) -> List[dict]:
+    """Each run evaluated on both test splits with its own graphs and each tree (the
+    reports under ``out/eval/<run>/<graphs>-<split>``): ``[{"run", "model",
+    "graphs", "split", "median_translation", "median_rotation"}]``."""
+    from org_pyg.experiments.demo import SPLITS as TEST_SPLITS
+    from org_pyg.experiments.evaluate import evaluate
+    from org_pyg.train.config import load_config
+
+    rows = []
+    for run in runs:
+        for graphs, tree in {"detector": None, **trees}.items():
+            sets = [] if tree is None else [f"dataset.kwargs.detections_root={tree}"]
+            cfg = load_config(run / "config.yaml", sets)
+            for split in TEST_SPLITS:
+                e = evaluate(cfg, run, split=split, progress=False,
+                             out_dir=out / "eval" / run.name / f"{graphs}-{split}")
+                s = e.overall.to_dict()
+                rows.append({"run": str(run), "model": cfg.model.name, "graphs": graphs,
+                             "split": split, "median_translation": s["median_translation"],
+                             "median_rotation": s["median_rotation"]})
+    return rows
+
+
+def _errors_line(split: str, e: dict) -> str:
+    kinds = ", ".join(f"{k} {v:.2f}" for k, v in e["false_positive_kinds"].items())
+    return (f"  {split:<16} {e['objects_per_frame']:.2f} objects a frame: "
+            f"{e['true_positives_per_frame']:.2f} found, {e['missed_per_frame']:.2f} missed; "
+            f"{e['false_positives_per_frame']:.2f} false ({kinds})")
+
+
 def _threshold(best: dict) -> str:
     t = best["score_threshold"]
     return "none" if t is None else f"{t:.3f}"
@@ -120,10 +245,15 @@ def _threshold(best: dict) -> str:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("thresholds", "augmented-train"))
+    p.add_argument("what", choices=("thresholds", "augmented-train", "errors", "corrected"))
     p.add_argument("--scene", type=Path, required=True,
                    help="the scene build (the folder holding synthetic/)")
-    p.add_argument("--out", type=Path, help="augmented-train: the new detections tree")
+    p.add_argument("--out", type=Path,
+                   help="augmented-train: the new detections tree; corrected: the folder "
+                        "of the corrected trees")
+    p.add_argument("--runs", type=Path, nargs="*", default=[],
+                   help="corrected: run folders of graph models trained on the demo's "
+                        "graphs of this build, evaluated on every tree")
     p.add_argument("--seed", type=int, default=0, help="augmented-train: augmentation seed")
     p.add_argument("--detector-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a train-detector setting, as in org-pyg demo (repeatable)")
@@ -131,8 +261,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = p.parse_args(argv)
     if not (args.scene / "synthetic").is_dir():
         p.error(f"--scene {args.scene}: not a scene build (no synthetic/ folder)")
-    if args.what == "augmented-train" and args.out is None:
-        p.error("augmented-train: --out is required")
+    if args.what in ("augmented-train", "corrected") and args.out is None:
+        p.error(f"{args.what}: --out is required")
+    for run in args.runs:
+        if not (run / "config.yaml").is_file():
+            p.error(f"--runs {run}: not a run folder (no config.yaml)")
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"machine: {common.machine()}")
@@ -141,6 +274,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f"  {split:<16} best-F1 threshold {_threshold(best)}: "
                   f"F1 {best['f1']:.3f}, precision {best['precision']:.3f}, "
                   f"recall {best['recall']:.3f}")
+        return 0
+    if args.what == "errors":
+        for split, e in errors(args.scene, args.detector_set).items():
+            print(_errors_line(split, e))
+        return 0
+    if args.what == "corrected":
+        trees = corrected(args.scene, args.out, args.detector_set)
+        print("  trees: " + ", ".join(f"{k} {v}" for k, v in trees.items()))
+        for r in evaluate_corrected(args.runs, trees, args.out):
+            print(f"  {Path(r['run']).name:<24} {r['graphs']:<15} {r['split']:<16} "
+                  f"median {r['median_translation']:.3f} m / {r['median_rotation']:.1f} deg")
         return 0
     res = augmented_train(args.scene, args.out, args.detector_set, args.seed)
     print(f"  augmented training frames: AP50 {res['ap50']:.3f}, "

@@ -109,6 +109,75 @@ def test_the_variant_trains_the_same_weights(benchmarks):
     torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
+def test_errors_and_the_corrected_trees(benchmarks, build, tmp_path, capsys):
+    """``errors`` accounts for every box; ``corrected`` writes trees without false
+    detections (``true_positives``) and without misses too (``filled``), and
+    evaluates a graph model's run on them."""
+    import torch
+
+    import detector_diagnosis
+    from org_pyg.data.datasets.synthetic import SCENE
+    from org_pyg.data.datasets.synthetic.coco import coco_path
+    from org_pyg.data.detections import load_npz
+    from org_pyg.detect.coco import detection_errors, detection_results, read_coco
+    from org_pyg.detect.fcos import output_path
+    from org_pyg.experiments.demo_detector import detector_run
+    from org_pyg.train.config import load_config
+    from org_pyg.train.engine import train
+
+    threads = torch.get_num_threads()
+    try:
+        assert detector_diagnosis.main(["errors", "--scene", str(build)]
+                                       + _detector_args()) == 0
+        out = capsys.readouterr().out
+        for split in ("train", "in_distribution", "shifted"):
+            line = next(ln for ln in out.splitlines() if ln.strip().startswith(split + " "))
+            objects, found, missed = (float(v) for v in re.findall(
+                r"([\d.]+) (?:objects a frame|found|missed)", line))
+            assert found + missed == pytest.approx(objects, abs=0.011)
+            assert all(k in line for k in ("duplicate", "localization", "confusion",
+                                           "background"))
+        demo_tree, _ = detector_run(build, TINY_DETECTOR)
+        run = tmp_path / "orgonly"
+        train(load_config(None, [
+            "model.name=orgonly", "dataset.name=synthetic", "dataset.scene=tiny",
+            f"dataset.root={build}", f"dataset.kwargs.detections_root={demo_tree}",
+            "model.org.channels=[8,8]", "model.org.fuse_channels=16", "model.org.k=2",
+            "model.org.out_channels=16", "model.kwargs.hidden_channels=16", "epochs=1",
+            "batch_size=4", f"output={run}", "progress=false"]))
+        trees = tmp_path / "trees"
+        assert detector_diagnosis.main(["corrected", "--scene", str(build), "--out",
+                                        str(trees), "--runs", str(run)]
+                                       + _detector_args()) == 0
+        out = capsys.readouterr().out
+        rows = re.findall(r"^  orgonly\s+(\S+)\s+(\S+)\s+median ([\d.]+) m", out, re.M)
+        assert {(g, s) for g, s, _ in rows} == {
+            (g, s) for g in ("detector", "true_positives", "filled")
+            for s in ("in_distribution", "shifted")}
+        with pytest.raises(SystemExit, match="not empty"):
+            detector_diagnosis.main(["corrected", "--scene", str(build), "--out",
+                                     str(trees)] + _detector_args())
+    finally:
+        torch.set_num_threads(threads)
+    for split in ("in_distribution", "shifted"):
+        coco = read_coco(coco_path(build, split), build / SCENE)
+        for tree, misses in (("true_positives", None), ("filled", 0.0)):
+            dets = {im.id: load_npz(output_path(im.path, build, trees / tree))
+                    for im in coco.images}
+            classes = sorted({n for d in dets.values() for n in d.class_names}
+                             | set(coco.class_names))
+            e = detection_errors(coco, detection_results(coco, dets, classes), 0.0)
+            assert e["false_positives_per_frame"] == 0.0  # only right boxes are left
+            if misses is not None:
+                assert e["missed_per_frame"] == misses  # and none is missing
+    # the training frames' graphs are the demo's
+    train_coco = read_coco(coco_path(build, "train"), build / SCENE)
+    for im in train_coco.images[:5]:
+        a = load_npz(output_path(im.path, build, trees / "filled"))
+        b = load_npz(output_path(im.path, build, demo_tree))
+        assert np.array_equal(a.boxes, b.boxes) and a.class_names == b.class_names
+
+
 @pytest.mark.slow
 def test_inductor_option_variant_compiles(benchmarks, capsys):
     import torch

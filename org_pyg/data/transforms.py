@@ -154,7 +154,8 @@ class FilterClasses(BaseTransform):
 
 class KeepRatio(BaseTransform):
     r"""Keeps a random fraction ``p`` of the detections of each graph (the paper's
-    robustness ablation).
+    robustness ablation), or with ``low`` a fraction drawn for each graph uniformly
+    from ``[low, p]``.
 
     A graph of ``n`` nodes keeps exactly ``k = floor(p·n + 0.5)`` nodes (``p·n``
     rounded half up; e.g. ``p = 0.5`` keeps 2 of 3, 1 of 1, 0 of 0), chosen
@@ -162,32 +163,42 @@ class KeepRatio(BaseTransform):
     identity and ``p = 0`` empties every graph.
 
     Args:
-        p (float): fraction in ``[0, 1]``.
+        p (float): fraction in ``[0, 1]`` (with ``low``: the largest).
         seed (int, optional): seed of this transform's own generator.
+        low (float, optional): the smallest fraction, in ``[0, p]``. (default:
+            ``None``, the fraction is ``p``)
     """
 
-    def __init__(self, p: float, seed: Optional[int] = None):
+    def __init__(self, p: float, seed: Optional[int] = None, low: Optional[float] = None):
         if not (0.0 <= float(p) <= 1.0):
             raise ValueError(f"KeepRatio p must be in [0, 1]; got {p}")
+        if low is not None and not (0.0 <= float(low) <= float(p)):
+            raise ValueError(f"KeepRatio low must be in [0, p = {p}]; got {low}")
         self.p = float(p)
+        self.low = None if low is None else float(low)
         self.seed = seed
         self.generator = _generator(seed)
 
-    def num_kept(self, n: int) -> int:
-        """How many of ``n`` nodes are kept."""
+    def num_kept(self, n: int, p: Optional[float] = None) -> int:
+        """How many of ``n`` nodes a fraction ``p`` (default: :attr:`p`) keeps."""
+        p = self.p if p is None else p
         # the epsilon keeps exact halves such as 0.3 * 5 from rounding down
-        return min(n, int(math.floor(self.p * n + 0.5 + 1e-9)))
+        return min(n, int(math.floor(p * n + 0.5 + 1e-9)))
 
     def forward(self, data: Data) -> Data:
         n = data.num_nodes or 0
-        k = self.num_kept(n)
+        p = self.p
+        if self.low is not None and n:
+            p = self.low + (self.p - self.low) * torch.rand((), generator=self.generator).item()
+        k = self.num_kept(n, p)
         if k == n:
             return data
         chosen = torch.randperm(n, generator=self.generator)[:k].sort().values
         return select_nodes(data, chosen)
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}(p={self.p}, seed={self.seed})"
+        low = "" if self.low is None else f", low={self.low}"
+        return f"{self.__class__.__name__}(p={self.p}{low}, seed={self.seed})"
 
 
 class MaxObjects(BaseTransform):

@@ -11,5 +11,5 @@ __getattr__, __dir__, __all__ = attach(__name__, ("fcos", "model", "coco", "trai
         "OUTDOOR_STATIC", "INDOOR_STATIC", "DYNAMIC")},
     **{n: "model" for n in ("build_detector", "save_detector", "DEFAULT_ARCHITECTURE")},
     **{n: "coco" for n in ("read_coco", "coco_evaluate", "evaluate_detector", "CocoBoxes",
-                           "detection_errors")},
+                           "detection_errors", "match_detections")},
 })

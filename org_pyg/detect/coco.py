@@ -336,6 +336,52 @@ FALSE_POSITIVE_KINDS = ("duplicate", "localization", "confusion", "background")
 NEAR_IOU = 0.1
 
 
+def _matched(gt_data: dict, results: List[dict], iou: float):
+    """``(gt, ev)``: pycocotools' index of ``gt_data`` and its ``COCOeval`` of
+    ``results`` (ids 1, 2, ... in list order) evaluated at IoU ``iou`` alone, area
+    ``all``, 100 detections per image."""
+    from pycocotools.cocoeval import COCOeval
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        gt = _pycocotools_index(gt_data)
+        ev = COCOeval(gt, gt.loadRes(results), iouType="bbox")
+        ev.params.iouThrs = np.array([iou])
+        ev.params.areaRng, ev.params.areaRngLbl = [ev.params.areaRng[0]], ["all"]
+        ev.evaluate()
+    return gt, ev
+
+
+def match_detections(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
+                     score_threshold: float, iou: float = 0.5):
+    """Which of ``results`` (COCO result entries) are right, and which boxes none of
+    them finds, among the detections scoring at least ``score_threshold`` (the
+    matching of :func:`detection_errors`).
+
+    Returns:
+        ``(right, missed)``: a bool array over ``results`` (``False`` below the
+        threshold), and the missed boxes as ``{"image_id", "category_id", "bbox"}``
+        (``[x, y, w, h]`` pixels).
+    """
+    index = [i for i, r in enumerate(results) if r["score"] >= score_threshold]
+    right = np.zeros(len(results), bool)
+    gt_data = _ground_truth(coco)
+    boxes = [a for a in gt_data["annotations"] if not a["iscrowd"]]
+    if not index or not boxes:
+        return right, [{k: a[k] for k in ("image_id", "category_id", "bbox")} for a in boxes]
+    gt, ev = _matched(gt_data, [dict(results[i]) for i in index], iou)
+    found = set()
+    for entry in ev.evalImgs:
+        if entry is None:
+            continue
+        for d, m in zip(entry["dtIds"], np.asarray(entry["dtMatches"][0])):
+            if m > 0:
+                right[index[d - 1]] = True
+                found.add(int(m))
+    missed = [{k: a[k] for k in ("image_id", "category_id", "bbox")}
+              for a in gt.dataset["annotations"] if not a["iscrowd"] and a["id"] not in found]
+    return right, missed
+
+
 def detection_errors(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
                      score_threshold: float, iou: float = 0.5) -> Dict[str, Any]:
     """What the detections scoring at least ``score_threshold`` get right and wrong,
@@ -359,7 +405,6 @@ def detection_errors(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
         (``precision`` / ``recall`` ``None`` without detections / boxes).
     """
     from pycocotools import mask as mask_utils
-    from pycocotools.cocoeval import COCOeval
 
     frames = max(len(coco), 1)
     kept = [dict(r) for r in results if r["score"] >= score_threshold]
@@ -370,12 +415,7 @@ def detection_errors(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
     kinds["background"] = len(kept) if not objects else 0
     if kept and objects:
         missed = 0
-        with contextlib.redirect_stdout(io.StringIO()):
-            gt = _pycocotools_index(gt_data)
-            ev = COCOeval(gt, gt.loadRes(kept), iouType="bbox")
-            ev.params.iouThrs = np.array([iou])
-            ev.params.areaRng, ev.params.areaRngLbl = [ev.params.areaRng[0]], ["all"]
-            ev.evaluate()
+        gt, ev = _matched(gt_data, kept, iou)
         for entry in ev.evalImgs:
             if entry is None:
                 continue

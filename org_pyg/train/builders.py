@@ -176,8 +176,9 @@ def graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     if d.max_objects is not None:
         steps.append(MaxObjects(d.max_objects))
     if train:
-        if a.keep_ratio < 1.0:
-            steps.append(KeepRatio(a.keep_ratio))  # global torch RNG: checkpointed
+        if a.keep_ratio < 1.0 or (a.keep_ratio_min is not None and a.keep_ratio_min < 1.0):
+            # global torch RNG: checkpointed
+            steps.append(KeepRatio(a.keep_ratio, low=a.keep_ratio_min))
         if a.false_ratio > 0:
             steps.append(FalseDetections(a.false_ratio))
         if a.box_jitter > 0:

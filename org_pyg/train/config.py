@@ -313,6 +313,10 @@ class AugmentConfig:
                            "0 = off")
     keep_ratio: float = _f(1.0, "KeepRatio: fraction of the detections kept per frame, "
                                 "drawn at random each time (1 = all)")
+    keep_ratio_min: Optional[float] = _f(None, "with it, each training frame keeps a fraction "
+                                                "of its detections drawn uniformly from "
+                                                "[keep_ratio_min, keep_ratio]; null = always "
+                                                "keep_ratio")
     box_jitter: float = _f(0.0, "BoxJitter sigma in normalised image units; 0 = off")
     false_ratio: float = _f(0.0, "FalseDetections: false detections added per frame, as a "
                                  "fraction of its detections (boxes moved to a random place "
@@ -588,6 +592,10 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         (0.0 <= cfg.augment.keep_ratio <= 1.0, "augment.keep_ratio", "in [0, 1]",
          cfg.augment.keep_ratio),
         (cfg.augment.box_jitter >= 0.0, "augment.box_jitter", ">= 0", cfg.augment.box_jitter),
+        (cfg.augment.keep_ratio_min is None
+         or 0.0 <= cfg.augment.keep_ratio_min <= cfg.augment.keep_ratio,
+         "augment.keep_ratio_min", "null or in [0, augment.keep_ratio]",
+         cfg.augment.keep_ratio_min),
         (cfg.augment.false_ratio >= 0.0, "augment.false_ratio", ">= 0", cfg.augment.false_ratio),
         (0.0 <= cfg.eval.keep_ratio <= 1.0, "eval.keep_ratio", "in [0, 1]",
          cfg.eval.keep_ratio),

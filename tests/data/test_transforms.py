@@ -98,6 +98,20 @@ def test_keep_ratio_reproducible_and_random():
         KeepRatio(1.5)
 
 
+def test_keep_ratio_drawn_per_graph_between_low_and_p():
+    t = KeepRatio(1.0, seed=0, low=0.4)
+    counts = [t(graph()).num_nodes for _ in range(200)]
+    assert set(counts) == {2, 3, 4, 5}  # floor(f * 5 + 0.5) for f in [0.4, 1]
+    assert 3.0 < np.mean(counts) < 4.0  # 0.7 * 5 on average
+    for _ in range(20):
+        assert_consistent(t(graph()))
+    assert KeepRatio(0.6, low=0.6, seed=0)(graph()).num_nodes == 3  # low = p: the fixed p
+    assert KeepRatio(1.0, low=0.0, seed=0)(Detections.empty((8, 8)).to_data()).num_nodes == 0
+    assert "low=0.4" in repr(t)
+    with pytest.raises(ValueError, match="low must be"):
+        KeepRatio(0.5, low=0.7)
+
+
 def test_max_objects_area_and_score():
     out = MaxObjects(2)(graph())           # widths grow with index, heights equal
     assert out.class_names == ["bench", "building"] and out.x[:, 0].tolist() == pytest.approx([0.4, 0.5])
@@ -183,15 +197,18 @@ def test_false_detections_of_a_one_class_graph_are_moved_boxes():
 
 
 def test_false_detections_in_the_training_graphs():
-    """``augment.false_ratio`` adds the transform to the training split's graphs
-    only."""
+    """``augment.false_ratio`` and ``augment.keep_ratio_min`` reach the training
+    split's graphs only."""
     from org_pyg.train.builders import graph_transform
     from org_pyg.train.config import load_config
 
     cfg = load_config(None, ["augment.false_ratio=0.3", "augment.keep_ratio=0.8"])
     train = graph_transform(cfg, train=True)
     assert [type(t).__name__ for t in train.transforms] == ["KeepRatio", "FalseDetections"]
-    assert train.transforms[1].ratio == 0.3
+    assert train.transforms[1].ratio == 0.3 and train.transforms[0].low is None
+    # augment.keep_ratio_min draws the kept fraction per frame
+    keep = graph_transform(load_config(None, ["augment.keep_ratio_min=0.5"]), train=True)
+    assert isinstance(keep, KeepRatio) and (keep.low, keep.p) == (0.5, 1.0)
     assert graph_transform(cfg, train=False) is None
     assert graph_transform(load_config(None, []), train=True) is None
 

@@ -70,3 +70,15 @@ def test_no_detections_and_no_boxes(coco, tmp_path):
     path.write_text(json.dumps(empty))
     e = detection_errors(read_coco(path, tmp_path), [result(1, 0, 1, 1, 9, 9, 0.9)], 0.5)
     assert e["false_positive_kinds"]["background"] == 1.0 and e["recall"] is None
+
+
+def test_match_detections_names_the_right_ones_and_the_missed_boxes(coco):
+    from org_pyg.detect.coco import match_detections
+
+    right, missed = match_detections(coco, RESULTS, score_threshold=0.5)
+    assert right.tolist() == [True, False, False, False, False, False, False]
+    assert missed == [{"image_id": 1, "category_id": 2, "bbox": [60.0, 60.0, 30.0, 30.0]}]
+    right, missed = match_detections(coco, RESULTS, score_threshold=0.1)
+    assert right.tolist() == [True, False, False, False, False, True, False] and missed == []
+    right, missed = match_detections(coco, RESULTS, score_threshold=0.99)
+    assert not right.any() and len(missed) == 2
