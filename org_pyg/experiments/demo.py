@@ -190,7 +190,8 @@ DETECTION_LABELS = {
 
 def detector_lines(det: Optional[dict]) -> List[str]:
     """The detector's section of ``table.md``: its settings and a table of AP, AP50,
-    detections and static objects per frame on each test split."""
+    detections and static objects per frame, and the objects found and missed and
+    the false detections per frame, on each test split."""
     if not det:
         return []
     w, h = det["input_size"]
@@ -199,12 +200,17 @@ def detector_lines(det: Optional[dict]) -> List[str]:
              + (" (reused from an earlier run)" if det.get("reused") else "")
              + "; AP from pycocotools at score 0.05, detections per frame at the "
                "graphs' threshold" + _threshold_text(det.get("score_threshold")) + ".", "",
-             "| split | COCO AP | AP50 | detections / frame | static objects / frame |",
-             "|---|---:|---:|---:|---:|"]
+             "| split | COCO AP | AP50 | detections / frame | static objects / frame | "
+             "found / missed / false per frame |",
+             "|---|---:|---:|---:|---:|---:|"]
     for s in SPLITS:
         r = det["splits"][s]
+        errors = ("–" if "found_per_frame" not in r else  # a detector cached before
+                  f"{r['found_per_frame']:.1f} / {r['missed_per_frame']:.1f} / "
+                  f"{r['false_per_frame']:.1f}")
         lines.append(f"| {s} | {_fmt(r['ap'], 3)} | {_fmt(r['ap50'], 3)} | "
-                     f"{r['detections_per_frame']:.1f} | {r['objects_per_frame']:.1f} |")
+                     f"{r['detections_per_frame']:.1f} | {r['objects_per_frame']:.1f} | "
+                     f"{errors} |")
     return lines
 
 

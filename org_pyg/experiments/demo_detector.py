@@ -94,7 +94,10 @@ def ensure_detections(root: Path, splits: Sequence[str], overrides: Sequence[str
         ``{"backbone", "input_size", "train_seconds", "epochs", "steps", "weights",
         "reused", "score_threshold": {"value", "f1", "precision", "recall",
         "chosen_on"}, "splits": {split: {"ap", "ap50", "detections_per_frame",
-        "objects_per_frame", "frames"}}}``.
+        "objects_per_frame", "found_per_frame", "missed_per_frame", "false_per_frame",
+        "frames"}}}`` (the last three: at the graphs' threshold, as
+        :func:`~org_pyg.detect.coco.detection_errors` counts them; absent from a
+        detector cached before they were measured).
     """
     from org_pyg.train.detector import WEIGHTS_FILE, DetectorTrainer
 
@@ -151,8 +154,8 @@ def measure(weights: Path, root: Path, out: Path, splits: Sequence[str], progres
     from org_pyg.data.datasets.synthetic import SCENE
     from org_pyg.data.datasets.synthetic.coco import coco_path
     from org_pyg.data.detections import save_npz
-    from org_pyg.detect.coco import (best_f1_threshold, coco_evaluate, detection_results,
-                                     detections_by_id, read_coco)
+    from org_pyg.detect.coco import (best_f1_threshold, coco_evaluate, detection_errors,
+                                     detection_results, detections_by_id, read_coco)
     from org_pyg.detect.fcos import FCOSDetector, find_images, output_path
 
     scoring = FCOSDetector(weights, batch_size=16, device="cpu",
@@ -186,17 +189,24 @@ def measure(weights: Path, root: Path, out: Path, splits: Sequence[str], progres
         "recall": choice["recall"], "chosen_on": "train" if chosen else "default"}}
     for split in splits:
         coco = read_coco(coco_path(root, split), root / SCENE)
-        report = coco_evaluate(coco, results(coco)[1])
+        entries = results(coco)[1]
+        report = coco_evaluate(coco, entries)
+        errors = detection_errors(coco, entries, threshold)
         kept = results(coco, threshold)[0]
         counts = [len(kept[im.id]) if im.id in kept else 0 for im in coco.images]
         result[split] = {"ap": report["AP"], "ap50": report["AP50"],
                          "detections_per_frame": float(np.mean(counts)),
                          "objects_per_frame": float(np.mean([len(im.labels)
                                                              for im in coco.images])),
+                         "found_per_frame": errors["true_positives_per_frame"],
+                         "missed_per_frame": errors["missed_per_frame"],
+                         "false_per_frame": errors["false_positives_per_frame"],
                          "frames": len(coco.images)}
         r = result[split]
         ap, ap50 = (("n/a" if v is None else f"{v:.3f}") for v in (r["ap"], r["ap50"]))
         log(f"[demo] detector on {split}: AP {ap}, AP50 {ap50}, "
             f"{r['detections_per_frame']:.1f} detections / frame for "
-            f"{r['objects_per_frame']:.1f} static objects", flush=True)
+            f"{r['objects_per_frame']:.1f} static objects ({r['found_per_frame']:.1f} found, "
+            f"{r['missed_per_frame']:.1f} missed, {r['false_per_frame']:.1f} false)",
+            flush=True)
     return result

@@ -108,7 +108,14 @@ def test_demo_tiny_end_to_end(tmp_path, capfd):
         s = det["splits"][split]
         assert 0 <= s["ap"] <= s["ap50"] <= 1 and s["detections_per_frame"] >= 0
         assert s["objects_per_frame"] > 1 and s["frames"] == 12
-        assert f"| {split} | {s['ap']:.3f} | {s['ap50']:.3f} |" in table
+        # every object found or missed, every detection found or false
+        assert s["found_per_frame"] + s["missed_per_frame"] == pytest.approx(
+            s["objects_per_frame"])
+        assert s["found_per_frame"] + s["false_per_frame"] == pytest.approx(
+            s["detections_per_frame"])
+        assert (f"| {split} | {s['ap']:.3f} | {s['ap50']:.3f} |" in table
+                and f"| {s['found_per_frame']:.1f} / {s['missed_per_frame']:.1f} / "
+                    f"{s['false_per_frame']:.1f} |" in table)
     assert "## Detector" in table and "Graphs: detector: FCOS" in table
     # the graphs' score threshold: chosen on the training frames where the detector
     # gets any box right there (a detector of a few steps does not: its default)
@@ -369,3 +376,17 @@ def test_freeze_trunk_option_keeps_posenets_trunk_in_orgposenet(tmp_path):
     frames = {"train": 1, "in_distribution": 1, "shifted": 1}
     assert any("frozen (--freeze-trunk)" in line for line in reductions(args, {}, frames))
     assert not any("frozen" in line for line in reductions(p.parse_args([]), {}, frames))
+
+
+def test_the_detector_table_of_a_detector_cached_before_its_errors_were_counted():
+    from org_pyg.experiments.demo import detector_lines
+
+    split = {"ap": 0.5, "ap50": 0.8, "detections_per_frame": 6.0, "objects_per_frame": 7.5}
+    det = {"input_size": [160, 120], "backbone": "resnet18", "epochs": 12, "steps": 720,
+           "train_seconds": 200.0, "splits": {"in_distribution": dict(split),
+                                              "shifted": dict(split, found_per_frame=3.5,
+                                                              missed_per_frame=4.0,
+                                                              false_per_frame=2.5)}}
+    lines = detector_lines(det)
+    assert lines[-2] == "| in_distribution | 0.500 | 0.800 | 6.0 | 7.5 | – |"
+    assert lines[-1] == "| shifted | 0.500 | 0.800 | 6.0 | 7.5 | 3.5 / 4.0 / 2.5 |"
