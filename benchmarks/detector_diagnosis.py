@@ -130,23 +130,28 @@ def augmented_train(scene: Path, out: Path, overrides: Sequence[str] = (),
 
 
 def _split_results(det, scene: Path, split: str):
-    """``(coco, detections by image id, result entries, result → (image id, index))``
-    of the demo detector on one split, at :data:`LOW_SCORE`."""
+    """``(coco, detections by image id, result entries, result → (image id, index of
+    the detection))`` of the demo detector on one split, at :data:`LOW_SCORE`."""
+    import numpy as np
+
     from org_pyg.data.datasets.synthetic import SCENE
     from org_pyg.data.datasets.synthetic.coco import coco_path
     from org_pyg.detect.coco import detection_results, detections_by_id, read_coco
+    from org_pyg.detect.fcos import canonical
 
     coco = read_coco(coco_path(scene, split), scene / SCENE)
     found = dict(det.detect_files([im.path for im in coco.images], progress=False))
     by_id = detections_by_id(coco, found)
+    known = {canonical(n) for n in coco.class_names}
     results, owner = [], []
     for im in coco.images:  # one image at a time, so each entry's detection is known
         d = by_id.get(im.id)
         if d is None:
             continue
-        entries = detection_results(coco, {im.id: d}, det.class_names)
-        results += entries
-        owner += [(im.id, i) for i in range(len(entries))]
+        # detection_results leaves out the classes the file lacks: index the rest
+        index = np.flatnonzero([canonical(n) in known for n in d.class_names])
+        results += detection_results(coco, {im.id: d}, det.class_names)
+        owner += [(im.id, int(i)) for i in index]
     return coco, by_id, results, owner
 
 
@@ -183,16 +188,17 @@ def corrected(scene: Path, out: Path, overrides: Sequence[str] = ()) -> Dict[str
         coco, by_id, results, owner = _split_results(det, scene, split)
         right, missed = match_detections(coco, results, threshold)
         name_of = dict(zip(coco.category_ids, coco.class_names))
+        keep = {im.id: np.zeros(len(by_id[im.id]), bool) for im in coco.images}
+        for (image_id, i), ok in zip(owner, right):
+            keep[image_id][i] = ok
+        lost_of = {im.id: [] for im in coco.images}
+        for m in missed:
+            lost_of[m["image_id"]].append(m)
         for im in coco.images:
-            d = by_id[im.id]
-            keep = np.zeros(len(d), bool)
-            for (iid, i), ok in zip(owner, right):
-                if iid == im.id and ok:
-                    keep[i] = True
-            true = Detections(d.boxes[keep], d.class_ids[keep], d.scores[keep],
-                              [n for n, k in zip(d.class_names, keep) if k], d.image_size)
+            d, keep_d, lost = by_id[im.id], keep[im.id], lost_of[im.id]
+            true = Detections(d.boxes[keep_d], d.class_ids[keep_d], d.scores[keep_d],
+                              [n for n, k in zip(d.class_names, keep_d) if k], d.image_size)
             save_npz(output_path(im.path, scene, trees["true_positives"]), true)
-            lost = [m for m in missed if m["image_id"] == im.id]
             names = [det.class_names[class_of[canonical(name_of[m["category_id"]])]]
                      for m in lost]
             boxes = np.array([[(x + w / 2) / im.width, (y + h / 2) / im.height,
