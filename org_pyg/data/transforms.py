@@ -35,6 +35,23 @@ GRAPH_KEYS = frozenset({"image_size", "num_nodes", "edge_index", "edge_attr", "y
 ClassSpec = Union[str, int]
 
 
+def _take_nodes(data: Data, out: Data, index: Tensor) -> None:
+    """Sets on ``out`` every attribute of ``data`` but :data:`GRAPH_KEYS`: the
+    per-node ones (tensors whose first dimension is the node count, lists / tuples
+    of that length) indexed by ``index`` (long), the others as they are."""
+    n = data.num_nodes or 0
+    for key, value in data:
+        if key in GRAPH_KEYS:
+            continue
+        if isinstance(value, Tensor) and value.dim() > 0 and value.size(0) == n:
+            out[key] = value[index.to(value.device)]
+        elif isinstance(value, (list, tuple)) and not isinstance(value, str) and len(value) == n:
+            picked = [value[i] for i in index.tolist()]
+            out[key] = type(value)(picked) if isinstance(value, tuple) else picked
+        else:
+            out[key] = value
+
+
 def select_nodes(data: Data, index: Tensor) -> Data:
     """A copy of ``data`` restricted to the nodes ``index`` (long indices, in the
     order given, or a bool mask of length ``num_nodes``).
@@ -51,16 +68,7 @@ def select_nodes(data: Data, index: Tensor) -> Data:
         index = index.nonzero().flatten()
     index = index.long()
     out = data.__class__()
-    for key, value in data:
-        if key in GRAPH_KEYS:
-            continue
-        if isinstance(value, Tensor) and value.dim() > 0 and value.size(0) == n:
-            out[key] = value[index.to(value.device)]
-        elif isinstance(value, (list, tuple)) and not isinstance(value, str) and len(value) == n:
-            picked = [value[i] for i in index.tolist()]
-            out[key] = type(value)(picked) if isinstance(value, tuple) else picked
-        else:
-            out[key] = value
+    _take_nodes(data, out, index)
     for key in GRAPH_KEYS - {"num_nodes", "edge_index", "edge_attr"}:
         if key in data:
             out[key] = data[key]
@@ -286,17 +294,10 @@ class BoxJitter(BaseTransform):
 def _append_nodes(data: Data, source: Tensor) -> Data:
     """``data`` with copies of its nodes ``source`` appended (every per-node
     attribute copied, as :func:`select_nodes` selects them); the copies have no
-    edges."""
+    edges (``select_nodes`` cannot repeat a node: it relabels the edges)."""
     n = data.num_nodes or 0
-    out = copy.copy(data)
-    for key, value in data:
-        if key in GRAPH_KEYS:
-            continue
-        if isinstance(value, Tensor) and value.dim() > 0 and value.size(0) == n:
-            out[key] = torch.cat([value, value[source.to(value.device)]])
-        elif isinstance(value, (list, tuple)) and not isinstance(value, str) and len(value) == n:
-            picked = list(value) + [value[i] for i in source.tolist()]
-            out[key] = type(value)(picked) if isinstance(value, tuple) else picked
+    out = copy.copy(data)  # the graph-level keys, edges included, stay as they are
+    _take_nodes(data, out, torch.cat([torch.arange(n), source.long()]))
     out.num_nodes = n + int(source.numel())
     return out
 
