@@ -294,18 +294,11 @@ def best_f1_threshold(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
         ``{"score_threshold", "f1", "precision", "recall"}`` (threshold ``None`` and
         zeros when nothing is annotated, or no detection is right at any threshold).
     """
-    from pycocotools.cocoeval import COCOeval
-
     none = {"score_threshold": None, "f1": 0.0, "precision": 0.0, "recall": 0.0}
     gt_data = _ground_truth(coco)
     if not results or not gt_data["annotations"]:
         return none
-    with contextlib.redirect_stdout(io.StringIO()):
-        gt = _pycocotools_index(gt_data)
-        ev = COCOeval(gt, gt.loadRes([dict(r) for r in results]), iouType="bbox")
-        ev.params.iouThrs = np.array([iou])
-        ev.params.areaRng, ev.params.areaRngLbl = [ev.params.areaRng[0]], ["all"]
-        ev.evaluate()
+    ev = _matched(gt_data, [dict(r) for r in results], iou)
     scores, hits, positives = [], [], 0
     for entry in ev.evalImgs:
         if entry is None:
@@ -337,18 +330,47 @@ NEAR_IOU = 0.1
 
 
 def _matched(gt_data: dict, results: List[dict], iou: float):
-    """``(gt, ev)``: pycocotools' index of ``gt_data`` and its ``COCOeval`` of
-    ``results`` (ids 1, 2, ... in list order) evaluated at IoU ``iou`` alone, area
-    ``all``, 100 detections per image."""
+    """pycocotools' ``COCOeval`` of ``results`` (ids 1, 2, ... in list order) against
+    ``gt_data``, evaluated at IoU ``iou`` alone, area ``all``, 100 detections per
+    image."""
     from pycocotools.cocoeval import COCOeval
 
-    with contextlib.redirect_stdout(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()):  # pycocotools prints its progress
         gt = _pycocotools_index(gt_data)
         ev = COCOeval(gt, gt.loadRes(results), iouType="bbox")
         ev.params.iouThrs = np.array([iou])
         ev.params.areaRng, ev.params.areaRngLbl = [ev.params.areaRng[0]], ["all"]
         ev.evaluate()
-    return gt, ev
+    return ev
+
+
+def _match(coco: CocoBoxes, results: Sequence[Mapping[str, Any]], score_threshold: float,
+           iou: float):
+    """pycocotools' matching of the results scoring at least ``score_threshold``:
+    ``(kept, right, evaluated, missed, boxes)`` with ``kept`` the indices of those
+    results, ``right`` / ``evaluated`` bool arrays over ``kept`` (matched to a box; among
+    the 100 best of its image and class that ``COCOeval`` looks at), ``missed`` the
+    boxes none matches and ``boxes`` the non-crowd annotations by image id."""
+    kept = [i for i, r in enumerate(results) if r["score"] >= score_threshold]
+    right, evaluated = np.zeros(len(kept), bool), np.zeros(len(kept), bool)
+    gt_data = _ground_truth(coco)
+    annotations = [a for a in gt_data["annotations"] if not a["iscrowd"]]
+    boxes: Dict[int, list] = {}
+    for a in annotations:
+        boxes.setdefault(a["image_id"], []).append(a)
+    if not kept or not annotations:
+        return kept, right, evaluated, annotations, boxes
+    ev = _matched(gt_data, [dict(results[i]) for i in kept], iou)
+    found = set()
+    for entry in ev.evalImgs:
+        if entry is None:
+            continue
+        for d, m in zip(entry["dtIds"], np.asarray(entry["dtMatches"][0])):
+            evaluated[d - 1] = True  # loadRes numbers the results 1, 2, ... in order
+            if m > 0:
+                right[d - 1] = True
+                found.add(int(m))
+    return kept, right, evaluated, [a for a in annotations if a["id"] not in found], boxes
 
 
 def match_detections(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
@@ -362,24 +384,10 @@ def match_detections(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
         threshold), and the missed boxes as ``{"image_id", "category_id", "bbox"}``
         (``[x, y, w, h]`` pixels).
     """
-    index = [i for i, r in enumerate(results) if r["score"] >= score_threshold]
+    kept, right_kept, _, missed, _ = _match(coco, results, score_threshold, iou)
     right = np.zeros(len(results), bool)
-    gt_data = _ground_truth(coco)
-    boxes = [a for a in gt_data["annotations"] if not a["iscrowd"]]
-    if not index or not boxes:
-        return right, [{k: a[k] for k in ("image_id", "category_id", "bbox")} for a in boxes]
-    gt, ev = _matched(gt_data, [dict(results[i]) for i in index], iou)
-    found = set()
-    for entry in ev.evalImgs:
-        if entry is None:
-            continue
-        for d, m in zip(entry["dtIds"], np.asarray(entry["dtMatches"][0])):
-            if m > 0:
-                right[index[d - 1]] = True
-                found.add(int(m))
-    missed = [{k: a[k] for k in ("image_id", "category_id", "bbox")}
-              for a in gt.dataset["annotations"] if not a["iscrowd"] and a["id"] not in found]
-    return right, missed
+    right[kept] = right_kept
+    return right, [{k: a[k] for k in ("image_id", "category_id", "bbox")} for a in missed]
 
 
 def detection_errors(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
@@ -407,40 +415,27 @@ def detection_errors(coco: CocoBoxes, results: Sequence[Mapping[str, Any]],
     from pycocotools import mask as mask_utils
 
     frames = max(len(coco), 1)
-    kept = [dict(r) for r in results if r["score"] >= score_threshold]
-    gt_data = _ground_truth(coco)
-    objects = sum(1 for a in gt_data["annotations"] if not a["iscrowd"])
-    tp, missed = 0, objects
+    kept, right, evaluated, missed, boxes = _match(coco, results, score_threshold, iou)
+    objects = sum(len(b) for b in boxes.values())
     kinds = dict.fromkeys(FALSE_POSITIVE_KINDS, 0)
-    kinds["background"] = len(kept) if not objects else 0
-    if kept and objects:
-        missed = 0
-        gt, ev = _matched(gt_data, kept, iou)
-        for entry in ev.evalImgs:
-            if entry is None:
-                continue
-            gt_ignore = np.asarray(entry["gtIgnore"], dtype=bool)
-            missed += int(((np.asarray(entry["gtMatches"][0]) == 0) & ~gt_ignore).sum())
-            matched = np.asarray(entry["dtMatches"][0]) > 0
-            ignored = np.asarray(entry["dtIgnore"][0], dtype=bool)
-            tp += int((matched & ~ignored).sum())
-            false = [d for d, m, i in zip(entry["dtIds"], matched, ignored) if not (m or i)]
-            if not false:
-                continue
-            boxes = [a for a in gt.imgToAnns[entry["image_id"]] if not a["iscrowd"]]
-            dt = [ev.cocoDt.anns[d]["bbox"] for d in false]
-            overlap = (mask_utils.iou(dt, [a["bbox"] for a in boxes], [0] * len(boxes))
-                       if boxes else np.zeros((len(dt), 0)))
-            same = np.array([a["category_id"] == entry["category_id"] for a in boxes], bool)
-            for row in np.asarray(overlap).reshape(len(dt), len(boxes)):
-                own = row[same].max(initial=0.0)
-                other = row[~same].max(initial=0.0)
-                kind = ("duplicate" if own >= iou else "localization" if own >= NEAR_IOU
-                        else "confusion" if other >= NEAR_IOU else "background")
-                kinds[kind] += 1
+    if not objects:  # nothing to find: every detection is on nothing
+        kinds["background"] = len(kept)
+    for i in np.flatnonzero(evaluated & ~right):
+        r = results[kept[i]]
+        image_boxes = boxes.get(r["image_id"], [])
+        if not image_boxes:
+            kinds["background"] += 1
+            continue
+        row = np.asarray(mask_utils.iou([r["bbox"]], [a["bbox"] for a in image_boxes],
+                                        [0] * len(image_boxes))).reshape(-1)
+        same = np.array([a["category_id"] == r["category_id"] for a in image_boxes], bool)
+        own, other = row[same].max(initial=0.0), row[~same].max(initial=0.0)
+        kinds["duplicate" if own >= iou else "localization" if own >= NEAR_IOU
+              else "confusion" if other >= NEAR_IOU else "background"] += 1
+    tp = int(right.sum())
     return {"score_threshold": float(score_threshold), "iou": float(iou), "frames": len(coco),
             "objects_per_frame": objects / frames, "true_positives_per_frame": tp / frames,
-            "missed_per_frame": missed / frames,
+            "missed_per_frame": len(missed) / frames,
             "false_positives_per_frame": sum(kinds.values()) / frames,
             "false_positive_kinds": {k: v / frames for k, v in kinds.items()},
             "precision": tp / len(kept) if kept else None,
