@@ -15,7 +15,8 @@ the detector's AP50 and detections per frame on those augmented frames, and the
 ``org-pyg train`` override that uses the tree.
 
 ``errors``: at the demo's threshold, per split, the boxes found and missed and the
-false detections by kind (``org_pyg.detect.coco.detection_errors``).
+false detections by kind (``org_pyg.detect.coco.detection_errors``) of the demo's
+detection files, the graphs the graph models read.
 
 ``corrected --out DIR [--runs RUN ...]``: two detections trees beside the demo's,
 the test splits corrected with their ground truth: ``true_positives`` (the false
@@ -129,28 +130,27 @@ def augmented_train(scene: Path, out: Path, overrides: Sequence[str] = (),
             "objects_per_frame": float(np.mean([len(im.labels) for im in train.images]))}
 
 
-def _split_results(det, scene: Path, split: str):
+def _split_results(tree: Path, scene: Path, split: str, class_names: Sequence[str]):
     """``(coco, detections by image id, result entries, result → (image id, index of
-    the detection))`` of the demo detector on one split, at :data:`LOW_SCORE`."""
+    the detection))`` of one split's detections in the demo's ``tree`` (those above
+    the graphs' threshold: what the graph models read)."""
     import numpy as np
 
     from org_pyg.data.datasets.synthetic import SCENE
     from org_pyg.data.datasets.synthetic.coco import coco_path
-    from org_pyg.detect.coco import detection_results, detections_by_id, read_coco
-    from org_pyg.detect.fcos import canonical
+    from org_pyg.data.detections import load_npz
+    from org_pyg.detect.coco import detection_results, read_coco
+    from org_pyg.detect.fcos import canonical, output_path
 
     coco = read_coco(coco_path(scene, split), scene / SCENE)
-    found = dict(det.detect_files([im.path for im in coco.images], progress=False))
-    by_id = detections_by_id(coco, found)
+    by_id = {im.id: load_npz(output_path(im.path, scene, tree)) for im in coco.images}
     known = {canonical(n) for n in coco.class_names}
     results, owner = [], []
     for im in coco.images:  # one image at a time, so each entry's detection is known
-        d = by_id.get(im.id)
-        if d is None:
-            continue
+        d = by_id[im.id]
         # detection_results leaves out the classes the file lacks: index the rest
         index = np.flatnonzero([canonical(n) in known for n in d.class_names])
-        results += detection_results(coco, {im.id: d}, det.class_names)
+        results += detection_results(coco, {im.id: d}, class_names)
         owner += [(im.id, int(i)) for i in index]
     return coco, by_id, results, owner
 
@@ -159,11 +159,12 @@ def errors(scene: Path, overrides: Sequence[str] = ()) -> Dict[str, dict]:
     """``{split: detection_errors(...)}`` of the demo detector at the demo's threshold."""
     from org_pyg.detect.coco import detection_errors
 
-    det, _, summary = _detector(scene, overrides)
+    det, run_dir, summary = _detector(scene, overrides)
     threshold = summary["score_threshold"]["value"]
+    tree = run_dir / "detections"
     return {split: detection_errors(coco, results, threshold)
             for split in SPLITS
-            for coco, _, results, _ in [_split_results(det, scene, split)]}
+            for coco, _, results, _ in [_split_results(tree, scene, split, det.class_names)]}
 
 
 def corrected(scene: Path, out: Path, overrides: Sequence[str] = ()) -> Dict[str, Path]:
@@ -185,7 +186,8 @@ def corrected(scene: Path, out: Path, overrides: Sequence[str] = ()) -> Dict[str
         shutil.copytree(run_dir / "detections", tree)
     class_of = {canonical(n): i for i, n in enumerate(det.class_names)}
     for split in TEST_SPLITS:
-        coco, by_id, results, owner = _split_results(det, scene, split)
+        coco, by_id, results, owner = _split_results(run_dir / "detections", scene, split,
+                                                      det.class_names)
         right, missed = match_detections(coco, results, threshold)
         name_of = dict(zip(coco.category_ids, coco.class_names))
         keep = {im.id: np.zeros(len(by_id[im.id]), bool) for im in coco.images}
