@@ -26,6 +26,14 @@ test splits with the demo's graphs and with each tree: how much of the graph
 model's error under the shift comes from false detections and how much from misses.
 A diagnosis with the ground truth, never a setting.
 
+``components --out DIR``: which part of the shift costs the detector. The
+``shifted`` split's frames rendered again under the training look, then with one
+part of the test look at a time (its lighting, fog, blur, noise or exposure), and
+under the whole test look (the frames as built); the demo's detector on each: AP50,
+and at the demo's threshold the boxes found and missed and the false detections
+(``DIR`` holds the rendered frames). The walks, and with them the viewpoints and the
+people and cars, are the shifted split's in every row.
+
 The detector is the demo's of the build (``--detector-set`` as in ``org-pyg demo``),
 trained first when the build has none yet.
 
@@ -36,6 +44,7 @@ Usage::
     python benchmarks/detector_diagnosis.py errors --scene <build>
     python benchmarks/detector_diagnosis.py corrected --scene <build> --out <dir> \
         --runs <orgonly run> <orgposenet run>
+    python benchmarks/detector_diagnosis.py components --scene <build> --out <dir>
 """
 from __future__ import annotations
 
@@ -128,6 +137,65 @@ def augmented_train(scene: Path, out: Path, overrides: Sequence[str] = (),
             "detections_per_frame": float(np.mean([len(d.above(threshold))
                                                    for d in found.values()])),
             "objects_per_frame": float(np.mean([len(im.labels) for im in train.images]))}
+
+
+#: The parts of the test look, each the :class:`Appearance` fields it sets.
+LOOK_PARTS = {"lighting": ("lighting",), "fog": ("fog_distance", "fog_colour"),
+              "blur": ("blur",), "noise": ("noise",), "exposure": ("exposure",)}
+
+
+def look_variants() -> Dict[str, object]:
+    """``{name: Appearance}``: the training look, the training look plus each of
+    :data:`LOOK_PARTS` of the test look, and the test look."""
+    import dataclasses
+
+    from org_pyg.data.datasets.synthetic.appearance import TEST_APPEARANCE, TRAIN_APPEARANCE
+
+    out = {"train look": TRAIN_APPEARANCE}
+    for part, fields in LOOK_PARTS.items():
+        out[f"train look + {part}"] = dataclasses.replace(
+            TRAIN_APPEARANCE, **{f: getattr(TEST_APPEARANCE, f) for f in fields})
+    out["test look"] = TEST_APPEARANCE
+    return out
+
+
+def components(scene: Path, out: Path, overrides: Sequence[str] = (),
+               split: str = "shifted") -> Dict[str, dict]:
+    """``{variant: detection_errors(...) plus "ap50"}``: the demo's detector on the
+    frames of ``split`` rendered under each of :func:`look_variants` (written under
+    ``out/<variant>``, in the build's layout)."""
+    import cv2
+
+    from org_pyg.data.datasets.synthetic import SCENE
+    from org_pyg.data.datasets.synthetic.build import read_metadata
+    from org_pyg.data.datasets.synthetic.coco import coco_path
+    from org_pyg.data.datasets.synthetic.world import SyntheticWorld
+    from org_pyg.detect.coco import (coco_evaluate, detection_errors, detection_results,
+                                     detections_by_id, read_coco)
+
+    if out.exists() and any(out.iterdir()):
+        raise SystemExit(f"{out}: not empty; give a new folder")
+    det, _, summary = _detector(scene, overrides)
+    threshold = summary["score_threshold"]["value"]
+    world = SyntheticWorld.from_metadata(read_metadata(scene))
+    frames = read_coco(coco_path(scene, split), scene / SCENE).images
+    result = {}
+    for name, look in look_variants().items():
+        root = out / name.replace(" + ", "+").replace(" ", "_") / SCENE
+        for im in frames:
+            rel = Path(im.path).relative_to(scene / SCENE)
+            frame = int(rel.name.split(".")[0].split("-")[1])  # frame-000012.color.png
+            path = root / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            colour = world.render(rel.parts[0], frame, look).colour
+            if not cv2.imwrite(str(path), cv2.cvtColor(colour, cv2.COLOR_RGB2BGR)):
+                raise OSError(f"could not write {path}")
+        coco = read_coco(coco_path(scene, split), root)
+        found = dict(det.detect_files([im.path for im in coco.images], progress=False))
+        results = detection_results(coco, detections_by_id(coco, found), det.class_names)
+        result[name] = {"ap50": coco_evaluate(coco, results)["AP50"],
+                        **detection_errors(coco, results, threshold)}
+    return result
 
 
 def _split_results(tree: Path, scene: Path, split: str, class_names: Sequence[str]):
@@ -253,12 +321,14 @@ def _threshold(best: dict) -> str:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("thresholds", "augmented-train", "errors", "corrected"))
+    p.add_argument("what", choices=("thresholds", "augmented-train", "errors", "corrected",
+                                     "components"))
     p.add_argument("--scene", type=Path, required=True,
                    help="the scene build (the folder holding synthetic/)")
     p.add_argument("--out", type=Path,
                    help="augmented-train: the new detections tree; corrected: the folder "
-                        "of the corrected trees")
+                        "of the corrected trees; components: the folder of the rendered "
+                        "frames")
     p.add_argument("--runs", type=Path, nargs="*", default=[],
                    help="corrected: run folders of graph models trained on the demo's "
                         "graphs of this build, evaluated on every tree")
@@ -269,7 +339,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = p.parse_args(argv)
     if not (args.scene / "synthetic").is_dir():
         p.error(f"--scene {args.scene}: not a scene build (no synthetic/ folder)")
-    if args.what in ("augmented-train", "corrected") and args.out is None:
+    if args.what in ("augmented-train", "corrected", "components") and args.out is None:
         p.error(f"{args.what}: --out is required")
     for run in args.runs:
         if not (run / "config.yaml").is_file():
@@ -286,6 +356,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.what == "errors":
         for split, e in errors(args.scene, args.detector_set).items():
             print(_errors_line(split, e))
+        return 0
+    if args.what == "components":
+        for name, e in components(args.scene, args.out, args.detector_set).items():
+            print(_errors_line(f"{name:<24} AP50 {e['ap50']:.3f}", e))
         return 0
     if args.what == "corrected":
         trees = corrected(args.scene, args.out, args.detector_set)

@@ -178,6 +178,50 @@ def test_errors_and_the_corrected_trees(benchmarks, build, tmp_path, capsys):
         assert np.array_equal(a.boxes, b.boxes) and a.class_names == b.class_names
 
 
+def test_components_render_the_shifted_frames_under_each_look(benchmarks, build, tmp_path,
+                                                              capsys):
+    """``components`` renders the shifted split again under the training look, each
+    part of the test look added alone, and the whole test look (which reproduces the
+    build's frames to the pixel), and counts the detector's boxes on each."""
+    import cv2
+    import torch
+
+    import detector_diagnosis
+    from org_pyg.data.datasets.synthetic import SCENE
+    from org_pyg.data.datasets.synthetic.coco import coco_path
+    from org_pyg.detect.coco import read_coco
+
+    threads = torch.get_num_threads()
+    out = tmp_path / "looks"
+    try:
+        assert detector_diagnosis.main(["components", "--scene", str(build), "--out",
+                                        str(out)] + _detector_args()) == 0
+        printed = capsys.readouterr().out
+        with pytest.raises(SystemExit, match="not empty"):
+            detector_diagnosis.main(["components", "--scene", str(build), "--out",
+                                     str(out)] + _detector_args())
+    finally:
+        torch.set_num_threads(threads)
+    variants = list(detector_diagnosis.look_variants())
+    assert variants[0] == "train look" and variants[-1] == "test look"
+    assert {v.split(" + ")[-1] for v in variants[1:-1]} == set(detector_diagnosis.LOOK_PARTS)
+    rows = re.findall(r"^  (\S.*?)\s+AP50 ([\d.]+)\s+([\d.]+) objects a frame: "
+                      r"([\d.]+) found, ([\d.]+) missed", printed, re.M)
+    assert [r[0] for r in rows] == variants
+    for _, ap50, objects, found, missed in rows:
+        assert 0.0 <= float(ap50) <= 1.0
+        assert float(found) + float(missed) == pytest.approx(float(objects), abs=0.011)
+    assert len({r[2] for r in rows}) == 1  # the same objects in every look
+    built = read_coco(coco_path(build, "shifted"), build / SCENE).images
+    for im in built[:3]:
+        rel = Path(im.path).relative_to(build / SCENE)
+        original = cv2.imread(str(im.path))
+        assert np.array_equal(cv2.imread(str(out / "test_look" / SCENE / rel)), original)
+        assert not np.array_equal(cv2.imread(str(out / "train_look" / SCENE / rel)), original)
+        fog = cv2.imread(str(out / "train_look+fog" / SCENE / rel))
+        assert fog is not None and not np.array_equal(fog, original)
+
+
 @pytest.mark.slow
 def test_inductor_option_variant_compiles(benchmarks, capsys):
     import torch

@@ -19,7 +19,7 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from ...._io import atomic_write_json
-from .config import SCENE, SPLIT_FILES, SyntheticConfig
+from .config import SCENE, SPLIT_FILES
 from .objects import STATIC_CLASSES
 
 PathLike = Union[str, os.PathLike]
@@ -96,10 +96,7 @@ def write_coco(root: PathLike, world=None, entries: Optional[Dict[str, List[dict
         from .build import read_metadata
         from .world import SyntheticWorld
 
-        meta = read_metadata(root)
-        config = SyntheticConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                    for k, v in meta["config"].items()})
-        world = SyntheticWorld(config, meta["seed"])
+        world = SyntheticWorld.from_metadata(read_metadata(root))
     if entries is None:
         entries = {seq: [frame_entry(world, seq, f) for f in range(world.config.frames)]
                    for seq in world.sequences}

@@ -13,7 +13,7 @@ from ...stats import PoseStats, compute_pose_stats
 from ..common import RelocDataset
 from ..seven_scenes import SevenScenes
 from .build import build_name, build_synthetic, cache_dir, read_complete, read_metadata
-from .config import COMPLETE_FILE, SCENE, SyntheticConfig
+from .config import COMPLETE_FILE, SCENE
 from .world import SyntheticWorld
 
 PathLike = Union[str, os.PathLike]
@@ -68,10 +68,7 @@ class SyntheticScene(SevenScenes):
     @property
     def world(self) -> SyntheticWorld:
         if self._world is None:
-            m = self.metadata
-            cfg = SyntheticConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                     for k, v in m["config"].items()})
-            self._world = SyntheticWorld(cfg, m["seed"])
+            self._world = SyntheticWorld.from_metadata(self.metadata)
         return self._world
 
     def intrinsics(self, index: int = 0) -> np.ndarray:

@@ -94,6 +94,14 @@ class SyntheticWorld:
         for k, traj in enumerate(self.trajectories.values()):
             traj.dynamic = self._dynamic(traj, k)
 
+    @classmethod
+    def from_metadata(cls, metadata: dict) -> "SyntheticWorld":
+        """The world of a build, from its ``synthetic.json``
+        (:func:`~org_pyg.data.datasets.synthetic.build.read_metadata`)."""
+        config = SyntheticConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                    for k, v in metadata["config"].items()})
+        return cls(config, metadata["seed"])
+
     # ----------------------------------------------------------- generation
     def _room(self) -> Mesh:
         Lx, Ly, Lz = self.config.room
