@@ -28,10 +28,11 @@ A diagnosis with the ground truth, never a setting.
 
 ``components --out DIR``: which part of the shift costs the detector. The
 ``shifted`` split's frames rendered again under the training look, then with one
-part of the test look at a time (its lighting, fog, blur, noise or exposure), and
-under the whole test look (the frames as built); the demo's detector on each: AP50,
-and at the demo's threshold the boxes found and missed and the false detections
-(``DIR`` holds the rendered frames). The walks, and with them the viewpoints and the
+part of the test look at a time (its light's direction, the light's and the
+ambient's colours, fog, blur, noise or exposure), and under the whole test look
+(the frames as built); the demo's detector on each: AP50, and at the demo's
+threshold the boxes found and missed and the false detections (``DIR`` holds the
+rendered frames). The walks, and with them the viewpoints and the
 people and cars, are the shifted split's in every row.
 
 The detector is the demo's of the build (``--detector-set`` as in ``org-pyg demo``),
@@ -120,7 +121,7 @@ def augmented_train(scene: Path, out: Path, overrides: Sequence[str] = (),
     det, run_dir, summary = _detector(scene, overrides)
     threshold = summary["score_threshold"]["value"]
     a = load_config(None, [k for k in RECIPE if k.startswith("augment.")]).augment
-    augment = PhotometricAugment(a.color_jitter, a.hue, a.blur, a.noise)
+    augment = PhotometricAugment(a.color_jitter, a.hue, a.blur, a.noise, a.color_cast)
     shutil.copytree(run_dir / "detections", out, dirs_exist_ok=True)
     torch.manual_seed(seed)
     train = read_coco(coco_path(scene, "train"), scene / SCENE)
@@ -139,22 +140,34 @@ def augmented_train(scene: Path, out: Path, overrides: Sequence[str] = (),
             "objects_per_frame": float(np.mean([len(im.labels) for im in train.images]))}
 
 
-#: The parts of the test look, each the :class:`Appearance` fields it sets.
-LOOK_PARTS = {"lighting": ("lighting",), "fog": ("fog_distance", "fog_colour"),
-              "blur": ("blur",), "noise": ("noise",), "exposure": ("exposure",)}
+#: The parts of the test look, each the :class:`Appearance` fields it sets
+#: (``lighting.<field>``: a field of its :class:`Lighting`).
+LOOK_PARTS = {"light direction": ("lighting.direction",),
+              "light colour": ("lighting.colour", "lighting.ambient"),
+              "fog": ("fog_distance", "fog_colour"), "blur": ("blur",), "noise": ("noise",),
+              "exposure": ("exposure",)}
+
+
+def _with_fields(look, source, fields: Sequence[str]):
+    """``look`` with ``fields`` (names of :data:`LOOK_PARTS`) taken from ``source``."""
+    import dataclasses
+
+    top = {f: getattr(source, f) for f in fields if "." not in f}
+    light = {f.split(".", 1)[1]: getattr(source.lighting, f.split(".", 1)[1])
+             for f in fields if f.startswith("lighting.")}
+    if light:
+        top["lighting"] = dataclasses.replace(look.lighting, **light)
+    return dataclasses.replace(look, **top)
 
 
 def look_variants() -> Dict[str, object]:
     """``{name: Appearance}``: the training look, the training look plus each of
     :data:`LOOK_PARTS` of the test look, and the test look."""
-    import dataclasses
-
     from org_pyg.data.datasets.synthetic.appearance import TEST_APPEARANCE, TRAIN_APPEARANCE
 
     out = {"train look": TRAIN_APPEARANCE}
     for part, fields in LOOK_PARTS.items():
-        out[f"train look + {part}"] = dataclasses.replace(
-            TRAIN_APPEARANCE, **{f: getattr(TEST_APPEARANCE, f) for f in fields})
+        out[f"train look + {part}"] = _with_fields(TRAIN_APPEARANCE, TEST_APPEARANCE, fields)
     out["test look"] = TEST_APPEARANCE
     return out
 

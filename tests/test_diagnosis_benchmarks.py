@@ -205,6 +205,10 @@ def test_components_render_the_shifted_frames_under_each_look(benchmarks, build,
     variants = list(detector_diagnosis.look_variants())
     assert variants[0] == "train look" and variants[-1] == "test look"
     assert {v.split(" + ")[-1] for v in variants[1:-1]} == set(detector_diagnosis.LOOK_PARTS)
+    light = detector_diagnosis.look_variants()["train look + light direction"].lighting
+    test = detector_diagnosis.look_variants()["test look"].lighting
+    train = detector_diagnosis.look_variants()["train look"].lighting
+    assert light.direction == test.direction and light.colour == train.colour
     rows = re.findall(r"^  (\S.*?)\s+AP50 ([\d.]+)\s+([\d.]+) objects a frame: "
                       r"([\d.]+) found, ([\d.]+) missed", printed, re.M)
     assert [r[0] for r in rows] == variants
@@ -218,8 +222,9 @@ def test_components_render_the_shifted_frames_under_each_look(benchmarks, build,
         original = cv2.imread(str(im.path))
         assert np.array_equal(cv2.imread(str(out / "test_look" / SCENE / rel)), original)
         assert not np.array_equal(cv2.imread(str(out / "train_look" / SCENE / rel)), original)
-        fog = cv2.imread(str(out / "train_look+fog" / SCENE / rel))
-        assert fog is not None and not np.array_equal(fog, original)
+        for part in ("fog", "light_direction", "light_colour"):
+            one = cv2.imread(str(out / f"train_look+{part}" / SCENE / rel))
+            assert one is not None and not np.array_equal(one, original)
 
 
 @pytest.mark.slow

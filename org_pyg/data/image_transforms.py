@@ -1,6 +1,6 @@
-r"""Photometric augmentation of training images: colour jitter, blur and sensor
-noise, the appearance changes a relocalizer meets between mapping and query time
-(MapNet and AtLoc train RobotCar with colour jitter).
+r"""Photometric augmentation of training images: colour cast, colour jitter, blur
+and sensor noise, the appearance changes a relocalizer meets between mapping and
+query time (MapNet and AtLoc train RobotCar with colour jitter).
 
 The transforms take a float image ``[3, H, W]`` in ``[0, 1]`` (what
 :class:`~org_pyg.data.datasets.common.RelocDataset` hands its ``image_transform``,
@@ -16,13 +16,46 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["RandomBlur", "GaussianNoise", "PhotometricAugment"]
+__all__ = ["ColorCast", "RandomBlur", "GaussianNoise", "PhotometricAugment"]
 
 
 def _check_image(img: Tensor) -> None:
     if not isinstance(img, Tensor) or img.dim() != 3 or img.size(0) != 3:
         raise ValueError(f"expected an image tensor [3, H, W], got "
                          f"{tuple(img.shape) if isinstance(img, Tensor) else type(img).__name__}")
+
+
+class ColorCast(torch.nn.Module):
+    r"""A colour cast: each channel scaled by its own gain :math:`1 + u_c`, with
+    :math:`u_c` drawn uniformly from ``[-max_shift, max_shift]`` per image, clamped to
+    ``[0, 1]``. This is what a light of another colour (a warmer lamp, daylight
+    against tungsten, a camera's white balance) does to an image to first order;
+    colour jitter's brightness, contrast and saturation leave the channels' ratios
+    alone, and hue jitter rotates every colour by the same angle instead.
+
+    Args:
+        max_shift (float): largest change of a channel's gain, in ``[0, 1)``; ``0``
+            disables the transform.
+
+    Shapes:
+        - **input / output:** :math:`(3, H, W)`
+    """
+
+    def __init__(self, max_shift: float):
+        super().__init__()
+        if not 0.0 <= max_shift < 1.0:
+            raise ValueError(f"max_shift must be in [0, 1), got {max_shift}")
+        self.max_shift = float(max_shift)
+
+    def forward(self, img: Tensor) -> Tensor:
+        _check_image(img)
+        if self.max_shift == 0:
+            return img
+        gain = 1.0 + (torch.rand(3, dtype=img.dtype) * 2.0 - 1.0) * self.max_shift
+        return (img * gain.view(3, 1, 1)).clamp_(0.0, 1.0)
+
+    def extra_repr(self) -> str:
+        return f"max_shift={self.max_shift}"
 
 
 class RandomBlur(torch.nn.Module):
@@ -92,8 +125,9 @@ class GaussianNoise(torch.nn.Module):
 
 
 class PhotometricAugment(torch.nn.Module):
-    r"""Colour jitter, then blur, then noise: the training-time appearance
-    augmentation of ``augment.color_jitter`` / ``hue`` / ``blur`` / ``noise``.
+    r"""Colour cast, then colour jitter, then blur, then noise: the training-time
+    appearance augmentation of ``augment.color_cast`` / ``color_jitter`` / ``hue`` /
+    ``blur`` / ``noise``.
 
     Args:
         color_jitter (float): brightness, contrast and saturation jitter strength
@@ -102,14 +136,17 @@ class PhotometricAugment(torch.nn.Module):
         blur (float): largest blur sigma in pixels, applied to half the images.
             (default: ``0``)
         noise (float): largest noise standard deviation. (default: ``0``)
+        color_cast (float): largest change of a channel's gain
+            (:class:`ColorCast`). (default: ``0``)
 
     Shapes:
         - **input / output:** :math:`(3, H, W)` in ``[0, 1]``
     """
 
     def __init__(self, color_jitter: float = 0.0, hue: float = 0.0, blur: float = 0.0,
-                 noise: float = 0.0):
+                 noise: float = 0.0, color_cast: float = 0.0):
         super().__init__()
+        self.cast = ColorCast(color_cast) if color_cast > 0 else None
         self.jitter: Optional[torch.nn.Module] = None
         if color_jitter > 0 or hue > 0:
             from torchvision.transforms import ColorJitter
@@ -122,11 +159,12 @@ class PhotometricAugment(torch.nn.Module):
     @property
     def is_identity(self) -> bool:
         """Whether every part is off (the transform returns its input)."""
-        return self.jitter is None and self.blur is None and self.noise is None
+        return (self.cast is None and self.jitter is None and self.blur is None
+                and self.noise is None)
 
     def forward(self, img: Tensor) -> Tensor:
         _check_image(img)
-        for step in (self.jitter, self.blur, self.noise):
+        for step in (self.cast, self.jitter, self.blur, self.noise):
             if step is not None:
                 img = step(img)
         return img.clamp(0.0, 1.0)

@@ -202,7 +202,8 @@ def _image_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     a = cfg.augment
     if not train:
         return None
-    augment = PhotometricAugment(a.color_jitter, a.hue, a.blur, a.noise)
+    augment = PhotometricAugment(a.color_jitter, a.hue, a.blur, a.noise,
+                                 a.color_cast)
     return None if augment.is_identity else augment
 
 

@@ -307,6 +307,8 @@ class AugmentConfig:
     color_jitter: float = _f(0.0, "brightness / contrast / saturation jitter strength in "
                                   "[0, 1]; 0 = off")
     hue: float = _f(0.0, "hue jitter in [0, 0.5]; 0 = off")
+    color_cast: float = _f(0.0, "colour cast: each channel's gain changed by up to this "
+                                "much, in [0, 1); 0 = off")
     blur: float = _f(0.0, "largest Gaussian blur sigma in pixels of the network input, "
                           "applied to half the frames; 0 = off")
     noise: float = _f(0.0, "largest additive sensor-noise std (pixel values in [0, 1]); "
@@ -587,6 +589,8 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         (0.0 <= cfg.augment.color_jitter <= 1.0, "augment.color_jitter", "in [0, 1]",
          cfg.augment.color_jitter),
         (0.0 <= cfg.augment.hue <= 0.5, "augment.hue", "in [0, 0.5]", cfg.augment.hue),
+        (0.0 <= cfg.augment.color_cast < 1.0, "augment.color_cast", "in [0, 1)",
+         cfg.augment.color_cast),
         (cfg.augment.blur >= 0.0, "augment.blur", ">= 0", cfg.augment.blur),
         (0.0 <= cfg.augment.noise <= 1.0, "augment.noise", "in [0, 1]", cfg.augment.noise),
         (0.0 <= cfg.augment.keep_ratio <= 1.0, "augment.keep_ratio", "in [0, 1]",

@@ -107,7 +107,7 @@ class DetectorTrainer(EpochLoop):
         self.optimizer = torch.optim.AdamW([{"params": decay, "weight_decay": o.weight_decay},
                                             {"params": rest, "weight_decay": 0.0}], lr=o.lr)
         a = cfg.augment
-        augment = PhotometricAugment(a.color_jitter, a.hue, a.blur, a.noise)
+        augment = PhotometricAugment(a.color_jitter, a.hue, a.blur, a.noise, a.color_cast)
         self.train_set = DetectionImages(self.coco, None if augment.is_identity else augment,
                                          a.flip)
         self.steps_per_epoch = math.ceil(len(self.train_set) / cfg.batch_size)

@@ -71,6 +71,8 @@ class DetectorAugmentConfig:
 
     color_jitter: float = _f(0.5, "brightness / contrast / saturation jitter in [0, 1]")
     hue: float = _f(0.0, "hue jitter in [0, 0.5]")
+    color_cast: float = _f(0.0, "colour cast: each channel's gain changed by up to this "
+                                "much, in [0, 1)")
     blur: float = _f(1.5, "largest Gaussian blur sigma (pixels), half the images")
     noise: float = _f(0.03, "largest additive sensor-noise std")
     flip: float = _f(0.5, "probability of a horizontal flip (boxes flipped with it)")
@@ -135,6 +137,7 @@ def validate(cfg: DetectorConfig, source: str = "") -> None:
         (o.grad_clip is None or o.grad_clip > 0, "optim.grad_clip", "> 0 or null", o.grad_clip),
         (0 <= a.color_jitter <= 1, "augment.color_jitter", "in [0, 1]", a.color_jitter),
         (0 <= a.hue <= 0.5, "augment.hue", "in [0, 0.5]", a.hue),
+        (0 <= a.color_cast < 1, "augment.color_cast", "in [0, 1)", a.color_cast),
         (a.blur >= 0, "augment.blur", ">= 0", a.blur),
         (0 <= a.noise <= 1, "augment.noise", "in [0, 1]", a.noise),
         (0 <= a.flip <= 1, "augment.flip", "in [0, 1]", a.flip),

@@ -3,7 +3,8 @@ under torch's seed, and bad arguments."""
 import pytest
 import torch
 
-from org_pyg.data.image_transforms import GaussianNoise, PhotometricAugment, RandomBlur
+from org_pyg.data.image_transforms import (ColorCast, GaussianNoise, PhotometricAugment,
+                                           RandomBlur)
 
 
 def _image(seed=0):
@@ -37,6 +38,22 @@ def test_noise_changes_pixels_within_range():
     assert (out - img).abs().mean() > 1e-3
 
 
+def test_color_cast_scales_each_channel_by_its_own_gain():
+    img = _image() * 0.5 + 0.2  # no pixel clamped
+    torch.manual_seed(2)
+    out = ColorCast(0.3)(img)
+    gain = (out / img).flatten(1)
+    # one gain per channel, the same at every pixel, within [0.7, 1.3]
+    assert torch.allclose(gain, gain[:, :1].expand_as(gain), atol=1e-5)
+    g = gain[:, 0]
+    assert ((g >= 0.7 - 1e-6) & (g <= 1.3 + 1e-6)).all()
+    assert g.max() - g.min() > 1e-3  # the channels' ratios change: a cast, not a gain
+    assert torch.equal(ColorCast(0.0)(img), img)
+    torch.manual_seed(2)
+    assert not PhotometricAugment(color_cast=0.3).is_identity
+    assert torch.allclose(PhotometricAugment(color_cast=0.3)(img), out)
+
+
 def test_photometric_augment_is_reproducible_and_in_range():
     img = _image()
     aug = PhotometricAugment(color_jitter=0.5, hue=0.05, blur=2.0, noise=0.05)
@@ -52,7 +69,8 @@ def test_photometric_augment_is_reproducible_and_in_range():
 
 
 @pytest.mark.parametrize("make", [lambda: RandomBlur(-1), lambda: RandomBlur(1, p=2),
-                                  lambda: GaussianNoise(-0.1)])
+                                  lambda: GaussianNoise(-0.1), lambda: ColorCast(-0.1),
+                                  lambda: ColorCast(1.0)])
 def test_bad_arguments(make):
     with pytest.raises(ValueError):
         make()

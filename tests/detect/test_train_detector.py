@@ -366,6 +366,8 @@ def test_detector_config_is_strict(tmp_path):
         load_detector_config(path)
     with pytest.raises(ConfigError, match="model.fpn_channels"):
         load_detector_config(None, ["model.fpn_channels=40"])
+    with pytest.raises(ConfigError, match=r"augment\.color_cast: expected in \[0, 1\)"):
+        load_detector_config(None, ["augment.color_cast=1.5"])
     cfg = load_detector_config(None, ["model.max_level=7", "augment.flip=0"])
     assert cfg.model.max_level == 7 and cfg.augment.flip == 0.0
     # the recipe's photometric augmentation by default

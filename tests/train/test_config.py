@@ -223,6 +223,7 @@ def test_a_bad_set_value_is_attributed_to_set_not_the_file(tmp_path):
     ("augment.keep_ratio_min=1.5", "augment.keep_ratio_min: expected null or in [0, "
                                    "augment.keep_ratio], got 1.5"),
     ("augment.hue=0.6", "augment.hue: expected in [0, 0.5], got 0.6"),
+    ("augment.color_cast=1", "augment.color_cast: expected in [0, 1), got 1.0"),
     ("augment.box_jitter=-1", "augment.box_jitter: expected >= 0, got -1.0"),
 ])
 def test_numeric_ranges_name_the_field(override, message):
