@@ -55,6 +55,28 @@ def test_a_setting_added_since_a_run_counts_as_its_default(tmp_path):
     assert fingerprint(frozen) != fingerprint(cfg)
 
 
+def test_a_detector_setting_added_since_keeps_the_cached_detectors():
+    """The demo detector's cache folder is named by its settings' fingerprint: a
+    setting added later (``augment.color_cast``) at the value that trains as before
+    leaves it unchanged, so detectors cached earlier are found; another value is
+    another detector."""
+    import hashlib
+    import json
+
+    from org_pyg.experiments.demo_detector import NOT_FINGERPRINTED, RECIPE, fingerprint
+    from org_pyg.train.config import config_to_dict
+    from org_pyg.train.detector_config import load_detector_config
+
+    cfg = load_detector_config(None, [])
+    d = {k: v for k, v in config_to_dict(cfg).items() if k not in NOT_FINGERPRINTED}
+    del d["augment"]["color_cast"]  # the settings before augment.color_cast existed
+    d["recipe"] = RECIPE
+    before = hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+    assert fingerprint(cfg) == before
+    cast = load_detector_config(None, ["augment.color_cast=0.2"])
+    assert fingerprint(cast) != before
+
+
 def test_keeping_frames_in_memory_is_the_same_configuration():
     """``dataset.in_memory`` (the demo's) does not change results: runs made
     without it are reused."""

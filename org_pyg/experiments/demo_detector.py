@@ -56,12 +56,21 @@ def detector_config(root: Path, overrides: Sequence[str] = (), progress: bool = 
     return cfg
 
 
+#: Settings added after detectors were first cached, with the value that trains
+#: the detector as before: left out of the fingerprint at that value, so a detector
+#: cached earlier is still found (section → key → value).
+ADDED_SINCE = {"augment": {"color_cast": 0.0}}
+
+
 def fingerprint(cfg) -> str:
     """12 hex digits of the settings that make the detector what it is (and of
     :data:`RECIPE`)."""
     from org_pyg.train.config import config_to_dict
 
     d = {k: v for k, v in config_to_dict(cfg).items() if k not in NOT_FINGERPRINTED}
+    for section, added in ADDED_SINCE.items():
+        d[section] = {k: v for k, v in d[section].items()
+                      if not (k in added and v == added[k])}
     d["recipe"] = RECIPE
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
