@@ -80,6 +80,7 @@ from common import header, mean_std, write_section  # noqa: E402  (benchmarks/co
 from org_pyg._catalogue import kind_of  # noqa: E402
 from org_pyg._source import source_digest  # noqa: E402
 from org_pyg.train.malloc import keep_freed_memory  # noqa: E402
+from org_pyg.train.workers import run_in_worker, worker_initializer  # noqa: E402
 
 #: The Markdown section of each graph source.
 SECTIONS = {"oracle": "synthetic_accuracy", "detector": "synthetic_accuracy_detector"}
@@ -336,7 +337,7 @@ def run_all(tasks: List[dict], jobs: int, on_done=None) -> Dict[str, dict]:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                             initializer=keep_freed_memory) as pool:
+                             initializer=worker_initializer) as pool:
         running = {}
         while pending or running:
             for t in list(pending):
@@ -344,7 +345,7 @@ def run_all(tasks: List[dict], jobs: int, on_done=None) -> Dict[str, dict]:
                     pending.remove(t)
                     finish(t["name"], error="skipped: a run it starts from failed")
                 elif len(running) < jobs and ready(t):
-                    running[pool.submit(run_task, t)] = t["name"]
+                    running[pool.submit(run_in_worker, run_task, t)] = t["name"]
                     pending.remove(t)
             if not running:
                 break

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 from .._io import atomic_write, atomic_write_json
-from ..train.malloc import keep_freed_memory
+from ..train.workers import run_in_worker, worker_initializer
 
 HELP = ("build the small synthetic scene, train PoseNet / ORGPoseNet / ORGOnly briefly on "
         "the CPU, evaluate them on the in-distribution and appearance-shifted test splits "
@@ -621,13 +621,13 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
         results: Dict[str, Any] = {}
         pending = list(schedule)
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                                 initializer=keep_freed_memory) as pool:
+                                 initializer=worker_initializer) as pool:
             running = {}
             while pending or running:
                 for name in list(pending):
                     if len(running) < jobs and all(a in results for a in schedule[name]):
                         alone = not running and len(pending) == 1
-                        running[pool.submit(work, *task(name, alone))] = name
+                        running[pool.submit(run_in_worker, work, *task(name, alone))] = name
                         pending.remove(name)
                 if len(running) == 1:  # a free slot that nothing pending can take
                     (flags / next(iter(running.values()))).touch()

@@ -1,7 +1,8 @@
 """Training: YAML configurations (:mod:`.config`), the objects built from them
 (:mod:`.builders`), the loop with checkpoints and ``torchrun`` support
 (:mod:`.engine`, :mod:`.checkpoint`, :mod:`.ddp`), the allocator's setting for
-training processes (:mod:`.malloc`). Names load on first use."""
+training processes (:mod:`.malloc`) and the start of a training worker process
+(:mod:`.workers`). Names load on first use."""
 from .._lazy import attach
 
 __getattr__, __dir__, __all__ = attach(

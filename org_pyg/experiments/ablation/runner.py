@@ -21,7 +21,7 @@ from ...train.builders import org_config
 from ...train.checkpoint import LAST
 from ...train.config import config_to_dict
 from ...train.engine import train
-from ...train.malloc import keep_freed_memory
+from ...train.workers import run_in_worker, worker_initializer
 from ..evaluate import evaluate
 from .grid import (BASE_CELL, COSMETIC_KEYS, AblationError, Cell, PathLike, _flatten,
                    cell_config, default_grid, fingerprint, load_grid, select_cells)
@@ -229,8 +229,9 @@ def _run_parallel(cells: Sequence[_Prepared], jobs: int, threads: int, quiet: bo
          f"{threads} thread(s) each", quiet)
     with ProcessPoolExecutor(max_workers=min(jobs, len(cells)),
                              mp_context=mp.get_context("spawn"),
-                             initializer=keep_freed_memory) as pool:
-        pending = {pool.submit(_run_cell_in_worker, p, threads, quiet): p.cell.name
+                             initializer=worker_initializer) as pool:
+        pending = {pool.submit(run_in_worker, _run_cell_in_worker, p, threads,
+                               quiet): p.cell.name
                    for p in cells}
         while pending:
             done, _ = wait(pending, return_when=FIRST_EXCEPTION)
