@@ -10,7 +10,8 @@ __getattr__, __dir__, __all__ = attach(__name__, (
     "image_transforms"), {
     "Detections": "detections", "DetectionsWarning": "detections",
     "detection_path": "detections", "load_npz": "detections", "save_npz": "detections",
-    "BoxJitter": "transforms", "FalseDetections": "transforms", "FilterClasses": "transforms",
+    "BoxJitter": "transforms", "DropLowScores": "transforms", "FalseDetections": "transforms",
+    "FilterClasses": "transforms",
     "KeepRatio": "transforms", "MaxObjects": "transforms", "select_nodes": "transforms",
     "TupleDataset": "sequences", "collate_tuples": "sequences", "tuple_indices": "sequences",
     "RIO10": "datasets", "RobotCar": "datasets", "SevenScenes": "datasets",

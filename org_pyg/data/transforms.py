@@ -209,6 +209,44 @@ class KeepRatio(BaseTransform):
         return f"{self.__class__.__name__}(p={self.p}{low}, seed={self.seed})"
 
 
+class DropLowScores(BaseTransform):
+    r"""Drops the lowest-scoring detections of each graph: a fraction drawn for each
+    graph uniformly from ``[0, max_fraction]``, the ``n - k`` nodes of the lowest
+    ``score`` (``k`` as :meth:`KeepRatio.num_kept` rounds; ties drop the later
+    node). These are the detections a detector loses first when the image degrades
+    (its scores fall and the weakest drop below its threshold), where
+    :class:`KeepRatio` drops any detection alike. A graph without ``score`` is left
+    unchanged.
+
+    Args:
+        max_fraction (float): the largest fraction dropped, in ``[0, 1]``.
+        seed (int, optional): seed of this transform's own generator.
+    """
+
+    def __init__(self, max_fraction: float, seed: Optional[int] = None):
+        if not (0.0 <= float(max_fraction) <= 1.0):
+            raise ValueError(f"DropLowScores max_fraction must be in [0, 1]; got "
+                             f"{max_fraction}")
+        self.max_fraction = float(max_fraction)
+        self.seed = seed
+        self.generator = _generator(seed)
+
+    def forward(self, data: Data) -> Data:
+        n = data.num_nodes or 0
+        score = getattr(data, "score", None)
+        if not n or score is None or self.max_fraction == 0:
+            return data
+        fraction = self.max_fraction * torch.rand((), generator=self.generator).item()
+        k = KeepRatio(1.0).num_kept(n, 1.0 - fraction)
+        if k == n:
+            return data
+        order = torch.sort(score.detach().cpu(), descending=True, stable=True).indices
+        return select_nodes(data, order[:k].sort().values)
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}(max_fraction={self.max_fraction}, seed={self.seed})"
+
+
 class MaxObjects(BaseTransform):
     r"""Keeps at most ``n`` detections per graph: the ``n`` with the largest box
     area :math:`w·h` (``by="area"``, default) or the highest ``score``

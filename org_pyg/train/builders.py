@@ -163,11 +163,11 @@ def _root_scene(cfg: DatasetConfig) -> Tuple[Path, str]:
 
 def graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     """The graph transforms of a split: class filter, ``max_objects``, training
-    augmentation (kept ratio, false detections, box jitter; or the test-time keep
-    ratio) and, last, :class:`PixelBoxes` for
+    augmentation (low scores dropped, kept ratio, false detections, box jitter; or
+    the test-time keep ratio) and, last, :class:`PixelBoxes` for
     ``dataset.box_units: pixels`` (the others work in normalised units)."""
-    from org_pyg.data.transforms import (BoxJitter, FalseDetections, FilterClasses, KeepRatio,
-                                         MaxObjects, PixelBoxes)
+    from org_pyg.data.transforms import (BoxJitter, DropLowScores, FalseDetections,
+                                         FilterClasses, KeepRatio, MaxObjects, PixelBoxes)
 
     d, a = cfg.dataset, cfg.augment
     steps: List[Callable] = []
@@ -176,6 +176,8 @@ def graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
     if d.max_objects is not None:
         steps.append(MaxObjects(d.max_objects))
     if train:
+        if a.score_drop > 0:
+            steps.append(DropLowScores(a.score_drop))  # global torch RNG: checkpointed
         if a.keep_ratio < 1.0 or (a.keep_ratio_min is not None and a.keep_ratio_min < 1.0):
             # global torch RNG: checkpointed
             steps.append(KeepRatio(a.keep_ratio, low=a.keep_ratio_min))

@@ -196,6 +196,34 @@ def test_false_detections_of_a_one_class_graph_are_moved_boxes():
     assert not torch.equal(out.x[2:, :2], d.x[[0, 0, 0, 0], :2])
 
 
+def test_drop_low_scores_drops_the_weakest_detections():
+    """DropLowScores keeps the highest-scoring nodes, in their order, each graph its
+    own drawn fraction; graphs without scores and empty graphs pass unchanged."""
+    from org_pyg.data import DropLowScores
+
+    drop = DropLowScores(1.0, seed=0)
+    counts = set()
+    for _ in range(50):
+        out = drop(graph())
+        assert_consistent(out)
+        k = out.num_nodes
+        counts.add(k)
+        # the k kept are the k best of scores 0.9, 0.2, 0.6, 0.4, 0.8
+        assert sorted(out.score.tolist(), reverse=True) == \
+            pytest.approx([0.9, 0.8, 0.6, 0.4, 0.2][:k])
+        assert out.x[:, 0].tolist() == sorted(out.x[:, 0].tolist())  # original order
+    assert len(counts) >= 4 and max(counts) == 5  # fractions differ from graph to graph
+    assert all(DropLowScores(0.4, seed=s)(graph()).num_nodes >= 3 for s in range(30))
+    assert DropLowScores(0.0)(graph()).num_nodes == 5
+    no_score = graph()
+    del no_score.score
+    assert DropLowScores(1.0, seed=0)(no_score).num_nodes == 5
+    empty = FilterClasses(keep=["x"])(graph())
+    assert DropLowScores(1.0, seed=0)(empty).num_nodes == 0
+    with pytest.raises(ValueError, match="max_fraction"):
+        DropLowScores(1.5)
+
+
 def test_false_detections_in_the_training_graphs():
     """``augment.false_ratio`` and ``augment.keep_ratio_min`` reach the training
     split's graphs only."""
@@ -209,6 +237,11 @@ def test_false_detections_in_the_training_graphs():
     # augment.keep_ratio_min draws the kept fraction per frame
     keep = graph_transform(load_config(None, ["augment.keep_ratio_min=0.5"]), train=True)
     assert isinstance(keep, KeepRatio) and (keep.low, keep.p) == (0.5, 1.0)
+    # augment.score_drop drops the weakest detections first
+    low = graph_transform(load_config(None, ["augment.score_drop=0.5",
+                                             "augment.keep_ratio=0.8"]), train=True)
+    assert [type(t).__name__ for t in low.transforms] == ["DropLowScores", "KeepRatio"]
+    assert low.transforms[0].max_fraction == 0.5
     assert graph_transform(cfg, train=False) is None
     assert graph_transform(load_config(None, []), train=True) is None
 
