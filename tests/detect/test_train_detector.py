@@ -370,7 +370,13 @@ def test_detector_config_is_strict(tmp_path):
         load_detector_config(None, ["augment.color_cast=1.5"])
     cfg = load_detector_config(None, ["model.max_level=7", "augment.flip=0"])
     assert cfg.model.max_level == 7 and cfg.augment.flip == 0.0
-    # the recipe's photometric augmentation by default
+    # the image models' photometric augmentation (the demo's recipe) by default, every part
+    from org_pyg.experiments.demo import RECIPE
+    from org_pyg.train.config import load_config
+
+    image = load_config(None, [k for k in RECIPE if k.startswith("augment.")]).augment
+    for part in ("color_jitter", "hue", "color_cast", "blur", "noise"):
+        assert getattr(cfg.augment, part) == getattr(image, part), part
     assert (cfg.augment.color_jitter, cfg.augment.blur, cfg.augment.noise) == (0.5, 1.5, 0.03)
 
 
