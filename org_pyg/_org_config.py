@@ -66,6 +66,7 @@ class ORGConfig:
         num_classes: class count for ``embedding`` / ``onehot``: an int, or
             ``"auto"`` (a training configuration counts them from the dataset).
         loop: count each node among its neighbours.
+        score_feature: append each detection's score to its input (the paper drops it).
         knn_backend: see :func:`~org_pyg.nn.knn_graph`.
     """
 
@@ -87,6 +88,9 @@ class ORGConfig:
                                                       "number, or auto (counted from the "
                                                       "dataset); null for scalar")
     loop: bool = _f(True, "count each node among its neighbours")
+    score_feature: bool = _f(False, "append the detector's score (the graph's score) to "
+                                    "each node's input, before the class id (paper: "
+                                    "dropped)")
     knn_backend: str = _f("auto", "kNN backend: auto | torch | scipy | torch_cluster | "
                                   "pyg_lib")
 
@@ -147,7 +151,7 @@ class ORGConfig:
                 fail(name, "an int >= 1", v)
         if self.aggr not in ORG_AGGRS:
             fail("aggr", f"one of {list(ORG_AGGRS)}", self.aggr)
-        for name in ("dynamic", "loop"):
+        for name in ("dynamic", "loop", "score_feature"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "a bool", getattr(self, name))
         if self.knn_backend not in KNN_BACKENDS:

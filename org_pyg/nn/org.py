@@ -58,6 +58,11 @@ class ObjectRelationGraph(torch.nn.Module):
         norm, act, act_kwargs: norm and activation of every block.
         loop (bool): count each node among its neighbours. (default: ``True``)
         knn_backend (str): see :func:`~org_pyg.nn.knn_graph`.
+        score_feature (bool): insert each detection's score before its class id, so
+            the encoder reads :math:`F_{in} + 1` columns: ``score`` of the input
+            ``Batch``, or the ``score`` argument with a tensor ``x``. The paper
+            drops the score; a detector's false detections score lower than its
+            true ones. (default: ``False``)
         check_inputs (bool): check that ``x`` holds no NaN or infinite value at every
             call, raising a :class:`ValueError` that names the node and its graph;
             off by default (it costs a pass over ``x`` and a device sync). It is a
@@ -86,8 +91,10 @@ class ObjectRelationGraph(torch.nn.Module):
                  num_classes: Optional[int] = None, conv: Optional[ConvFactory] = None,
                  norm: NormSpec = "batch_norm", act: ActSpec = "leaky_relu",
                  act_kwargs: Optional[dict] = None, loop: bool = True,
-                 knn_backend: str = "auto", check_inputs: bool = False):
+                 knn_backend: str = "auto", check_inputs: bool = False,
+                 score_feature: bool = False):
         super().__init__()
+        self.score_feature = bool(score_feature)
         self.check_inputs = bool(check_inputs)
         if conv is not None and aggr is not None:
             raise ValueError(f"aggr={aggr!r} applies to the built-in ObjectRelationConv only; "
@@ -106,12 +113,13 @@ class ObjectRelationGraph(torch.nn.Module):
         self.knn_backend = knn_backend
 
         if encoder is None:
-            encoder = DetectionEncoder(in_channels, encoder_channels,
+            encoder = DetectionEncoder(in_channels + self.score_feature, encoder_channels,
                                        class_encoding=class_encoding, num_classes=num_classes,
                                        act=act,
                                        act_kwargs=act_kwargs)
         self.encoder = encoder if isinstance(encoder, torch.nn.Module) else None
-        width = self.encoder.out_channels if self.encoder is not None else in_channels
+        width = (self.encoder.out_channels if self.encoder is not None
+                 else in_channels + self.score_feature)
 
         self.convs = torch.nn.ModuleList()
         for c in self.channels:
@@ -198,17 +206,20 @@ class ObjectRelationGraph(torch.nn.Module):
         return self.fuse(torch.cat(levels[1:], dim=-1) if len(levels) > 1 else levels[0])
 
     def forward(self, x: Union[Tensor, Data], batch: Optional[Tensor] = None,
-                num_graphs: Optional[int] = None) -> Tensor:
+                num_graphs: Optional[int] = None, score: Optional[Tensor] = None) -> Tensor:
         if isinstance(x, Data):
             data = x
             x, batch = data.x, getattr(data, "batch", None)
             num_graphs = data.num_graphs if batch is not None else 1
+            score = getattr(data, "score", None)
         if x is None:
             raise ValueError("the graph batch has no node features 'x'")
         x = float_input(x, param_dtype(self), type(self).__name__)
         if x.dim() != 2 or x.size(1) != self.in_channels:
             raise ValueError(f"x must have shape [num_nodes, {self.in_channels}], "
                              f"got {tuple(x.shape)}")
+        if self.score_feature:
+            x = self._with_score(x, score)
         if batch is None:
             batch = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
         if num_graphs is None:
@@ -256,6 +267,16 @@ class ObjectRelationGraph(torch.nn.Module):
         raise ValueError(f"{type(self).__name__}: x holds {x[node, column].item()} at node "
                          f"{node} (node {local} of graph {graph}), column {column}{more}; "
                          f"node features must be finite")
+
+    def _with_score(self, x: Tensor, score: Optional[Tensor]) -> Tensor:
+        """``x`` with ``score`` inserted before its last (class) column."""
+        if score is None:
+            raise ValueError(f"{type(self).__name__}: score_feature=True needs each "
+                             f"detection's score (the graph's 'score', or score=)")
+        if score.shape != (x.size(0),):
+            raise ValueError(f"{type(self).__name__}: score must have shape "
+                             f"[{x.size(0)}], got {tuple(score.shape)}")
+        return torch.cat([x[:, :-1], score.to(x.dtype).unsqueeze(-1), x[:, -1:]], dim=-1)
 
     def __repr__(self) -> str:
         conv = self.convs[0].__class__.__name__ if len(self.convs) else None

@@ -58,6 +58,8 @@ LAYERS = {
         ObjectRelationConv(5, 8, aggr="sum", norm="layer_norm"), lambda m, x, b: m(x, b)),
     "ObjectRelationGraph": lambda: (small_org(), lambda m, x, b: m(x, b, 4)),
     "ObjectRelationGraph static": lambda: (small_org(dynamic=False), lambda m, x, b: m(x, b, 4)),
+    "ObjectRelationGraph score_feature": lambda: (
+        small_org(score_feature=True), lambda m, x, b: m(x, b, 4, score=x[:, 0].clone())),
 }
 
 

@@ -122,6 +122,32 @@ def test_data_and_tensor_calls_agree():
         torch.testing.assert_close(org(single), org(data)[:1])
 
 
+def test_score_feature_reads_the_detection_scores():
+    """With ``score_feature`` each node's score joins its input before the class id:
+    the output depends on the scores (without it, it does not), the tensor call
+    takes them as ``score=``, and a batch without scores is a clear error."""
+    data = batch_of([4, 5])
+    data.score = torch.rand(data.num_nodes, generator=torch.Generator().manual_seed(1))
+    org = _warm_up(_org(score_feature=True), data)
+    assert org.encoder.in_channels == 6 and org.in_channels == 5
+    other = data.clone()
+    other.score = 1.0 - data.score
+    with torch.no_grad():
+        out = org(data)
+        assert not torch.allclose(out, org(other))
+        torch.testing.assert_close(out, org(data.x, data.batch, data.num_graphs,
+                                            score=data.score))
+        plain = _warm_up(_org(), data)
+        torch.testing.assert_close(plain(data), plain(other))  # scores ignored
+    bare = batch_of([4, 5])
+    with pytest.raises(ValueError, match="score_feature=True needs each detection's score"):
+        org(bare)
+    with pytest.raises(ValueError, match=r"score must have shape \[9\]"):
+        org(data.x, data.batch, 2, score=data.score[:3])
+    built = ObjectRelationGraph.from_config({"score_feature": True, "channels": [8]})
+    assert built.score_feature and built.encoder.in_channels == 6
+
+
 def test_user_conv_in_place_of_object_relation_conv():
     org = _org(conv=lambda i, o: GATConv(i, o, heads=1))
     assert all(isinstance(c, GATConv) for c in org.convs)

@@ -30,6 +30,7 @@ def batch(sizes=(5, 3, 0, 7), seed=0):
     ("out_channels", "big", r"^org\.out_channels: expected an int >= 1"),
     ("aggr", "min", r"^org\.aggr: expected one of \['max', 'sum', 'mean'\], got 'min'$"),
     ("dynamic", "yes", r"^org\.dynamic: expected a bool"),
+    ("score_feature", 1, r"^org\.score_feature: expected a bool"),
     ("class_encoding", "words", r"^org\.class_encoding: expected one of \['scalar'"),
     ("knn_backend", "faiss", r"^org\.knn_backend: expected one of"),
     ("num_classes", 0, r"^org\.num_classes: expected an int >= 1, 'auto'"),

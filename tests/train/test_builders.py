@@ -49,6 +49,12 @@ def test_num_classes_auto_is_counted_from_the_detection_files(scene, tmp_path):
         "model.org.class_encoding=onehot", "model.org.num_classes=7"])
     assert build_model_from_config(onehot).model.graph_branch.encoder.num_classes == 7
     assert build_model_from_config(cfg).graph_branch.encoder.class_encoding == "scalar"
+    # model.org.score_feature: the detection files' scores reach the model's input
+    scored = tiny_config(scene, tmp_path / "run", overrides=["model.org.score_feature=true"])
+    model = build_model_from_config(scored).eval()
+    assert model.graph_branch.encoder.in_channels == 6
+    batch = build_dataset(scored, "test")[0].graph
+    assert batch.score.shape == (batch.num_nodes,)
 
 
 @pytest.mark.parametrize("override, match", [
