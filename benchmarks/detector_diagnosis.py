@@ -26,6 +26,11 @@ test splits with the demo's graphs and with each tree: how much of the graph
 model's error under the shift comes from false detections and how much from misses.
 A diagnosis with the ground truth, never a setting.
 
+``scores [--below S]``: at the demo's threshold, per split, the quartiles of the
+scores of the right detections and of the false ones, and the share of each that
+scores below ``S`` (default 0.65): whether a graph model can tell them apart by
+their score (``model.org.score_feature``).
+
 ``components --out DIR``: which part of the shift costs the detector. The
 ``shifted`` split's frames rendered again under the training look, then with one
 part of the test look at a time (its light's direction, the light's and the
@@ -46,6 +51,7 @@ Usage::
     python benchmarks/detector_diagnosis.py corrected --scene <build> --out <dir> \
         --runs <orgonly run> <orgposenet run>
     python benchmarks/detector_diagnosis.py components --scene <build> --out <dir>
+    python benchmarks/detector_diagnosis.py scores --scene <build>
 """
 from __future__ import annotations
 
@@ -248,6 +254,34 @@ def errors(scene: Path, overrides: Sequence[str] = ()) -> Dict[str, dict]:
             for coco, _, results, _ in [_split_results(tree, scene, split, det.class_names)]}
 
 
+def scores(scene: Path, overrides: Sequence[str] = (), below: float = 0.65) -> Dict[str, dict]:
+    """``{split: {"true": quartiles, "false": quartiles, "true_below", "false_below"}}``:
+    the scores of the demo's detections above its threshold, right and false
+    (pycocotools' matching at IoU 0.5), and the share of each below ``below``."""
+    import numpy as np
+
+    from org_pyg.detect.coco import match_detections
+
+    det, run_dir, summary = _detector(scene, overrides)
+    threshold = summary["score_threshold"]["value"]
+    out = {}
+    for split in SPLITS:
+        coco, _, results, _ = _split_results(run_dir / "detections", scene, split,
+                                             det.class_names)
+        right, _ = match_detections(coco, results, threshold)
+        score = np.array([r["score"] for r in results], np.float64)
+        kept = score[score >= threshold]
+        right = np.asarray(right, bool)
+        row = {}
+        for name, group in (("true", kept[right]), ("false", kept[~right])):
+            row[name] = (np.quantile(group, [0.25, 0.5, 0.75]).tolist() if len(group)
+                         else None)
+            row[name + "_below"] = float(np.mean(group < below)) if len(group) else None
+            row[name + "_count"] = int(len(group))
+        out[split] = row
+    return out
+
+
 def corrected(scene: Path, out: Path, overrides: Sequence[str] = ()) -> Dict[str, Path]:
     """Writes the :data:`CORRECTIONS` trees under ``out`` (the demo's detections, the
     test splits' corrected); returns ``{name: tree}``."""
@@ -335,7 +369,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("what", choices=("thresholds", "augmented-train", "errors", "corrected",
-                                     "components"))
+                                     "components", "scores"))
     p.add_argument("--scene", type=Path, required=True,
                    help="the scene build (the folder holding synthetic/)")
     p.add_argument("--out", type=Path,
@@ -346,6 +380,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="corrected: run folders of graph models trained on the demo's "
                         "graphs of this build, evaluated on every tree")
     p.add_argument("--seed", type=int, default=0, help="augmented-train: augmentation seed")
+    p.add_argument("--below", type=float, default=0.65,
+                   help="scores: the score below which the shares are counted")
     p.add_argument("--detector-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a train-detector setting, as in org-pyg demo (repeatable)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
@@ -369,6 +405,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.what == "errors":
         for split, e in errors(args.scene, args.detector_set).items():
             print(_errors_line(split, e))
+        return 0
+    if args.what == "scores":
+        def quartiles(q):
+            return "none" if q is None else " / ".join(f"{v:.2f}" for v in q)
+
+        for split, r in scores(args.scene, args.detector_set, args.below).items():
+            print(f"  {split:<16} right {r['true_count']}: quartiles {quartiles(r['true'])}, "
+                  f"{r['true_below'] or 0:.0%} below {args.below}; false {r['false_count']}: "
+                  f"quartiles {quartiles(r['false'])}, {r['false_below'] or 0:.0%} below "
+                  f"{args.below}")
         return 0
     if args.what == "components":
         for name, e in components(args.scene, args.out, args.detector_set).items():

@@ -178,6 +178,33 @@ def test_errors_and_the_corrected_trees(benchmarks, build, tmp_path, capsys):
         assert np.array_equal(a.boxes, b.boxes) and a.class_names == b.class_names
 
 
+def test_scores_of_right_and_false_detections(benchmarks, build, capsys):
+    """``scores`` splits the demo's detections above its threshold into right and
+    false ones, every one counted once, with their score quartiles."""
+    import torch
+
+    import detector_diagnosis
+    from org_pyg.detect.coco import detection_errors
+
+    threads = torch.get_num_threads()
+    try:
+        assert detector_diagnosis.main(["scores", "--scene", str(build), "--below", "0.9"]
+                                       + _detector_args()) == 0
+        printed = capsys.readouterr().out
+        found = detector_diagnosis.scores(build, TINY_DETECTOR, below=0.9)
+        errors = detector_diagnosis.errors(build, TINY_DETECTOR)
+    finally:
+        torch.set_num_threads(threads)
+    for split, row in found.items():
+        e = errors[split]
+        assert row["true_count"] == round(e["true_positives_per_frame"] * e["frames"])
+        assert row["false_count"] == round(e["false_positives_per_frame"] * e["frames"])
+        for kind in ("true", "false"):
+            q = row[kind]
+            assert q is None or q[0] <= q[1] <= q[2]
+        assert f"{split:<16} right {row['true_count']}:" in printed
+
+
 def test_components_render_the_shifted_frames_under_each_look(benchmarks, build, tmp_path,
                                                               capsys):
     """``components`` renders the shifted split again under the training look, each
