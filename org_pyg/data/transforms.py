@@ -160,6 +160,13 @@ class FilterClasses(BaseTransform):
         return f"{self.__class__.__name__}(keep={fmt(self.keep)}, drop={fmt(self.drop)})"
 
 
+def _num_kept(n: int, p: float) -> int:
+    """``floor(p·n + 0.5)``, at most ``n``: how many of ``n`` nodes a fraction ``p``
+    keeps (:class:`KeepRatio`, :class:`DropLowScores`)."""
+    # the epsilon keeps exact halves such as 0.3 * 5 from rounding down
+    return min(n, int(math.floor(p * n + 0.5 + 1e-9)))
+
+
 class KeepRatio(BaseTransform):
     r"""Keeps a random fraction ``p`` of the detections of each graph (the paper's
     robustness ablation), or with ``low`` a fraction drawn for each graph uniformly
@@ -189,9 +196,7 @@ class KeepRatio(BaseTransform):
 
     def num_kept(self, n: int, p: Optional[float] = None) -> int:
         """How many of ``n`` nodes a fraction ``p`` (default: :attr:`p`) keeps."""
-        p = self.p if p is None else p
-        # the epsilon keeps exact halves such as 0.3 * 5 from rounding down
-        return min(n, int(math.floor(p * n + 0.5 + 1e-9)))
+        return _num_kept(n, self.p if p is None else p)
 
     def forward(self, data: Data) -> Data:
         n = data.num_nodes or 0
@@ -212,9 +217,10 @@ class KeepRatio(BaseTransform):
 class DropLowScores(BaseTransform):
     r"""Drops the lowest-scoring detections of each graph: a fraction drawn for each
     graph uniformly from ``[0, max_fraction]``, the ``n - k`` nodes of the lowest
-    ``score`` (``k`` as :meth:`KeepRatio.num_kept` rounds; ties drop the later
-    node). These are the detections a detector loses first when the image degrades
-    (its scores fall and the weakest drop below its threshold), where
+    ``score`` (``k`` rounded as :meth:`KeepRatio.num_kept` rounds, the ``k`` kept as
+    :class:`MaxObjects` ``by="score"`` keeps them: ties to the earlier node). These
+    are the detections a detector loses first when the image degrades (its scores
+    fall and the weakest drop below its threshold), where
     :class:`KeepRatio` drops any detection alike. A graph without ``score`` is left
     unchanged.
 
@@ -237,11 +243,7 @@ class DropLowScores(BaseTransform):
         if not n or score is None or self.max_fraction == 0:
             return data
         fraction = self.max_fraction * torch.rand((), generator=self.generator).item()
-        k = KeepRatio(1.0).num_kept(n, 1.0 - fraction)
-        if k == n:
-            return data
-        order = torch.sort(score.detach().cpu(), descending=True, stable=True).indices
-        return select_nodes(data, order[:k].sort().values)
+        return MaxObjects(_num_kept(n, 1.0 - fraction), by="score")(data)
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}(max_fraction={self.max_fraction}, seed={self.seed})"
