@@ -357,15 +357,28 @@ class FalseDetections(BaseTransform):
     ``score`` among them) before its box or class is changed; new nodes come after
     the original ones and have no edges. Empty graphs pass through unchanged.
 
+    With ``score="low"`` a new node's ``score`` is drawn instead uniformly between the
+    graph's lowest and median scores: where a detector's false detections score
+    (below most of its right ones), so that a model that reads the score
+    (``ObjectRelationGraph(score_feature=True)``) can learn to discount them.
+
     Args:
         ratio (float): false detections added per detection, on average (``>= 0``).
+        score (str): the new nodes' ``score``: ``"copy"`` (that of the node copied)
+            or ``"low"``. (default: ``"copy"``)
         seed (int, optional): seed of this transform's own generator.
     """
 
-    def __init__(self, ratio: float, seed: Optional[int] = None):
+    SCORES = ("copy", "low")
+
+    def __init__(self, ratio: float, score: str = "copy", seed: Optional[int] = None):
         if not float(ratio) >= 0:
             raise ValueError(f"FalseDetections ratio must be >= 0; got {ratio}")
+        if score not in self.SCORES:
+            raise ValueError(f"FalseDetections score must be one of {self.SCORES}; "
+                             f"got {score!r}")
         self.ratio = float(ratio)
+        self.score = score
         self.seed = seed
         self.generator = _generator(seed)
 
@@ -401,10 +414,23 @@ class FalseDetections(BaseTransform):
         u = torch.rand(size.shape, generator=g).to(dev, x.dtype)
         x[moved, 0:2] = size / 2 + u * (1 - size)
         out.x = torch.cat([data.x, x])
+        if self.score == "low":
+            score = getattr(data, "score", None)
+            out.score = torch.cat([score, self._low_scores(score, m)])
         return out
 
+    def _low_scores(self, score: Optional[Tensor], m: int) -> Tensor:
+        """``m`` scores uniform between the lowest and the median of ``score``."""
+        if score is None:
+            raise ValueError("FalseDetections(score='low') needs data.score")
+        s = score.detach().float()
+        lo, mid = s.min(), s.median()
+        u = torch.rand(m, generator=self.generator).to(s.device)
+        return (lo + u * (mid - lo)).to(score.dtype)
+
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}(ratio={self.ratio}, seed={self.seed})"
+        return (f"{self.__class__.__name__}(ratio={self.ratio}, score={self.score!r}, "
+                f"seed={self.seed})")
 
 
 class PixelBoxes(BaseTransform):

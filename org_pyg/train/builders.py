@@ -182,7 +182,7 @@ def graph_transform(cfg: TrainConfig, train: bool) -> Optional[Callable]:
             # global torch RNG: checkpointed
             steps.append(KeepRatio(a.keep_ratio, low=a.keep_ratio_min))
         if a.false_ratio > 0:
-            steps.append(FalseDetections(a.false_ratio))
+            steps.append(FalseDetections(a.false_ratio, score=a.false_score))
         if a.box_jitter > 0:
             steps.append(BoxJitter(a.box_jitter))
     elif cfg.eval.keep_ratio < 1.0:

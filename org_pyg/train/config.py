@@ -323,6 +323,9 @@ class AugmentConfig:
     false_ratio: float = _f(0.0, "FalseDetections: false detections added per frame, as a "
                                  "fraction of its detections (boxes moved to a random place "
                                  "or given another class of the frame); 0 = off")
+    false_score: str = _f("copy", "the false detections' score: copy (that of the detection "
+                                  "copied) or low (uniform between the frame's lowest and "
+                                  "median scores, where a detector's false detections score)")
     score_drop: float = _f(0.0, "DropLowScores: each training frame loses its lowest-scoring "
                                 "detections, a fraction drawn uniformly from [0, score_drop] "
                                 "(what a degraded image loses first); 0 = off")
@@ -604,6 +607,8 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
          "augment.keep_ratio_min", "null or in [0, augment.keep_ratio]",
          cfg.augment.keep_ratio_min),
         (cfg.augment.false_ratio >= 0.0, "augment.false_ratio", ">= 0", cfg.augment.false_ratio),
+        (cfg.augment.false_score in ("copy", "low"), "augment.false_score", "copy or low",
+         cfg.augment.false_score),
         (0.0 <= cfg.augment.score_drop <= 1.0, "augment.score_drop", "in [0, 1]",
          cfg.augment.score_drop),
         (0.0 <= cfg.eval.keep_ratio <= 1.0, "eval.keep_ratio", "in [0, 1]",

@@ -196,6 +196,29 @@ def test_false_detections_of_a_one_class_graph_are_moved_boxes():
     assert not torch.equal(out.x[2:, :2], d.x[[0, 0, 0, 0], :2])
 
 
+def test_false_detections_with_low_scores():
+    """``score="low"``: each false detection scores between its graph's lowest and
+    median scores (not a copy's), the real nodes keep theirs; without scores it
+    is an error naming the attribute."""
+    d = graph()  # scores 0.9, 0.2, 0.6, 0.4, 0.8: lowest 0.2, median 0.6
+    new = []
+    for seed in range(20):
+        out = FalseDetections(1.0, score="low", seed=seed)(d)
+        assert out.x.shape[0] == len(out.class_names) == out.score.shape[0] == 10
+        assert torch.equal(out.score[:5], d.score)
+        new += out.score[5:].tolist()
+    assert len(new) == 100 and min(new) >= 0.2 - 1e-6 and max(new) <= 0.6 + 1e-6
+    assert np.std(new) > 0.05  # drawn, not one value
+    same = FalseDetections(1.0, score="low", seed=4)(d)
+    assert torch.equal(same.x, FalseDetections(1.0, seed=4)(d).x)  # only the score differs
+    no_score = graph()
+    del no_score.score
+    with pytest.raises(ValueError, match="data.score"):
+        FalseDetections(1.0, score="low", seed=0)(no_score)
+    with pytest.raises(ValueError, match="score must be one of"):
+        FalseDetections(1.0, score="lowest")
+
+
 def test_drop_low_scores_drops_the_weakest_detections():
     """DropLowScores keeps the highest-scoring nodes, in their order, each graph its
     own drawn fraction; graphs without scores and empty graphs pass unchanged."""
@@ -234,6 +257,10 @@ def test_false_detections_in_the_training_graphs():
     train = graph_transform(cfg, train=True)
     assert [type(t).__name__ for t in train.transforms] == ["KeepRatio", "FalseDetections"]
     assert train.transforms[1].ratio == 0.3 and train.transforms[0].low is None
+    assert train.transforms[1].score == "copy"
+    low_score = graph_transform(load_config(None, ["augment.false_ratio=0.3",
+                                                   "augment.false_score=low"]), train=True)
+    assert isinstance(low_score, FalseDetections) and low_score.score == "low"
     # augment.keep_ratio_min draws the kept fraction per frame
     keep = graph_transform(load_config(None, ["augment.keep_ratio_min=0.5"]), train=True)
     assert isinstance(keep, KeepRatio) and (keep.low, keep.p) == (0.5, 1.0)

@@ -51,7 +51,7 @@ def tiny_config(root: Path, out: Path, model: str = "orgposenet",
 #: Overrides whose draws (dropout, graph augmentation) all come from the
 #: checkpointed generators, for tests of exact resumption.
 RANDOM = ["model.kwargs.dropout=0.3", "augment.keep_ratio=0.7", "augment.keep_ratio_min=0.4",
-          "augment.false_ratio=0.3", "augment.score_drop=0.5", "augment.box_jitter=0.01"]
+          "augment.false_ratio=0.3", "augment.false_score=low", "augment.score_drop=0.5", "augment.box_jitter=0.01"]
 
 
 def assert_same_state(a, b) -> None:

@@ -220,6 +220,7 @@ def test_a_bad_set_value_is_attributed_to_set_not_the_file(tmp_path):
     ("eval.keep_ratio=1.5", "eval.keep_ratio: expected in [0, 1], got 1.5"),
     ("augment.keep_ratio=-0.1", "augment.keep_ratio: expected in [0, 1], got -0.1"),
     ("augment.false_ratio=-0.5", "augment.false_ratio: expected >= 0, got -0.5"),
+    ("augment.false_score=high", "augment.false_score: expected copy or low, got 'high'"),
     ("augment.score_drop=1.5", "augment.score_drop: expected in [0, 1], got 1.5"),
     ("augment.keep_ratio_min=1.5", "augment.keep_ratio_min: expected null or in [0, "
                                    "augment.keep_ratio], got 1.5"),
