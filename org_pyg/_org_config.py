@@ -66,7 +66,8 @@ class ORGConfig:
         num_classes: class count for ``embedding`` / ``onehot``: an int, or
             ``"auto"`` (a training configuration counts them from the dataset).
         loop: count each node among its neighbours.
-        score_feature: append each detection's score to its input (the paper drops it).
+        score_feature: insert each detection's score in its input, before the class id
+            (the paper drops it).
         knn_backend: see :func:`~org_pyg.nn.knn_graph`.
     """
 
@@ -88,7 +89,7 @@ class ORGConfig:
                                                       "number, or auto (counted from the "
                                                       "dataset); null for scalar")
     loop: bool = _f(True, "count each node among its neighbours")
-    score_feature: bool = _f(False, "append the detector's score (the graph's score) to "
+    score_feature: bool = _f(False, "insert the detector's score (the graph's score) in "
                                     "each node's input, before the class id (paper: "
                                     "dropped)")
     knn_backend: str = _f("auto", "kNN backend: auto | torch | scipy | torch_cluster | "

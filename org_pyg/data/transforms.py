@@ -301,8 +301,8 @@ class BoxJitter(BaseTransform):
     """
 
     def __init__(self, sigma: float, relative: bool = False, seed: Optional[int] = None):
-        if not float(sigma) >= 0:
-            raise ValueError(f"BoxJitter sigma must be >= 0; got {sigma}")
+        if not 0 <= float(sigma) < math.inf:
+            raise ValueError(f"BoxJitter sigma must be finite and >= 0; got {sigma}")
         self.sigma = float(sigma)
         self.relative = bool(relative)
         self.seed = seed
@@ -372,8 +372,8 @@ class FalseDetections(BaseTransform):
     SCORES = ("copy", "low")
 
     def __init__(self, ratio: float, score: str = "copy", seed: Optional[int] = None):
-        if not float(ratio) >= 0:
-            raise ValueError(f"FalseDetections ratio must be >= 0; got {ratio}")
+        if not 0 <= float(ratio) < math.inf:
+            raise ValueError(f"FalseDetections ratio must be finite and >= 0; got {ratio}")
         if score not in self.SCORES:
             raise ValueError(f"FalseDetections score must be one of {self.SCORES}; "
                              f"got {score!r}")
@@ -424,7 +424,7 @@ class FalseDetections(BaseTransform):
         if score is None:
             raise ValueError("FalseDetections(score='low') needs data.score")
         s = score.detach().float()
-        lo, mid = s.min(), s.median()
+        lo, mid = s.min(), torch.quantile(s, 0.5)  # the mean of the middle two of an even count
         u = torch.rand(m, generator=self.generator).to(s.device)
         return (lo + u * (mid - lo)).to(score.dtype)
 

@@ -211,15 +211,14 @@ class ObjectRelationGraph(torch.nn.Module):
             data = x
             x, batch = data.x, getattr(data, "batch", None)
             num_graphs = data.num_graphs if batch is not None else 1
-            score = getattr(data, "score", None)
+            if score is None:
+                score = getattr(data, "score", None)
         if x is None:
             raise ValueError("the graph batch has no node features 'x'")
         x = float_input(x, param_dtype(self), type(self).__name__)
         if x.dim() != 2 or x.size(1) != self.in_channels:
             raise ValueError(f"x must have shape [num_nodes, {self.in_channels}], "
                              f"got {tuple(x.shape)}")
-        if self.score_feature:
-            x = self._with_score(x, score)
         if batch is None:
             batch = torch.zeros(x.size(0), dtype=torch.long, device=x.device)
         if num_graphs is None:
@@ -229,6 +228,8 @@ class ObjectRelationGraph(torch.nn.Module):
                                            "num_graphs", x.size(0))
         if self.check_inputs:
             self._check_finite(x, batch)
+        if self.score_feature:
+            x = self._with_score(x, score)
         if x.size(0) == 0:  # the dtype the head would give (autocast's, if on)
             dtype = (torch.get_autocast_dtype(x.device.type)
                      if torch.is_autocast_enabled(x.device.type) else x.dtype)
@@ -276,6 +277,10 @@ class ObjectRelationGraph(torch.nn.Module):
         if score.shape != (x.size(0),):
             raise ValueError(f"{type(self).__name__}: score must have shape "
                              f"[{x.size(0)}], got {tuple(score.shape)}")
+        if self.check_inputs and not bool(torch.isfinite(score).all()):
+            node = int((~torch.isfinite(score)).nonzero()[0])
+            raise ValueError(f"{type(self).__name__}: score holds {score[node].item()} at "
+                             f"node {node}; scores must be finite")
         return torch.cat([x[:, :-1], score.to(x.dtype).unsqueeze(-1), x[:, -1:]], dim=-1)
 
     def __repr__(self) -> str:

@@ -29,6 +29,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import typing
@@ -597,16 +598,18 @@ def validate(cfg: TrainConfig, source: str = "") -> None:
         (0.0 <= cfg.augment.hue <= 0.5, "augment.hue", "in [0, 0.5]", cfg.augment.hue),
         (0.0 <= cfg.augment.color_cast < 1.0, "augment.color_cast", "in [0, 1)",
          cfg.augment.color_cast),
-        (cfg.augment.blur >= 0.0, "augment.blur", ">= 0", cfg.augment.blur),
+        (0.0 <= cfg.augment.blur < math.inf, "augment.blur", "finite and >= 0", cfg.augment.blur),
         (0.0 <= cfg.augment.noise <= 1.0, "augment.noise", "in [0, 1]", cfg.augment.noise),
         (0.0 <= cfg.augment.keep_ratio <= 1.0, "augment.keep_ratio", "in [0, 1]",
          cfg.augment.keep_ratio),
-        (cfg.augment.box_jitter >= 0.0, "augment.box_jitter", ">= 0", cfg.augment.box_jitter),
+        (0.0 <= cfg.augment.box_jitter < math.inf, "augment.box_jitter", "finite and >= 0",
+         cfg.augment.box_jitter),
         (cfg.augment.keep_ratio_min is None
          or 0.0 <= cfg.augment.keep_ratio_min <= cfg.augment.keep_ratio,
          "augment.keep_ratio_min", "null or in [0, augment.keep_ratio]",
          cfg.augment.keep_ratio_min),
-        (cfg.augment.false_ratio >= 0.0, "augment.false_ratio", ">= 0", cfg.augment.false_ratio),
+        (0.0 <= cfg.augment.false_ratio < math.inf, "augment.false_ratio", "finite and >= 0",
+         cfg.augment.false_ratio),
         (cfg.augment.false_score in ("copy", "low"), "augment.false_score", "copy or low",
          cfg.augment.false_score),
         (0.0 <= cfg.augment.score_drop <= 1.0, "augment.score_drop", "in [0, 1]",

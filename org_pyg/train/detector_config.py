@@ -8,6 +8,7 @@ channels over P3..P5, a head of two convolutions, the image at its own size.
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional, Sequence, Union
@@ -138,7 +139,7 @@ def validate(cfg: DetectorConfig, source: str = "") -> None:
         (0 <= a.color_jitter <= 1, "augment.color_jitter", "in [0, 1]", a.color_jitter),
         (0 <= a.hue <= 0.5, "augment.hue", "in [0, 0.5]", a.hue),
         (0 <= a.color_cast < 1, "augment.color_cast", "in [0, 1)", a.color_cast),
-        (a.blur >= 0, "augment.blur", ">= 0", a.blur),
+        (0 <= a.blur < math.inf, "augment.blur", "finite and >= 0", a.blur),
         (0 <= a.noise <= 1, "augment.noise", "in [0, 1]", a.noise),
         (0 <= a.flip <= 1, "augment.flip", "in [0, 1]", a.flip),
         (cfg.epochs >= 0, "epochs", ">= 0", cfg.epochs),

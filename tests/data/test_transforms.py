@@ -187,6 +187,8 @@ def test_false_detections_add_moved_and_confused_copies():
     assert FalseDetections(1.0, seed=0)(Detections.empty((8, 8)).to_data()).num_nodes == 0
     with pytest.raises(ValueError, match="ratio"):
         FalseDetections(-0.1)
+    with pytest.raises(ValueError, match="finite"):
+        FalseDetections(float("inf"))
 
 
 def test_false_detections_of_a_one_class_graph_are_moved_boxes():
@@ -209,6 +211,11 @@ def test_false_detections_with_low_scores():
         new += out.score[5:].tolist()
     assert len(new) == 100 and min(new) >= 0.2 - 1e-6 and max(new) <= 0.6 + 1e-6
     assert np.std(new) > 0.05  # drawn, not one value
+    # an even count: the median is the mean of the middle two (0.4 and 0.6)
+    four = select_nodes(d, torch.tensor([0, 1, 2, 3]))  # scores 0.9, 0.2, 0.6, 0.4
+    drawn = torch.cat([FalseDetections(2.0, score="low", seed=s)(four).score[4:]
+                       for s in range(10)])
+    assert drawn.min() >= 0.2 - 1e-6 and 0.45 < drawn.max() <= 0.5 + 1e-6
     same = FalseDetections(1.0, score="low", seed=4)(d)
     assert torch.equal(same.x, FalseDetections(1.0, seed=4)(d).x)  # only the score differs
     no_score = graph()

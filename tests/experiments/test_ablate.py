@@ -200,6 +200,19 @@ def test_ablate_two_cells_table_and_resume(tmp_path, capsys):
     assert done["ran"] == [] and done["skipped"] == ["base", "keep0.6"]
     assert [p.stat().st_mtime_ns for p in watched] == mtimes
     assert table(out / "ablation.md") == rows
+    # a folder written before a setting existed (its stored fingerprint hashed
+    # without it) is reused: the missing setting counts as its default
+    for name in ("base", "keep0.6"):
+        spec_path, result_path = cells / name / "cell.json", cells / name / "result.json"
+        spec, result = json.loads(spec_path.read_text()), json.loads(result_path.read_text())
+        del spec["config"]["augment"]["false_score"]
+        spec_path.write_text(json.dumps({**spec, "fingerprint": "f" * 64}))
+        result_path.write_text(json.dumps({**result, "fingerprint": "f" * 64}))
+    mtimes = [p.stat().st_mtime_ns for p in watched]
+    done = ablate.run_ablation(BASE, out, TINY + [f"dataset.root={tmp_path / 'scene'}"],
+                               ["keep0.6"], quiet=True)
+    assert done["ran"] == [] and done["skipped"] == ["base", "keep0.6"]
+    assert [p.stat().st_mtime_ns for p in watched] == mtimes
     # a cell that other code trained is still reused, and said so
     from org_pyg._source import source_digest
 

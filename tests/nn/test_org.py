@@ -137,6 +137,8 @@ def test_score_feature_reads_the_detection_scores():
         assert not torch.allclose(out, org(other))
         torch.testing.assert_close(out, org(data.x, data.batch, data.num_graphs,
                                             score=data.score))
+        # a score= given with a Data batch is the one used
+        torch.testing.assert_close(org(data, score=other.score), org(other))
         plain = _warm_up(_org(), data)
         torch.testing.assert_close(plain(data), plain(other))  # scores ignored
     bare = batch_of([4, 5])
@@ -146,6 +148,16 @@ def test_score_feature_reads_the_detection_scores():
         org(data.x, data.batch, 2, score=data.score[:3])
     built = ObjectRelationGraph.from_config({"score_feature": True, "channels": [8]})
     assert built.score_feature and built.encoder.in_channels == 6
+    # check_inputs names the user's column of a NaN, and a NaN score as the score's
+    org.check_inputs = True
+    nan_x = data.clone()
+    nan_x.x[2, 4] = float("nan")
+    with pytest.raises(ValueError, match="at node 2 .*column 4"):
+        org(nan_x)
+    nan_score = data.clone()
+    nan_score.score[3] = float("inf")
+    with pytest.raises(ValueError, match="score holds inf at node 3"):
+        org(nan_score)
 
 
 def test_user_conv_in_place_of_object_relation_conv():

@@ -219,14 +219,16 @@ def test_a_bad_set_value_is_attributed_to_set_not_the_file(tmp_path):
     ("batch_size=0", "batch_size: expected >= 1, got 0"),
     ("eval.keep_ratio=1.5", "eval.keep_ratio: expected in [0, 1], got 1.5"),
     ("augment.keep_ratio=-0.1", "augment.keep_ratio: expected in [0, 1], got -0.1"),
-    ("augment.false_ratio=-0.5", "augment.false_ratio: expected >= 0, got -0.5"),
+    ("augment.false_ratio=-0.5", "augment.false_ratio: expected finite and >= 0, got -0.5"),
+    ("augment.false_ratio=inf", "augment.false_ratio: expected finite and >= 0, got inf"),
+    ("augment.blur=inf", "augment.blur: expected finite and >= 0, got inf"),
     ("augment.false_score=high", "augment.false_score: expected copy or low, got 'high'"),
     ("augment.score_drop=1.5", "augment.score_drop: expected in [0, 1], got 1.5"),
     ("augment.keep_ratio_min=1.5", "augment.keep_ratio_min: expected null or in [0, "
                                    "augment.keep_ratio], got 1.5"),
     ("augment.hue=0.6", "augment.hue: expected in [0, 0.5], got 0.6"),
     ("augment.color_cast=1", "augment.color_cast: expected in [0, 1), got 1.0"),
-    ("augment.box_jitter=-1", "augment.box_jitter: expected >= 0, got -1.0"),
+    ("augment.box_jitter=-1", "augment.box_jitter: expected finite and >= 0, got -1.0"),
 ])
 def test_numeric_ranges_name_the_field(override, message):
     with pytest.raises(ConfigError) as e:

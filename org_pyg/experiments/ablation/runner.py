@@ -107,14 +107,30 @@ def _prepare(cell: Cell, base_config, overrides, out: Path) -> _Prepared:
     return _Prepared(cell, cfg, fingerprint(config_to_dict(cfg)), cell_dir, train_dir)
 
 
+def _spec_is_current(p: _Prepared, spec: Optional[Dict[str, Any]]) -> bool:
+    """Whether the cell's stored ``cell.json`` is this configuration's: its fingerprint
+    as written, or as its config gives it now (a folder written before a setting
+    existed stores a fingerprint without it; the setting counts as its default)."""
+    return spec is not None and (spec.get("fingerprint") == p.fingerprint
+                                 or fingerprint(spec.get("config") or {}) == p.fingerprint)
+
+
 def _finished(p: _Prepared) -> Optional[Dict[str, Any]]:
     done = _read_json(p.result_path)
-    return done if done is not None and done.get("fingerprint") == p.fingerprint else None
+    if done is None:
+        return None
+    if done.get("fingerprint") == p.fingerprint:
+        return done
+    spec = _read_json(p.spec_path)  # the result of the cell.json written with it
+    if (spec is not None and spec.get("fingerprint") == done.get("fingerprint")
+            and _spec_is_current(p, spec)):
+        return done
+    return None
 
 
 def _check_folder(p: _Prepared) -> None:
     spec = _read_json(p.spec_path)
-    if spec is None or spec.get("fingerprint") == p.fingerprint:
+    if spec is None or _spec_is_current(p, spec):
         return
     then = _flatten(spec.get("config") or {})
     now = _flatten(config_to_dict(p.cfg))
