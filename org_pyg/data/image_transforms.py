@@ -146,15 +146,16 @@ class PhotometricAugment(torch.nn.Module):
     def __init__(self, color_jitter: float = 0.0, hue: float = 0.0, blur: float = 0.0,
                  noise: float = 0.0, color_cast: float = 0.0):
         super().__init__()
-        self.cast = ColorCast(color_cast) if color_cast > 0 else None
+        # a part at 0 is off; any other value goes to its class, which refuses a bad one
+        self.cast = ColorCast(color_cast) if color_cast != 0 else None
         self.jitter: Optional[torch.nn.Module] = None
-        if color_jitter > 0 or hue > 0:
+        if color_jitter != 0 or hue != 0:
             from torchvision.transforms import ColorJitter
 
             self.jitter = ColorJitter(brightness=color_jitter, contrast=color_jitter,
                                       saturation=color_jitter, hue=hue)
-        self.blur = RandomBlur(blur) if blur > 0 else None
-        self.noise = GaussianNoise(noise) if noise > 0 else None
+        self.blur = RandomBlur(blur) if blur != 0 else None
+        self.noise = GaussianNoise(noise) if noise != 0 else None
 
     @property
     def is_identity(self) -> bool:

@@ -70,7 +70,12 @@ def test_photometric_augment_is_reproducible_and_in_range():
 
 @pytest.mark.parametrize("make", [lambda: RandomBlur(-1), lambda: RandomBlur(1, p=2),
                                   lambda: GaussianNoise(-0.1), lambda: ColorCast(-0.1),
-                                  lambda: ColorCast(1.0)])
+                                  lambda: ColorCast(1.0),
+                                  # a negative part of the recipe is refused, not taken as off
+                                  lambda: PhotometricAugment(color_cast=-0.1),
+                                  lambda: PhotometricAugment(blur=-1),
+                                  lambda: PhotometricAugment(noise=-0.1),
+                                  lambda: PhotometricAugment(color_jitter=-0.5)])
 def test_bad_arguments(make):
     with pytest.raises(ValueError):
         make()
