@@ -64,6 +64,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import statistics
 import sys
 import time
@@ -337,7 +338,8 @@ def run_all(tasks: List[dict], jobs: int, on_done=None) -> Dict[str, dict]:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                             initializer=worker_initializer) as pool:
+                             initializer=worker_initializer,
+                             initargs=(os.getpid(),)) as pool:
         running = {}
         while pending or running:
             for t in list(pending):

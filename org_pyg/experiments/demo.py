@@ -621,7 +621,8 @@ def _train_all(schedule: Dict[str, tuple], epochs: Dict[str, int], common: dict,
         results: Dict[str, Any] = {}
         pending = list(schedule)
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                                 initializer=worker_initializer) as pool:
+                                 initializer=worker_initializer,
+                                 initargs=(os.getpid(),)) as pool:
             running = {}
             while pending or running:
                 for name in list(pending):

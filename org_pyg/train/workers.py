@@ -16,6 +16,7 @@ import _thread
 import os
 import threading
 import time
+from typing import Optional
 
 from .malloc import keep_freed_memory
 
@@ -29,11 +30,14 @@ GRACE_SECONDS = 60.0
 _orphaned = threading.Event()
 
 
-def stop_with_parent(poll: float = POLL_SECONDS, grace: float = GRACE_SECONDS) -> None:
+def stop_with_parent(poll: float = POLL_SECONDS, grace: float = GRACE_SECONDS,
+                     parent: Optional[int] = None) -> None:
     """Starts a daemon thread that raises :class:`KeyboardInterrupt` in this
     process's main thread once its parent has exited, and ends the process
-    (exit status 1) ``grace`` seconds later if it is still running."""
-    parent = os.getppid()
+    (exit status 1) ``grace`` seconds later if it is still running. ``parent``: the
+    pid the parent had when it started this process (default: the parent now), so
+    that a parent that exits before this runs is noticed too."""
+    parent = os.getppid() if parent is None else parent
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -46,11 +50,12 @@ def stop_with_parent(poll: float = POLL_SECONDS, grace: float = GRACE_SECONDS) -
     threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
 
 
-def worker_initializer() -> None:
+def worker_initializer(parent: Optional[int] = None) -> None:
     """The initializer of a training worker process: keeps freed memory for reuse
-    and stops the worker with its parent."""
+    and stops the worker with its parent (give the pool
+    ``initargs=(os.getpid(),)``)."""
     keep_freed_memory()
-    stop_with_parent()
+    stop_with_parent(parent=parent)
 
 
 def run_in_worker(fn, *args):

@@ -12,7 +12,7 @@ import pytest
 #: The parent: a one-worker spawn pool with the initializer, whose task writes
 #: its pid, then waits; the parent prints the pid and waits for the kill.
 PARENT = textwrap.dedent("""
-    import multiprocessing as mp, sys, time
+    import multiprocessing as mp, os, sys, time
     from concurrent.futures import ProcessPoolExecutor
     from org_pyg.train.workers import run_in_worker, worker_initializer
 
@@ -28,7 +28,7 @@ PARENT = textwrap.dedent("""
 
     if __name__ == "__main__":
         pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
-                                   initializer=worker_initializer)
+                                   initializer=worker_initializer, initargs=(os.getpid(),))
         pool.submit(run_in_worker, task, sys.argv[1])
         time.sleep(600)
 """)
@@ -68,3 +68,21 @@ def test_a_worker_stops_when_its_parent_is_killed(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_a_parent_gone_before_the_watch_starts_is_noticed():
+    """Given the pid the parent had, the watch sees at once that the process's parent
+    is another one (the parent exited before the worker's initializer ran)."""
+    code = textwrap.dedent("""
+        import os, time
+        from org_pyg.train.workers import stop_with_parent
+        try:
+            stop_with_parent(poll=0.05, grace=30, parent=os.getppid() + 1000000)
+            time.sleep(20)
+            print("not interrupted")
+        except KeyboardInterrupt:
+            print("interrupted")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.strip() == "interrupted", out.stderr

@@ -245,7 +245,8 @@ def _run_parallel(cells: Sequence[_Prepared], jobs: int, threads: int, quiet: bo
          f"{threads} thread(s) each", quiet)
     with ProcessPoolExecutor(max_workers=min(jobs, len(cells)),
                              mp_context=mp.get_context("spawn"),
-                             initializer=worker_initializer) as pool:
+                             initializer=worker_initializer,
+                             initargs=(os.getpid(),)) as pool:
         pending = {pool.submit(run_in_worker, _run_cell_in_worker, p, threads,
                                quiet): p.cell.name
                    for p in cells}
