@@ -173,6 +173,16 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     return sets
 
 
+def with_scene_seed(result: dict) -> dict:
+    """``result`` with ``seed`` the scene's (``dataset.kwargs.seed`` of its config)
+    and ``train_seed`` the training seed: the tables pair runs by scene, and a
+    ``--set seed=N`` run (another training seed) keeps its scene. Results written
+    before ``train_seed`` existed stored the training seed as ``seed``."""
+    config = result.get("config") or {}
+    scene = ((config.get("dataset") or {}).get("kwargs") or {}).get("seed", result["seed"])
+    return {**result, "seed": int(scene), "train_seed": config.get("seed", result["seed"])}
+
+
 def _same_config(path: Path, config: dict) -> bool:
     """Whether ``path`` holds the result of ``config``, settings that do not change
     results (the run folder, logging, checkpoint frequency) aside."""
@@ -217,7 +227,7 @@ def run_task(task: dict) -> dict:
     config = config_to_dict(cfg)
     result_path = run_dir / "result.json"
     if _same_config(result_path, config):
-        done = json.loads(result_path.read_text())
+        done = with_scene_seed(json.loads(result_path.read_text()))
         if task.get("code") and done.get("code") != task["code"]:
             print(f"[accuracy] {task['name']}: reusing the finished run, trained by other "
                   f"code (source {done.get('code') or 'not recorded'}, now {task['code']}); "
@@ -242,7 +252,8 @@ def run_task(task: dict) -> dict:
     train_s = time.perf_counter() - t0
     evaluations = {s: evaluate(cfg, ckpt, split=s, progress=False, out_dir=run_dir / f"eval-{s}")
                    for s in splits}
-    result = {"name": task["name"], "model": cfg.model.name, "seed": cfg.seed,
+    result = {"name": task["name"], "model": cfg.model.name,
+              "seed": int(cfg.dataset.kwargs.get("seed", cfg.seed)), "train_seed": cfg.seed,
               "config": config, "epochs": trained["epochs"], "steps": trained["steps"],
               "train_seconds": train_s if not task.get("checkpoint_of") else 0.0,
               "eval_seconds": time.perf_counter() - t0 - train_s,
@@ -827,7 +838,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             from org_pyg.train.config import config_to_dict
 
             if _same_config(path, config_to_dict(load_config(None, t["sets"]))):
-                results[t["name"]] = json.loads(path.read_text())
+                results[t["name"]] = with_scene_seed(json.loads(path.read_text()))
         text = render(results, {})
     else:
         results = run_all(tasks, args.jobs, on_done)

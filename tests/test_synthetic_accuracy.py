@@ -320,6 +320,28 @@ def test_a_detector_to_train_is_a_task_that_only_the_graph_runs_wait_for(tmp_pat
     assert f"dataset.kwargs.detections_root={root}" in tasks["orgonly-seed0"]["sets"]
 
 
+def test_runs_of_another_training_seed_pair_by_scene(accuracy):
+    """With ``--set seed=N`` (another training seed for every scene) the runs keep
+    their scene seeds: the checks pair ORGPoseNet and PoseNet scene by scene, not
+    all under the one training seed."""
+    def run(model, scene, t):
+        return accuracy.with_scene_seed({
+            "model": model, "seed": 100, "config": {"seed": 100,
+                                                    "dataset": {"kwargs": {"seed": scene}}},
+            "splits": {sp: {"median_translation": t, "median_rotation": 1.0}
+                       for sp in accuracy.SPLITS}})
+
+    results = {"posenet": [run("posenet", 0, 1.0), run("posenet", 1, 2.0)],
+               "orgposenet": [run("orgposenet", 0, 0.5), run("orgposenet", 1, 1.5)]}
+    assert [r["seed"] for r in results["posenet"]] == [0, 1]
+    assert {r["train_seed"] for rs in results.values() for r in rs} == {100}
+    lines = accuracy.check_lines(results, {})
+    assert any("0.50, 0.75 (seeds 0, 1; below 1 on 2 of 2)" in line for line in lines)
+    # a result written before train_seed existed: its seed was the training seed
+    old = {"seed": 3, "config": {"seed": 3, "dataset": {"kwargs": {"seed": 3}}}}
+    assert accuracy.with_scene_seed(old)["seed"] == 3
+
+
 def test_model_sets_name_their_models(accuracy):
     errors = []
     sets = accuracy.parse_model_sets(["orgonly,orgposenet:augment.keep_ratio=0.6",
