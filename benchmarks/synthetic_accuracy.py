@@ -252,15 +252,15 @@ def run_task(task: dict) -> dict:
     train_s = time.perf_counter() - t0
     evaluations = {s: evaluate(cfg, ckpt, split=s, progress=False, out_dir=run_dir / f"eval-{s}")
                    for s in splits}
-    result = {"name": task["name"], "model": cfg.model.name,
-              "seed": int(cfg.dataset.kwargs.get("seed", cfg.seed)), "train_seed": cfg.seed,
+    result = with_scene_seed({
+              "name": task["name"], "model": cfg.model.name, "seed": cfg.seed,
               "config": config, "epochs": trained["epochs"], "steps": trained["steps"],
               "train_seconds": train_s if not task.get("checkpoint_of") else 0.0,
               "eval_seconds": time.perf_counter() - t0 - train_s,
               "splits": {s: to_json(e.overall.to_dict()) for s, e in evaluations.items()},
               "frames": {s: e.frames for s, e in evaluations.items()},
               "ms_per_frame": evaluations[SPLITS[0]].ms_per_frame,
-              "code": task.get("code")}
+              "code": task.get("code")})
     _write_json(result_path, result)
     print(f"[accuracy] {task['name']}: {trained['epochs']} epochs in {train_s:.0f} s; median "
           + ", ".join(f"{s} {result['splits'][s]['median_translation']:.3f} m / "
