@@ -6,7 +6,10 @@ The scene is the demo's ``small`` preset (6 training walks of 3 routes, 80 frame
 each; two test splits of 2 walks each: ``in_distribution``, held-out walks under
 the training appearance, and ``shifted``, other lighting, fog, blur, noise and more
 moving people and cars). As in ``org-pyg demo``, a seed sets both the scene and the
-training, so the three seeds are three scenes.
+training, so the three seeds are three scenes. ``--train-seeds`` trains each scene
+again with other training seeds (the first, ``scene``, is the scene's own seed): the
+tables then average over every run of a scene, and the checks list the ratios run by
+run, so that one training draw does not decide a scene's verdict.
 
 Every model trains with the demo's recipe, imported from :mod:`org_pyg.experiments.demo` so the
 two cannot drift: :data:`~org_pyg.experiments.demo.RECIPE` for every model,
@@ -56,6 +59,7 @@ Usage::
     python benchmarks/synthetic_accuracy.py --detections oracle --write docs/benchmarks.md
     python benchmarks/synthetic_accuracy.py --no-ablation        # main table only
     python benchmarks/synthetic_accuracy.py --quick              # tiny preset, 1 epoch, 1 seed
+    python benchmarks/synthetic_accuracy.py --no-ablation --train-seeds scene,100,200
     python benchmarks/synthetic_accuracy.py --no-ablation --out runs/bench/keep0.6 \
         --set orgonly,orgposenet:augment.keep_ratio=0.6            # a variant of the recipe
 """
@@ -140,8 +144,10 @@ def batch_of(model: str) -> int:
 def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size: int,
                   backbone: str, out: str, data_root: str = "",
                   warm: Optional[Dict[str, str]] = None,
-                  detections_root: Optional[str] = None) -> List[str]:
-    """The ``--set`` overrides of one run: those of
+                  detections_root: Optional[str] = None,
+                  train_seed: Optional[int] = None) -> List[str]:
+    """The ``--set`` overrides of one run on the scene of ``seed``, trained with
+    ``train_seed`` (default: ``seed``, as the demo does): those of
     :func:`org_pyg.experiments.demo.demo_config` (whose config they reproduce for the demo's
     models) with the demo's recipe (the MapNets: their twin's, plus
     :data:`MAPNET_RECIPE`), plus checkpoints for resuming and no DCRE; the graphs
@@ -156,7 +162,8 @@ def run_overrides(model: str, *, preset: str, seed: int, epochs: int, image_size
     sets = ["dataset.name=synthetic", f"dataset.root={data_root}", f"dataset.scene={preset}",
             f"dataset.kwargs.seed={seed}", f"dataset.image_size={image_size}",
             "dataset.test_split=shifted", "dataset.val_split=in_distribution",
-            f"epochs={epochs}", f"batch_size={batch_of(model)}", f"seed={seed}",
+            f"epochs={epochs}", f"batch_size={batch_of(model)}",
+            f"seed={seed if train_seed is None else train_seed}",
             f"optim.milestones=[{max(1, epochs // 2)}]",
             f"optim.backbone_lr={BACKBONE_LR[trained]}",
             f"output={out}", "val_every=0", f"checkpoint_every={max(1, epochs // 4)}",
@@ -181,6 +188,45 @@ def with_scene_seed(result: dict) -> dict:
     config = result.get("config") or {}
     scene = ((config.get("dataset") or {}).get("kwargs") or {}).get("seed", result["seed"])
     return {**result, "seed": int(scene), "train_seed": config.get("seed", result["seed"])}
+
+
+def run_name(model: str, seed: int, train_seed: Optional[int] = None) -> str:
+    """The run folder of ``model`` on the scene of ``seed`` trained with
+    ``train_seed``: ``<model>-seed<s>`` for the scene's own seed (the demo's run),
+    ``<model>-seed<s>-train<t>`` for another."""
+    own = train_seed is None or train_seed == seed
+    return f"{model}-seed{seed}" + ("" if own else f"-train{train_seed}")
+
+
+def parse_train_seeds(spec: str, error) -> List[Optional[int]]:
+    """``--train-seeds``: ``scene`` (``None``: each scene's own seed) or integers,
+    comma-separated, in order, without repeats."""
+    out: List[Optional[int]] = []
+    for item in (t.strip() for t in spec.split(",")):
+        if not item:
+            continue
+        try:
+            seed = None if item == "scene" else int(item)
+        except ValueError:
+            error(f"--train-seeds: {item!r} is neither 'scene' nor an integer")
+        if seed in out:
+            error(f"--train-seeds: {item} is given twice")
+        out.append(seed)
+    if not out:
+        error("--train-seeds: no seed given")
+    return out
+
+
+def scene_runs(seeds: Sequence[int], train_seeds: Sequence[Optional[int]]):
+    """``(scene seed, training seed)`` of every run of a model, scene by scene; a
+    listed training seed equal to the scene's is its own run, counted once."""
+    pairs = []
+    for s in seeds:
+        for t in train_seeds:
+            t = s if t is None else t
+            if (s, t) not in pairs:
+                pairs.append((s, t))
+    return pairs
 
 
 def _same_config(path: Path, config: dict) -> bool:
@@ -409,10 +455,17 @@ def _split_cells(runs: Sequence[dict], split: str) -> List[str]:
             mean_std([r["splits"][split]["median_rotation"] for r in runs], 1)]
 
 
+def _several_per_scene(results: Dict[str, List[dict]]) -> bool:
+    """Whether some scene has runs of more than one training seed."""
+    return any(len(runs) > len({r["seed"] for r in runs}) for runs in results.values())
+
+
 def format_table(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) -> str:
     """One row per model and baseline: both test splits' medians (mean ± std over
-    the seeds), the training split's median translation and the training time."""
-    head = ("| model | seeds | " + " | ".join(f"{s} median t (m) | {s} median r (°)"
+    the runs: one per scene, or several training seeds of each), the training
+    split's median translation and the training time."""
+    unit = "runs" if _several_per_scene(results) else "seeds"
+    head = (f"| model | {unit} | " + " | ".join(f"{s} median t (m) | {s} median r (°)"
                                             for s in SPLITS)
             + " | train-split median t (m) | train (s) |")
     lines = [head, "|---|---:|" + "---:|" * (2 * len(SPLITS)) + "---:|---:|"]
@@ -433,22 +486,27 @@ def format_table(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) ->
 
 def format_seeds(results: Dict[str, List[dict]], base: Dict[str, List[dict]],
                  seeds: Sequence[int]) -> str:
-    """Every run and baseline: median translation per split and seed."""
+    """Every model and baseline: median translation per split and scene seed (the
+    mean over the scene's runs where it has several training seeds)."""
     lines = ["| model | " + " | ".join(f"seed {s} {sp} t (m)" for s in seeds for sp in SPLITS)
              + " |", "|---|" + "---:|" * (len(seeds) * len(SPLITS))]
     for model, runs in list(results.items()) + list(base.items()):
-        by_seed = {r["seed"]: r for r in runs}
-        cells = [f"{by_seed[s]['splits'][sp]['median_translation']:.3f}" if s in by_seed
-                 else "–" for s in seeds for sp in SPLITS]
+        cells = []
+        for s in seeds:
+            own = [r["splits"] for r in runs if r["seed"] == s]
+            cells += [f"{statistics.mean(o[sp]['median_translation'] for o in own):.3f}"
+                      if own else "–" for sp in SPLITS]
         lines.append(f"| {model} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def check_lines(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) -> List[str]:
-    """Counts over the seeds: which models beat the constant pose and the nearest
-    image on each split (both medians lower), and where ORGPoseNet / ORGMapNet beat
-    their image-only twin on median translation."""
+    """Counts over the runs (a scene's runs each against its baselines): which
+    models beat the constant pose and the nearest image on each split (both medians
+    lower), and where ORGPoseNet / ORGMapNet beat their image-only twin on median
+    translation, paired run by run (same scene, same training seed)."""
     out = []
+    unit = "run(s)" if _several_per_scene(results) else "seed(s)"
     const = {r["seed"]: r for r in base.get(CONSTANT, [])}
     near = {r["seed"]: r for r in base.get(NEAREST, [])}
     keys = ("median_translation", "median_rotation")
@@ -463,21 +521,39 @@ def check_lines(results: Dict[str, List[dict]], base: Dict[str, List[dict]]) -> 
                 n_c = sum(below(r, const[r["seed"]], split) for r in paired)
                 n_n = sum(below(r, near[r["seed"]], split) for r in paired if r["seed"] in near)
                 out.append(f"{model} on {split}: both medians below the constant pose's on "
-                           f"{n_c} of {len(paired)} seed(s), below the nearest image's on "
+                           f"{n_c} of {len(paired)} {unit}, below the nearest image's on "
                            f"{n_n} of {len(paired)}")
     for graph, image in (("orgposenet", "posenet"), ("orgmapnet", "mapnet")):
-        g = {r["seed"]: r for r in results.get(graph, [])}
-        i = {r["seed"]: r for r in results.get(image, [])}
-        common = sorted(set(g) & set(i))
+        g = {_run_key(r): r for r in results.get(graph, [])}
+        i = {_run_key(r): r for r in results.get(image, [])}
+        common = [key for key in g if key in i]  # in the runs' order
         for split in SPLITS:
-            if common:
-                ratios = [g[s]["splits"][split]["median_translation"]
-                          / i[s]["splits"][split]["median_translation"] for s in common]
+            if not common:
+                continue
+            ratios = {key: g[key]["splits"][split]["median_translation"]
+                      / i[key]["splits"][split]["median_translation"] for key in common}
+            below = f"below 1 on {sum(x < 1 for x in ratios.values())} of {len(ratios)}"
+            scenes = list(dict.fromkeys(s for s, _ in common))
+            if len(scenes) == len(common):  # one run per scene
                 out.append(f"{graph} / {image} median translation on {split}: "
-                           + ", ".join(f"{x:.2f}" for x in ratios)
-                           + f" (seeds {', '.join(map(str, common))}; below 1 on "
-                           f"{sum(x < 1 for x in ratios)} of {len(ratios)})")
+                           + ", ".join(f"{x:.2f}" for x in ratios.values())
+                           + f" (seeds {', '.join(map(str, scenes))}; {below})")
+                continue
+            per_scene = []
+            for s in scenes:
+                own = [(t, x) for (s_, t), x in ratios.items() if s_ == s]
+                per_scene.append(f"seed {s}: " + ", ".join(f"{x:.2f}" for _, x in own)
+                                 + f" (training seeds {', '.join(str(t) for t, _ in own)}; "
+                                 f"mean {statistics.mean(x for _, x in own):.2f})")
+            out.append(f"{graph} / {image} median translation on {split}: "
+                       + "; ".join(per_scene) + f"; {below} runs, mean "
+                       f"{statistics.mean(ratios.values()):.2f}")
     return out
+
+
+def _run_key(result: dict):
+    """``(scene seed, training seed)`` of a run's result."""
+    return result["seed"], result.get("train_seed", result["seed"])
 
 
 def graphs_line(source: str, detectors: Dict[int, dict]) -> str:
@@ -569,6 +645,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="small", choices=("tiny", "small", "full"))
     p.add_argument("--seeds", default="0,1,2", help="comma-separated scene and training seeds")
+    p.add_argument("--train-seeds", default="scene",
+                   help="comma-separated training seeds of every scene: 'scene' (the scene's "
+                        "own seed, as in the demo) or integers, e.g. scene,100,200")
     p.add_argument("--models", default=",".join(MODELS),
                    help="comma-separated models (default: all of " + ", ".join(MODELS) + ")")
     p.add_argument("--epochs", type=int, default=None,
@@ -621,6 +700,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     models = [m for m in MODELS if m in models]
     model_sets = parse_model_sets(args.model_sets, p.error)
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    train_seeds = parse_train_seeds(args.train_seeds, p.error)
+    grid = scene_runs(seeds, train_seeds)  # (scene, training seed) of every main run
     out = Path(args.out) / args.detections
     section_name = SECTIONS[args.detections]
     t_start = time.perf_counter()
@@ -646,29 +727,34 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return str(out / "runs" / name)
 
     def sets_of(model: str, seed: int, out_dir: str, extra: Sequence[str] = (),
-                warm: Optional[Dict[str, str]] = None) -> List[str]:
+                warm: Optional[Dict[str, str]] = None,
+                train_seed: Optional[int] = None) -> List[str]:
         det = det_roots.get(seed)
         return run_overrides(model, preset=args.preset, seed=seed,
                              epochs=epochs_of(model, args.epochs), image_size=args.image_size,
                              backbone=args.backbone, out=out_dir, data_root=args.data_root,
-                             warm=warm, detections_root=det and str(det)) + \
+                             warm=warm, detections_root=det and str(det),
+                             train_seed=train_seed) + \
             model_sets.get(model, []) + list(extra)
 
-    def warm_start(model: str, seed: int, graph_run: Optional[str] = None):
-        """``(runs it waits for, warm)``: ``model`` of ``seed`` starts from the graph
-        branch of ``graph_run`` (default: the seed's ORGOnly) and the seed's image twin."""
+    def warm_start(model: str, seed: int, graph_run: Optional[str] = None,
+                   train_seed: Optional[int] = None):
+        """``(runs it waits for, warm)``: ``model`` of ``seed`` (trained with
+        ``train_seed``) starts from the graph branch of ``graph_run`` (default: the
+        ORGOnly of the same scene and training seed) and its image twin's trunk."""
         if model not in WARM_STARTED:
             return [], None
-        graph_run = graph_run or f"orgonly-seed{seed}"
-        image_run = f"{WARM_STARTED[model]}-seed{seed}"
+        graph_run = graph_run or run_name("orgonly", seed, train_seed)
+        image_run = run_name(WARM_STARTED[model], seed, train_seed)
         return [graph_run, image_run], {"model.graph_weights": run_dir(graph_run),
                                         "model.image_weights": run_dir(image_run)}
 
     code = source_digest()
 
-    def task(name, model, seed, out_dir, extra=(), after=(), warm=None, **kw):
+    def task(name, model, seed, out_dir, extra=(), after=(), warm=None, train_seed=None,
+             **kw):
         return {"name": name, "dir": out_dir, "threads": args.threads, "code": code,
-                "sets": sets_of(model, seed, out_dir, extra, warm),
+                "sets": sets_of(model, seed, out_dir, extra, warm, train_seed),
                 "after": list(after), "model": model, "seed": seed, **kw}
 
     # the detectors not trained yet, first: each seed's graph runs wait for its own,
@@ -680,26 +766,29 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for s in seeds if s in det_roots and s not in detectors]
     detector_tasks = {t["seed"]: t["name"] for t in tasks}
 
-    # the main table: seed by seed, ORGOnly first (the warm starts wait for it and
-    # for their image twin)
-    for s in seeds:
+    # the main table: scene by scene and training seed by training seed, ORGOnly
+    # first (the warm starts wait for it and for their image twin)
+    for s, t in grid:
         for m in sorted(models, key=lambda m: 0 if m == "orgonly" else 1):
-            after, warm = warm_start(m, s)
+            after, warm = warm_start(m, s, train_seed=t)
             if s in detector_tasks and kind_of(m).takes_graphs:
                 after = after + [detector_tasks[s]]
-            tasks.append(task(f"{m}-seed{s}", m, s, run_dir(f"{m}-seed{s}"), after=after,
-                              warm=warm))
+            name = run_name(m, s, t)
+            tasks.append(task(name, m, s, run_dir(name), after=after, warm=warm,
+                              train_seed=t))
     main_names = {t["name"] for t in tasks}
 
     # the ablation grid on the seed-0 ORGPoseNet
-    s0 = seeds[0]
+    s0, t0 = grid[0]  # the first scene, with its first training seed
     cells, cell_task, cell_kind, only_task = [], {}, {}, {}
     if not args.no_ablation:
-        base_cfg = load_config(None, sets_of("orgposenet", s0, run_dir(f"orgposenet-seed{s0}"),
-                                             warm=warm_start("orgposenet", s0)[1]))
+        base_run, base_only = run_name("orgposenet", s0, t0), run_name("orgonly", s0, t0)
+        image_run = run_name("posenet", s0, t0)
+        base_cfg = load_config(None, sets_of("orgposenet", s0, run_dir(base_run),
+                                             warm=warm_start("orgposenet", s0, train_seed=t0)[1],
+                                             train_seed=t0))
         chosen = [c.strip() for c in args.cells.split(",") if c.strip()] if args.cells else None
         cells = select_cells(default_grid(base_cfg), chosen)
-        base_run, base_only = f"orgposenet-seed{s0}", f"orgonly-seed{s0}"
         if base_run not in main_names:
             p.error("the ablation grid starts from the main table's orgposenet: "
                     "include orgposenet in --models or pass --no-ablation")
@@ -709,18 +798,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 cell_task[c.name], cell_kind[c.name] = base_run, f"the main table's {base_run}"
                 only_task[c.name] = base_only
             elif c.name == "layers0":
-                if f"posenet-seed{s0}" not in main_names:
+                if image_run not in main_names:
                     continue
-                cell_task[c.name] = f"posenet-seed{s0}"
-                cell_kind[c.name] = f"the main table's posenet-seed{s0}"
+                cell_task[c.name] = image_run
+                cell_kind[c.name] = f"the main table's {image_run}"
             elif c.test_only:
                 for model, run, names in (("orgposenet", base_run, cell_task),
                                           ("orgonly", base_only, only_task)):
                     name = f"ablation-{c.name}" + ("-orgonly" if model == "orgonly" else "")
                     folder = out / "ablation" / c.name / (model if model == "orgonly" else "")
                     tasks.append(task(name, model, s0, str(folder), extra=c.overrides,
-                                      after=[run], warm=warm_start(model, s0)[1],
-                                      checkpoint_of=run_dir(run)))
+                                      after=[run], warm=warm_start(model, s0, train_seed=t0)[1],
+                                      checkpoint_of=run_dir(run), train_seed=t0))
                     names[c.name] = name
                 cell_kind[c.name] = f"test time only: evaluates {base_run} and {base_only}"
             else:
@@ -732,15 +821,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for c in graph_cells:
             only_dir = str(out / "ablation" / c.name / "orgonly")
             tasks.append(task(f"ablation-{c.name}-orgonly", "orgonly", s0, only_dir,
-                              extra=c.overrides))
+                              extra=c.overrides, train_seed=t0))
             only_task[c.name] = f"ablation-{c.name}-orgonly"
         for c in graph_cells:
             only = f"ablation-{c.name}-orgonly"
-            after, warm = warm_start("orgposenet", s0)
+            after, warm = warm_start("orgposenet", s0, train_seed=t0)
             warm["model.graph_weights"] = str(out / "ablation" / c.name / "orgonly")
             tasks.append(task(f"ablation-{c.name}", "orgposenet", s0,
                               str(out / "ablation" / c.name / "orgposenet"), extra=c.overrides,
-                              after=[only, after[1]], warm=warm))
+                              after=[only, after[1]], warm=warm, train_seed=t0))
             cell_task[c.name] = f"ablation-{c.name}"
             cell_kind[c.name] = "trains its own ORGOnly, then ORGPoseNet from it"
 
@@ -770,8 +859,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         results = {n: r for n, r in results.items() if n in dirs}
         results = {n: {**r, "train_seconds": epoch_seconds(Path(dirs[n])) or r["train_seconds"]}
                    if r.get("train_seconds") else r for n, r in results.items()}
-        per_model = {m: [results[f"{m}-seed{s}"] for s in seeds if f"{m}-seed{s}" in results]
-                     for m in models}
+        per_model = {m: [results[run_name(m, s, t)] for s, t in grid
+                         if run_name(m, s, t) in results] for m in models}
         wall = time.perf_counter() - t_start
         trained = [r for r in results.values() if r.get("train_seconds")]
         cpu_minutes = sum(r["train_seconds"] + r.get("eval_seconds", 0.0)
@@ -782,7 +871,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         body = [header(title, "synthetic_accuracy.py", cmd, machine_line),
                 "",
                 f"Synthetic `{args.preset}` preset, one scene per seed ({', '.join(map(str, seeds))}; "
-                f"the seed sets scene and training, as in `org-pyg demo --seed`): "
+                + (f"the seed sets scene and training, as in `org-pyg demo --seed`): "
+                   if train_seeds == [None] else
+                   f"each trained with the training seeds {args.train_seeds} (`scene`: the "
+                   f"scene's own, as in `org-pyg demo --seed`), {len(grid)} runs of each "
+                   f"model): ") +
                 f"{frames['train']} training, {frames['in_distribution']} in-distribution and "
                 f"{frames['shifted']} appearance-shifted test frames per scene. The demo's "
                 f"recipe (`org_pyg.experiments.demo.RECIPE`, `GRAPH_RECIPE` for the graph models, "
@@ -794,7 +887,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 f"each; {len(results)} of {len(dirs)} runs finished, "
                 f"{cpu_minutes:.0f} process-minutes of training and evaluation "
                 f"(this invocation: {wall / 60:.0f} min; finished runs are reused). "
-                "Medians are the mean over the seeds ± their standard deviation; the "
+                "Medians are the mean over the runs ± their standard deviation; the "
                 "training seconds (the sum of the epochs' times in each run's `metrics.jsonl`, "
                 "so a resumed run counts every epoch once) are indicative: the machine is "
                 "shared. " + code_line(results, code)
@@ -803,7 +896,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    if args.report_only else ""),
                 "", graphs_line(args.detections, {**detectors, **trained_detectors}), "",
                 format_table(per_model, base_rows), "",
-                "Per seed (median translation, m):", "",
+                "Per seed (median translation, m" + (
+                    ", the mean over the scene's training seeds" if len(grid) > len(seeds)
+                    else "") + "):", "",
                 format_seeds(per_model, base_rows, seeds), "", "Checks:", ""]
         body += [f"- {line}" for line in check_lines(per_model, base_rows)]
         if cells:
@@ -815,7 +910,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     if only_task.get(c.name) in results}
             body += ["", f"### The same cells on ORGOnly (seed {s0})", "",
                      "The ORGOnly each cell's ORGPoseNet starts from (the base: the main "
-                     f"table's orgonly-seed{s0}; the keep ratios evaluate it).", "",
+                     f"table's {run_name('orgonly', s0, t0)}; the keep ratios evaluate it).", "",
                      ablation_table([c for c in cells if c.name in only_task], only,
                                     {}, cell_list=False)]
         if failed:

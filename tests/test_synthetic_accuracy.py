@@ -355,3 +355,92 @@ def test_model_sets_name_their_models(accuracy):
         assert ("(unknown ['resnet'])" in errors[0]) == bad.startswith("resnet")
     with pytest.raises(SystemExit):  # through the command line
         accuracy.main(["--quick", "--set", "resnet:epochs=2"])
+
+
+def _result(accuracy, model, scene, train_seed, t):
+    return accuracy.with_scene_seed({
+        "model": model, "seed": train_seed,
+        "config": {"seed": train_seed, "dataset": {"kwargs": {"seed": scene}}},
+        "splits": {sp: {"median_translation": t, "median_rotation": 1.0}
+                   for sp in accuracy.SPLITS}})
+
+
+def test_several_training_seeds_per_scene_pair_run_by_run(accuracy):
+    """With ``--train-seeds`` each scene has several runs: the ratios pair the runs of
+    one scene and one training seed, the per-seed table averages a scene's runs, and
+    the counts are over runs."""
+    run = lambda *a: _result(accuracy, *a)  # noqa: E731
+    results = {"posenet": [run("posenet", 0, 0, 1.0), run("posenet", 0, 100, 2.0),
+                           run("posenet", 1, 1, 4.0)],
+               "orgposenet": [run("orgposenet", 0, 0, 0.5), run("orgposenet", 0, 100, 1.8),
+                              run("orgposenet", 1, 1, 1.0)]}
+    lines = accuracy.check_lines(results, {})
+    shifted = next(line for line in lines if line.startswith("orgposenet / posenet")
+                   and "on shifted" in line)
+    assert ("seed 0: 0.50, 0.90 (training seeds 0, 100; mean 0.70); seed 1: 0.25 "
+            "(training seeds 1; mean 0.25); below 1 on 3 of 3 runs, mean 0.55") in shifted
+    table = accuracy.format_seeds(results, {}, [0, 1])
+    row = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+           for line in table.splitlines()[2:]}
+    assert row["posenet"] == ["1.500", "1.500", "4.000", "4.000"]
+    assert row["orgposenet"][0] == "1.150"
+    main = accuracy.format_table({m: [{**r, "train_seconds": 1.0, "splits": {
+        **r["splits"], "train": r["splits"]["shifted"]}} for r in rs]
+        for m, rs in results.items()}, {})
+    assert main.startswith("| model | runs |") and "| posenet | 3 |" in main
+    # one run per scene: the seeds' wording, as before
+    single = {m: rs[::2] for m, rs in results.items()}
+    assert "| model | seeds |" in accuracy.format_table({m: [{**r, "train_seconds": 1.0,
+        "splits": {**r["splits"], "train": r["splits"]["shifted"]}} for r in rs]
+        for m, rs in single.items()}, {})
+    assert any("0.50, 0.25 (seeds 0, 1; below 1 on 2 of 2)" in line
+               for line in accuracy.check_lines(single, {}))
+
+
+def test_train_seeds_make_one_run_per_scene_and_training_seed(tmp_path, accuracy,
+                                                               monkeypatch):
+    """``--train-seeds scene,7``: every model of every scene again with training seed
+    7, in folders of its own, each warm start from the runs of its own training seed;
+    the scene's own seed keeps the demo's folder names."""
+    seen = []
+    monkeypatch.setattr(accuracy, "run_all", lambda tasks, jobs, on_done=None:
+                        seen.extend(tasks) or {})
+    accuracy.main(["--quick", "--models", "posenet,orgposenet", "--no-ablation",
+                   "--detections", "oracle", "--data-root", str(tmp_path / "scene"),
+                   "--out", str(tmp_path / "acc"), "--train-seeds", "scene,7,0"])
+    tasks = {t["name"]: t for t in seen}
+    assert sorted(tasks) == sorted(f"{m}-seed0{x}" for m in ("orgonly", "posenet", "orgposenet")
+                                   for x in ("", "-train7"))
+    runs = tmp_path / "acc" / "oracle" / "runs"
+    for suffix, seed in (("", 0), ("-train7", 7)):
+        fused = tasks[f"orgposenet-seed0{suffix}"]
+        assert f"seed={seed}" in fused["sets"] and "dataset.kwargs.seed=0" in fused["sets"]
+        assert sorted(fused["after"]) == [f"orgonly-seed0{suffix}", f"posenet-seed0{suffix}"]
+        assert f"model.graph_weights={runs / f'orgonly-seed0{suffix}'}" in fused["sets"]
+        assert f"model.image_weights={runs / f'posenet-seed0{suffix}'}" in fused["sets"]
+        assert fused["dir"] == str(runs / f"orgposenet-seed0{suffix}")
+    errors = []
+    for bad, message in (("scene,x", "'x' is neither"), ("1,1", "1 is given twice"),
+                         (",", "no seed given")):
+        errors.clear()
+        accuracy.parse_train_seeds(bad, errors.append)
+        assert errors and message in errors[0]
+
+
+def test_the_ablation_grid_starts_from_the_first_training_seed(tmp_path, accuracy,
+                                                                monkeypatch):
+    """Without the scene's own seed among ``--train-seeds`` the grid's base is the
+    first one's ORGPoseNet, and its cells train with that seed."""
+    seen = []
+    monkeypatch.setattr(accuracy, "run_all", lambda tasks, jobs, on_done=None:
+                        seen.extend(tasks) or {})
+    accuracy.main(["--quick", "--models", "posenet,orgposenet", "--cells", "k3,keep0.6",
+                   "--detections", "oracle", "--data-root", str(tmp_path / "scene"),
+                   "--out", str(tmp_path / "acc"), "--train-seeds", "7"])
+    tasks = {t["name"]: t for t in seen}
+    assert "orgposenet-seed0" not in tasks and "orgposenet-seed0-train7" in tasks
+    assert tasks["ablation-keep0.6"]["after"] == ["orgposenet-seed0-train7"]
+    k3 = tasks["ablation-k3"]
+    assert "seed=7" in k3["sets"] and sorted(k3["after"]) == ["ablation-k3-orgonly",
+                                                              "posenet-seed0-train7"]
+    assert "seed=7" in tasks["ablation-k3-orgonly"]["sets"]
