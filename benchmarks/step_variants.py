@@ -17,7 +17,11 @@ EPYC*): the step of
   plain compile, eager as the reference; in float32, or under bf16 autocast
   with ``--bf16``; variant ``gemm``, the float32 step eager and compiled with
   the layers' products on torch's GEMM (``aten``: MKL on x86) and on oneDNN
-  (:mod:`org_pyg.nn.linear`), eager on ``aten`` as the reference.
+  (:mod:`org_pyg.nn.linear`), eager on ``aten`` as the reference; variant
+  ``gather_max``, the compiled step with the relation layers' neighbour max as the
+  maximising slot (argmax) and a gather of one neighbour per node and channel, the
+  form the traced path had before its amax, against the compiled step as it is
+  (float32, or ``--bf16``).
 
 Every variant starts from a copy of the reference's weights, and the steps take
 turns, the order reversed every round (A, B, B, A, …), so drift on a shared
@@ -33,6 +37,7 @@ Usage::
     python benchmarks/step_variants.py detector p2_p4 --scene <build> --threads 1
     python benchmarks/step_variants.py org inductor --option cpp_wrapper=True
     python benchmarks/step_variants.py org gemm
+    python benchmarks/step_variants.py org gather_max --rounds 16 [--bf16]
 """
 from __future__ import annotations
 
@@ -52,7 +57,7 @@ import common  # noqa: E402  (benchmarks/common.py)
 
 VARIANTS = {"posenet": ("channels_last", "channels_last_weights"),
             "detector": ("channels_last", "gemm_layer4", "p2_p4"),
-            "org": ("inductor", "gemm")}
+            "org": ("inductor", "gemm", "gather_max")}
 Step = Callable[[object], None]
 
 
@@ -196,6 +201,33 @@ def org_gemm_steps(quick: bool = False):
     return steps, batches
 
 
+def _gather_max(neighbor, table, sign):
+    """The relation layers' neighbour max as one maximising neighbour per node and
+    channel (the gradient to it alone): the traced form before the amax of
+    :meth:`org_pyg.nn.ObjectRelationConv._neighbor_max`."""
+    with torch.no_grad():
+        slot = (neighbor * sign)[table.index].argmax(dim=1)  # [N, C]
+    return neighbor.gather(0, table.index.gather(1, slot))
+
+
+def org_gather_max_steps(quick: bool = False, bf16: bool = False):
+    """``(steps, batches)``: the ORG module's step eager, compiled, and compiled with
+    :func:`_gather_max` as every relation layer's neighbour max."""
+    from org_pyg.nn import ObjectRelationConv
+
+    cs, base, batches = _org_module(quick)
+    eager, plain, gather = (copy.deepcopy(base) for _ in range(3))
+    for conv in gather.modules():
+        if isinstance(conv, ObjectRelationConv):
+            conv._neighbor_max = _gather_max
+    return ({"eager": cs.runner(eager, eager, "train step", bf16),
+             "compiled": cs.runner(plain, torch.compile(plain, dynamic=True, fullgraph=True),
+                                   "train step", bf16),
+             "compiled, max by argmax + gather": cs.runner(
+                 gather, torch.compile(gather, dynamic=True, fullgraph=True), "train step",
+                 bf16)}, batches)
+
+
 def _option(text: str):
     key, sep, value = text.partition("=")
     if not sep or not key:
@@ -257,6 +289,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                             args.max_positions, args.frames, args.detector_set)
         elif args.variant == "gemm":
             steps, batches = org_gemm_steps(args.quick)
+        elif args.variant == "gather_max":
+            steps, batches = org_gather_max_steps(args.quick, args.bf16)
         else:
             steps, batches = org_steps(dict(args.option), args.quick, args.bf16)
         ms = interleave(steps, batches, args.rounds)

@@ -383,3 +383,35 @@ def test_gemm_variant_is_float32_only(benchmarks):
 
     with pytest.raises(SystemExit):
         step_variants.main(["org", "gemm", "--bf16"])
+
+
+def test_gather_max_variant_is_the_same_max_another_way(benchmarks, capsys):
+    """``org gather_max``: the argmax + gather form gives the amax's values and, without
+    ties, its gradient; the variant times it compiled beside the compiled step."""
+    import torch
+
+    import step_variants
+    from org_pyg.nn import ObjectRelationConv, knn_table
+
+    torch.manual_seed(0)
+    x = torch.randn(40, 3)
+    table = knn_table(x, None, 5, torch.arange(40) // 10, loop=True, pad=True)
+    sign = torch.tensor([1.0, -1.0, 1.0, -1.0, 1.0, 1.0])
+    grads = []
+    for fn in (ObjectRelationConv._neighbor_max, step_variants._gather_max):
+        neighbor = torch.randn(40, 6, generator=torch.Generator().manual_seed(1),
+                               requires_grad=True)
+        out = fn(neighbor, table, sign)
+        out.backward(torch.arange(240.0).view(40, 6))
+        grads.append((out.detach(), neighbor.grad))
+    torch.testing.assert_close(grads[0][0], grads[1][0])
+    torch.testing.assert_close(grads[0][1], grads[1][1])
+
+    threads = torch.get_num_threads()
+    try:
+        assert step_variants.main(["org", "gather_max", "--quick"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+        torch._dynamo.reset()
+    rows = _rows(capsys.readouterr().out)
+    assert set(rows) == {"eager", "compiled", "compiled, max by argmax + gather"}

@@ -172,18 +172,13 @@ class ObjectRelationConv(MessagePassing):
         \epsilon \max_j \epsilon n_j))` (:math:`\epsilon = \mathrm{sign}(s)`),
         and the edges' moments come from per-node sums over the neighbours; the
         compiler fuses each gather into its reduction, so no ``[N, k, C]`` block is
-        stored. Same values and statistics as :func:`~org_pyg.nn.fused_max.relation_max`."""
+        stored. Same values and statistics as :func:`~org_pyg.nn.fused_max.relation_max`;
+        where several neighbours attain a max the gradient is shared among them
+        (the fused function gives it to one)."""
         center, neighbor = self._terms(both)
         sign = (center.new_ones(()) if bn is None else
                 torch.where(bn.weight < 0, -1.0, 1.0).to(center.dtype).detach())
-        # padded slots repeat a real neighbour: the max needs no mask
-        if torch.is_grad_enabled():
-            with torch.no_grad():
-                slot = (neighbor * sign)[table.index].argmax(dim=1)  # [N, C]
-            # the gradient goes to the chosen neighbour only: an [N, C] scatter
-            pre = center + neighbor.gather(0, table.index.gather(1, slot))
-        else:
-            pre = center + (neighbor * sign)[table.index].amax(dim=1) * sign
+        pre = center + self._neighbor_max(neighbor, table, sign)
         mean = var = count = None
         if bn is not None and bn.training:
             w = table.mask.to(center.dtype)
@@ -199,6 +194,16 @@ class ObjectRelationConv(MessagePassing):
             mean, var, count = mean_c + mean_n, var.clamp(min=0), deg.sum()
         out = self.act(pre if bn is None else normalize_with(bn, pre, mean, var, count))
         return out.masked_fill(~table.mask.any(dim=1, keepdim=True), 0.0).to(both.dtype)
+
+    @staticmethod
+    def _neighbor_max(neighbor: Tensor, table: NeighborTable, sign: Tensor) -> Tensor:
+        """:math:`\epsilon \max_j \epsilon n_j` over each row's table slots ``[N, C]``.
+        Padded slots repeat a real neighbour: the max needs no mask, and their share
+        of a tied gradient goes back to that neighbour. The amax's backward gathers
+        rows of the table; picking the maximising slot instead (argmax, then a gather
+        per element) reads and writes an ``[N, C]`` index, and the compiled training
+        step is slower for it (``benchmarks/step_variants.py org gather_max``)."""
+        return (neighbor * sign)[table.index].amax(dim=1) * sign
 
     def _gathered(self, both: Tensor, table: NeighborTable) -> Tensor:
         """The messages of every table slot as one ``[N, k, C]`` block, normed over
